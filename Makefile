@@ -1,0 +1,25 @@
+# Quick start:  make run   (set up and run the default simulated autotune)
+#               make test  (set up and run the whole test suite)
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+
+.PHONY: run test lint clean
+
+$(BIN)/autotune: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[dev]'
+	touch $(BIN)/autotune
+
+run: $(BIN)/autotune
+	$(BIN)/autotune run
+
+test: $(BIN)/autotune
+	$(BIN)/python -m pytest -q
+
+lint: $(BIN)/autotune
+	$(BIN)/ruff check .
+
+clean:
+	rm -rf $(VENV) build *.egg-info

@@ -1,0 +1,184 @@
+"""The function block's scan step: modes, commands, the PID and the supervisory tuner.
+
+Call ``scan_step`` once per scan with the record arrays (one element each):
+
+    cv = scan_step(state, tuner_params, pid_params, pid_state,
+                   pv, sp, mode_request, start, abort, manual_value)
+
+- ``mode_request``: Mode.MANUAL or Mode.AUTO; ``start``/``abort``: booleans acting on their
+  rising edge; ``manual_value``: the output in manual.
+- While tuning, the tuner owns the output (u = u0 + relay), the PID tracks it. On success
+  the new settings are written to ``pid_params`` and the block returns to automatic
+  bumplessly; on any fault the saved settings return, the output goes back to u0 and the
+  block returns to the mode it had before the test.
+- Outputs are fields of ``state``: cv, mode, phase, busy, done, error, error_id, warnings,
+  the measurements, the models and new_kp/new_ti/new_td.
+The block reads no clock: time is the scan count times ``tuner_params.sample_time``.
+"""
+
+import math
+
+import numpy as np
+
+from .enums import N_PHASES, ErrorId, Mode, ModelForm, Phase, WarningBit
+from .jit import jit
+from .phases import run_phase
+from .pid import clip, pid_step, pid_track
+
+
+@jit
+def _params_valid(tp, pp):
+    ok = tp.sample_time > 0.0 and tp.relay_amplitude > 0.0 and tp.relay_hysteresis >= 0.0
+    ok = ok and tp.steady_window >= 0.0 and tp.steady_tol > 0.0 and tp.freeze_time >= 0.0
+    ok = ok and tp.pretest_timeout > 0.0 and tp.min_cycles >= 2 and tp.max_cycles > tp.min_cycles
+    ok = ok and tp.period_tol > 0.0 and tp.amplitude_tol > 0.0 and tp.sat_slope_factor > 1.0
+    ok = ok and tp.dead_time_threshold > 0.0 and tp.cycle_timeout_factor > 0.0
+    return ok and pp.out_max > pp.out_min and math.isfinite(pp.out_max + pp.out_min)
+
+
+@jit
+def _clear_results(st):
+    nan = np.nan
+    st.K = st.dead_time = st.limit_cycle_delay = nan
+    st.amplitude1 = st.Ku1 = st.period1_relay = st.period1 = st.omega1 = nan
+    st.amplitude2 = st.Ku2 = st.period2_relay = st.period2 = st.omega2 = nan
+    st.slope1 = st.slope2 = nan
+    st.theta = st.theta_c = st.Tm = st.a = st.b = st.T1 = st.T2 = nan
+    st.ra = st.rb = st.rT1 = st.rT2 = st.omega1_eff = st.omega2_eff = nan
+    st.new_kp = st.new_ti = st.new_td = nan
+    st.theta_source = st.form = st.rform = st.refined = st.refine_iter = 0
+    for i in range(N_PHASES):
+        st.phase_start[i] = nan
+        st.phase_end[i] = nan
+
+
+@jit
+def _start_test(st, tp, pp, mode_request):
+    """Freeze the output at u0, save the settings, enter the first phase."""
+    _clear_results(st)
+    st.error = 0
+    st.error_id = ErrorId.NONE
+    st.done = 0
+    st.warnings = 0
+    if not _params_valid(tp, pp):
+        st.error = 1
+        st.error_id = ErrorId.PARAMETER_INVALID
+        return
+    st.u0 = st.cv
+    if st.u0 + tp.relay_amplitude <= pp.out_max:
+        st.step_sign = 1.0
+    elif st.u0 - tp.relay_amplitude >= pp.out_min:
+        st.step_sign = -1.0
+    else:
+        st.error = 1
+        st.error_id = ErrorId.OUTPUT_LIMITS
+        return
+    st.mode_before = st.mode
+    st.mode_request_at_start = mode_request
+    st.old_kp, st.old_ti, st.old_td = pp.kp, pp.ti, pp.td
+    st.mode = Mode.TUNING
+    st.busy = 1
+    st.tune_scans = 0
+    st.phase_scans = 0
+    st.y_sum = 0.0
+    st.relay_out = 0.0
+    st.plant_sign = 1.0
+    st.phase = Phase.FREEZE
+    st.phase_start[Phase.FREEZE] = 0.0
+
+
+@jit
+def _end_test(st, pp, ps, pv, sp, h):
+    """Common exit: output back to u0, PID seeded for a bumpless start."""
+    t = st.tune_scans * h
+    st.phase_end[st.phase] = t
+    st.phase = Phase.IDLE
+    st.busy = 0
+    st.relay_out = 0.0
+    st.cv = clip(st.u0, pp.out_min, pp.out_max)
+    pid_track(pp, ps, sp, pv, h, st.cv)
+
+
+@jit
+def _abort(st, pp, ps, pv, sp, h, error_id):
+    pp.kp, pp.ti, pp.td = st.old_kp, st.old_ti, st.old_td
+    st.error = 1
+    st.error_id = error_id
+    st.mode = st.mode_before
+    _end_test(st, pp, ps, pv if math.isfinite(pv) else ps.pv_prev, sp, h)
+
+
+@jit
+def _finish(st, pp, ps, pv, sp, h):
+    pp.kp, pp.ti, pp.td = st.new_kp, st.new_ti, st.new_td
+    if st.refined == 0 and st.refine_iter > 0:
+        st.warnings |= WarningBit.REFINE_NOT_CONVERGED
+    if st.form == ModelForm.UNDERDAMPED:
+        st.warnings |= WarningBit.UNDERDAMPED
+    st.done = 1
+    st.mode = Mode.AUTO
+    _end_test(st, pp, ps, pv, sp, h)
+
+
+@jit
+def _tuning_scan(st, tp, pp, ps, pv, sp, h):
+    st.tune_scans += 1
+    st.phase_scans += 1
+    t = st.tune_scans * h
+    current = st.phase
+    nxt = run_phase(st, tp, pv, t, h)
+    if st.error_id != ErrorId.NONE:
+        _abort(st, pp, ps, pv, sp, h, st.error_id)
+        return
+    if current == Phase.TUNE:
+        _finish(st, pp, ps, pv, sp, h)
+        return
+    if nxt != current:
+        st.phase_end[current] = t
+        st.phase_start[nxt] = t
+        st.phase = nxt
+        st.phase_scans = 0
+    st.cv = clip(st.u0 + st.relay_out, pp.out_min, pp.out_max)
+    pid_track(pp, ps, sp, pv, h, st.cv)
+
+
+@jit
+def scan_step(state, tuner_params, pid_params, pid_state, pv, sp, mode_request, start, abort,
+              manual_value):
+    """One scan of the function block; returns the output cv (always finite, within limits)."""
+    st = state[0]
+    tp = tuner_params[0]
+    pp = pid_params[0]
+    ps = pid_state[0]
+    h = tp.sample_time
+    start_edge = start and st.prev_start == 0
+    abort_edge = abort and st.prev_abort == 0
+    st.prev_start = 1 if start else 0
+    st.prev_abort = 1 if abort else 0
+    if st.initialized == 0:
+        st.initialized = 1
+        st.mode = Mode.AUTO if mode_request == Mode.AUTO else Mode.MANUAL
+        st.cv = clip(manual_value, pp.out_min, pp.out_max)
+        st.phase = Phase.IDLE
+    if st.mode == Mode.TUNING:
+        if abort_edge or mode_request != st.mode_request_at_start:
+            _abort(st, pp, ps, pv, sp, h, ErrorId.ABORTED)
+        elif not math.isfinite(pv):
+            _abort(st, pp, ps, pv, sp, h, ErrorId.PV_NOT_FINITE)
+        else:
+            _tuning_scan(st, tp, pp, ps, pv, sp, h)
+        return st.cv
+    if start_edge:
+        _start_test(st, tp, pp, mode_request)
+        if st.mode == Mode.TUNING:
+            st.cv = clip(st.u0, pp.out_min, pp.out_max)
+            return st.cv
+    st.mode = Mode.AUTO if mode_request == Mode.AUTO else Mode.MANUAL
+    if st.mode == Mode.AUTO:
+        if math.isfinite(pv) and math.isfinite(sp):
+            st.cv = pid_step(pp, ps, sp, pv, h)
+    else:
+        st.cv = clip(manual_value, pp.out_min, pp.out_max)
+        if math.isfinite(pv) and math.isfinite(sp):
+            pid_track(pp, ps, sp, pv, h, st.cv)
+    return st.cv

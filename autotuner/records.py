@@ -1,0 +1,154 @@
+"""Structured numpy dtypes for the block's parameters and state.
+
+Kernels take one-element record arrays (``rec[0]`` is a view, writes go back to the array).
+Times are in seconds, frequencies in rad/s, gains in output units per pv unit.
+"""
+
+import numpy as np
+
+from .enums import N_PHASES
+
+PID_PARAMS = np.dtype(
+    [
+        ("kp", "f8"),  # proportional gain (ideal/ISA form)
+        ("ti", "f8"),  # integral time [s]; 0 disables the integral
+        ("td", "f8"),  # derivative time [s]
+        ("deriv_filter", "f8"),  # N: derivative filter time constant is Td/N
+        ("tt", "f8"),  # anti-windup tracking time [s]; 0 = sqrt(Ti*Td) or Ti
+        ("out_min", "f8"),
+        ("out_max", "f8"),
+    ]
+)
+
+PID_STATE = np.dtype(
+    [
+        ("integral", "f8"),  # integral term in output units
+        ("dterm", "f8"),  # filtered derivative term in output units
+        ("pv_prev", "f8"),
+        ("initialized", "i8"),
+        ("limited", "i8"),  # 1 while the output sits on a limit
+    ]
+)
+
+TUNER_PARAMS = np.dtype(
+    [
+        ("sample_time", "f8"),  # scan period h [s]
+        ("relay_amplitude", "f8"),  # B, output units
+        ("relay_hysteresis", "f8"),  # relay hysteresis in the limit cycles, pv units
+        ("freeze_time", "f8"),  # time the output is held before the pretest [s]
+        ("steady_window", "f8"),  # steady-state detector window [s]
+        ("steady_tol", "f8"),  # remaining change / step size that counts as steady
+        ("pretest_timeout", "f8"),  # [s]
+        ("dead_time_threshold", "f8"),  # response threshold as a fraction of |K*B|
+        ("dead_time_timeout", "f8"),  # [s]
+        ("sat_slope_factor", "f8"),  # saturation relay slope / Ku (1.15)
+        ("min_cycles", "i8"),  # cycles before the convergence check
+        ("max_cycles", "i8"),  # cycles before the phase gives up
+        ("period_tol", "f8"),  # relative change of successive periods that counts as converged
+        ("amplitude_tol", "f8"),  # same for amplitudes
+        ("cycle_timeout_factor", "f8"),  # a cycle phase may last this many pretest durations
+        ("lc_delay_ratio", "f8"),  # limit-cycle delay / pretest dead time that means high order
+        ("refine", "i8"),  # 1: refine the closed-form model by simulation
+        ("refine_max_iter", "i8"),
+        ("refine_tol", "f8"),  # relative period mismatch that ends the refinement
+        ("tune_from_refined", "i8"),  # 1: tune from the refined model when it converged
+        ("rule", "i8"),  # tuning rule (autotuner.tuning.RULE_*)
+        ("tau_c", "f8"),  # SIMC closed-loop time constant [s]; 0 = theta
+    ]
+)
+
+# Working memory of the detectors (index constants in autotuner.detectors).
+STEADY_SLOTS = 9
+CYCLE_SLOTS = 16
+
+TUNER_STATE = np.dtype(
+    [
+        # lifecycle
+        ("initialized", "i8"),
+        ("mode", "i8"),
+        ("mode_before", "i8"),
+        ("mode_request_at_start", "i8"),
+        ("prev_start", "i8"),
+        ("prev_abort", "i8"),
+        ("phase", "i8"),
+        ("phase_scans", "i8"),
+        ("tune_scans", "i8"),
+        ("busy", "i8"),
+        ("done", "i8"),
+        ("error", "i8"),
+        ("error_id", "i8"),
+        ("warnings", "i8"),
+        ("cv", "f8"),
+        ("phase_start", "f8", (N_PHASES,)),
+        ("phase_end", "f8", (N_PHASES,)),
+        # operating point and saved settings
+        ("u0", "f8"),
+        ("y0", "f8"),
+        ("y_sum", "f8"),
+        ("old_kp", "f8"),
+        ("old_ti", "f8"),
+        ("old_td", "f8"),
+        ("step_sign", "f8"),  # +1/-1: direction of the pretest relay step
+        ("plant_sign", "f8"),  # sign of K once known
+        # detectors
+        ("steady", "f8", (STEADY_SLOTS,)),
+        ("cycle", "f8", (CYCLE_SLOTS,)),
+        ("response_scans", "i8"),  # scans from the pretest step to the first response
+        ("pretest_duration", "f8"),
+        ("edge_y", "f8"),  # pv at the falling relay edge
+        ("edge_final", "f8"),  # value pv was still settling towards at the edge
+        ("edge_rate", "f8"),  # decay rate of that settling [1/s]
+        ("relay_out", "f8"),  # last relay contribution to the output
+        ("integrator", "f8"),  # integral of the error in the second experiment [pv*s]
+        ("slope", "f8"),  # saturation relay slope of the phase
+        ("y_prev", "f8"),
+        ("lc_switch_scan", "i8"),
+        ("lc_rising", "i8"),
+        ("lc_pending", "i8"),
+        # measurements
+        ("K", "f8"),
+        ("dead_time", "f8"),
+        ("limit_cycle_delay", "f8"),
+        ("amplitude1", "f8"),
+        ("Ku1", "f8"),
+        ("period1_relay", "f8"),
+        ("period1", "f8"),
+        ("omega1", "f8"),
+        ("amplitude2", "f8"),
+        ("Ku2", "f8"),
+        ("period2_relay", "f8"),
+        ("period2", "f8"),
+        ("omega2", "f8"),
+        ("slope1", "f8"),
+        ("slope2", "f8"),
+        # closed-form model
+        ("theta", "f8"),
+        ("theta_source", "i8"),
+        ("theta_c", "f8"),
+        ("Tm", "f8"),
+        ("a", "f8"),
+        ("b", "f8"),
+        ("T1", "f8"),
+        ("T2", "f8"),
+        ("form", "i8"),
+        # refined model
+        ("refined", "i8"),
+        ("refine_iter", "i8"),
+        ("omega1_eff", "f8"),
+        ("omega2_eff", "f8"),
+        ("ra", "f8"),
+        ("rb", "f8"),
+        ("rT1", "f8"),
+        ("rT2", "f8"),
+        ("rform", "i8"),
+        # new controller
+        ("new_kp", "f8"),
+        ("new_ti", "f8"),
+        ("new_td", "f8"),
+    ]
+)
+
+
+def new_record(dtype: np.dtype) -> np.ndarray:
+    """A one-element record array of ``dtype``, zero-filled (the first-scan state)."""
+    return np.zeros(1, dtype=dtype)

@@ -1,0 +1,90 @@
+"""Jitted plant step kernels (allocation-free); ring layout and scan order in plant_sim.model.
+
+``ad`` must be upper Hessenberg (``discretize`` gives upper quasi-triangular), so ``x`` can be
+updated in place with one saved scalar. Cost measured here (2 cores, Xeon): about 15 ns (n = 2)
+to 45 ns (n = 5) per output+advance pair when inlined; LLVM inlines ``plant_output`` but not
+``plant_advance``, and a non-inlined call in a jitted loop adds numba's reference counting of
+the caller's array arguments (roughly 20-30 ns per iteration).
+"""
+
+import numpy as np
+
+from autotuner.jit import jit
+from plant_sim.model import DiscretePlant
+
+
+@jit
+def plant_output(c, d, delay_samples, has_fraction, x, ring, head):
+    """y[k] = c x[k] + D u(kh - theta), read before u[k] is pushed."""
+    y = 0.0
+    for i in range(x.shape[0]):
+        y += c[i] * x[i]
+    # u[k-1-j] is at head - j: j = d for u[k-d-1] (f > 0), j = d - 1 for u[k-d] (f == 0).
+    # Branch-free so that LLVM inlines it; j = -1 only occurs with D == 0 (see model).
+    size = ring.shape[0]
+    idx = head[0] - delay_samples + (0 if has_fraction else 1)
+    if idx < 0:
+        idx += size
+    if idx >= size:
+        idx -= size
+    return y + d * ring[idx]
+
+
+@jit
+def plant_advance(ad, b_early, b_late, delay_samples, x, ring, head, u):
+    """Push u[k] into the ring and step x[k] -> x[k+1] in place."""
+    size = ring.shape[0]
+    newest = head[0] + 1
+    if newest == size:
+        newest = 0
+    ring[newest] = u
+    head[0] = newest
+    i_late = newest - delay_samples
+    if i_late < 0:
+        i_late += size
+    i_early = i_late - 1
+    if i_early < 0:
+        i_early += size
+    u_late = ring[i_late]
+    u_early = ring[i_early]
+    # Row i of an upper Hessenberg ad uses x[i-1] (saved in prev before it was overwritten)
+    # and x[i:], which are still old.
+    n = x.shape[0]
+    prev = 0.0
+    for i in range(n):
+        s = b_early[i] * u_early + b_late[i] * u_late
+        if i > 0:
+            s += ad[i, i - 1] * prev
+        for j in range(i, n):
+            s += ad[i, j] * x[j]
+        prev = x[i]
+        x[i] = s
+
+
+@jit
+def _simulate(ad, b_early, b_late, c, d, delay_samples, has_fraction, x, ring, head, u, y):
+    for k in range(u.shape[0]):
+        y[k] = plant_output(c, d, delay_samples, has_fraction, x, ring, head)
+        plant_advance(ad, b_early, b_late, delay_samples, x, ring, head, u[k])
+
+
+def simulate(dplant: DiscretePlant, u: np.ndarray, u_init: float = 0.0) -> np.ndarray:
+    """Output samples y[k] for inputs u[k], from the steady state at u_init (scan order)."""
+    u = np.ascontiguousarray(u, dtype=np.float64)
+    y = np.empty_like(u)
+    state = dplant.new_state(u_init)
+    _simulate(
+        dplant.ad,
+        dplant.b_early,
+        dplant.b_late,
+        dplant.c,
+        dplant.d,
+        dplant.delay_samples,
+        dplant.has_fraction,
+        state.x,
+        state.ring,
+        state.head,
+        u,
+        y,
+    )
+    return y

@@ -1,0 +1,227 @@
+"""Plant description (transfer function with dead time) and its exact ZOH discretisation.
+
+Time is in seconds throughout. The dead time ``theta`` is split on the sample grid of step ``h``
+as ``theta = d*h + f`` with ``0 <= f < h``; it is never rounded to the grid.
+
+Scan order (one scan k of the loop):
+  1. ``y[k] = plant_output(...)``: ``c x[k] + D u(kh - theta)``, using only inputs already in the
+     ring (``u[k-1]`` and older) and the state.
+  2. the loop computes ``u[k]``.
+  3. ``plant_advance(..., u[k])``: pushes ``u[k]`` into the ring, then
+     ``x[k+1] = ad x[k] + b_early u[k-d-1] + b_late u[k-d]``.
+
+Ring indexing: the ring holds ``d + 2`` past inputs; ``head[0]`` is the index of the newest one.
+Between scans the newest is ``u[k-1]``, so ``u[k-1-j]`` is at ``(head - j) mod (d + 2)`` for
+``0 <= j <= d + 1``. The output needs ``u(kh - theta)``, which is ``u[k-d-1]`` (``j = d``) when
+``f > 0`` and ``u[k-d]`` (``j = d - 1``) when ``f == 0``. For ``d == 0, f == 0`` that would be
+``u[k]``, not yet known: ``discretize`` rejects it when ``D != 0`` (with ``D == 0`` the term
+vanishes and the kernel reads a harmless in-range slot). In
+``plant_advance``, after the push the newest is ``u[k]``, so ``u[k-d]`` is at ``head - d`` and
+``u[k-d-1]`` at ``head - d - 1`` (mod ``d + 2``).
+
+The state coordinates are the real Schur form of the ``tf2ss`` realisation, so ``ad`` is upper
+(quasi-)triangular; the kernel relies on that (upper Hessenberg) to update ``x`` in place.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+import scipy.signal
+
+
+class PlantError(ValueError):
+    """A plant description a user gave is not usable; message is one line."""
+
+
+def _coefficients(name: str, values) -> tuple[float, ...]:
+    """Floats of a coefficient sequence with leading zeros stripped."""
+    try:
+        coeffs = [float(v) for v in values]
+    except (TypeError, ValueError):
+        raise PlantError(f"{name} must be a sequence of numbers, got {values!r}") from None
+    if not all(math.isfinite(v) for v in coeffs):
+        raise PlantError(f"{name} has a non-finite coefficient: {coeffs}")
+    while coeffs and coeffs[0] == 0.0:
+        coeffs.pop(0)
+    return tuple(coeffs)
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.6g}"
+
+
+def _poly_str(coeffs: tuple[float, ...]) -> str:
+    """Polynomial in s, highest power first, e.g. "20 s^2 + 12 s + 1"."""
+    terms = []
+    n = len(coeffs) - 1
+    for i, v in enumerate(coeffs):
+        if v == 0.0:
+            continue
+        p = n - i
+        power = "" if p == 0 else "s" if p == 1 else f"s^{p}"
+        mag = abs(v)
+        body = _fmt(mag) if not power else power if mag == 1.0 else f"{_fmt(mag)} {power}"
+        sign = "-" if v < 0 else "+"
+        terms.append(("-" if v < 0 else "") + body if not terms else f"{sign} {body}")
+    return " ".join(terms)
+
+
+@dataclass(frozen=True)
+class PlantSpec:
+    """Stable, proper plant ``num(s)/den(s) * exp(-delay s)``; coefficients highest power first."""
+
+    num: tuple[float, ...]
+    den: tuple[float, ...]
+    delay: float  # dead time, s
+
+    @classmethod
+    def from_factored(cls, gain, lags=(), leads=(), delay=0.0) -> "PlantSpec":
+        """``gain * prod(lead*s+1) / prod(lag*s+1) * exp(-delay s)``; time constants in s."""
+        num = np.array([float(gain)])
+        for lead in leads:
+            num = np.polymul(num, [float(lead), 1.0])
+        den = np.array([1.0])
+        for lag in lags:
+            den = np.polymul(den, [float(lag), 1.0])
+        return cls(tuple(num), tuple(den), delay)
+
+    def __post_init__(self):
+        num = _coefficients("numerator", self.num)
+        den = _coefficients("denominator", self.den)
+        try:
+            delay = float(self.delay)
+        except (TypeError, ValueError):
+            raise PlantError(f"delay must be a number, got {self.delay!r}") from None
+        if not den:
+            raise PlantError("denominator is empty or all zero")
+        if not num:
+            raise PlantError("numerator is empty or all zero: zero static gain")
+        if len(den) < 2:
+            raise PlantError("denominator must have degree >= 1 (a pure gain is not a plant)")
+        if len(num) > len(den):
+            raise PlantError(
+                f"improper plant: numerator degree {len(num) - 1} > "
+                f"denominator degree {len(den) - 1}"
+            )
+        for pole in np.roots(den):
+            if pole.real >= 0.0:
+                raise PlantError(f"unstable or integrating plant: pole at {pole:.6g}")
+        if not math.isfinite(delay) or delay < 0.0:
+            raise PlantError(f"delay must be finite and >= 0 s, got {delay}")
+        gain = num[-1] / den[-1]  # den[-1] != 0: no pole at 0
+        if not math.isfinite(gain) or gain == 0.0:
+            raise PlantError(f"static gain must be finite and non-zero, got {gain}")
+        if len(num) == len(den) and delay == 0.0:
+            raise PlantError("biproper plant (deg num == deg den) needs a dead time > 0")
+        object.__setattr__(self, "num", num)
+        object.__setattr__(self, "den", den)
+        object.__setattr__(self, "delay", delay)
+
+    @property
+    def gain(self) -> float:
+        """Static gain G(0)."""
+        return self.num[-1] / self.den[-1]
+
+    def describe(self) -> str:
+        """Human-readable transfer function, e.g. "2 e^-3s / (20 s^2 + 12 s + 1)"."""
+        num = _poly_str(self.num)
+        if sum(v != 0.0 for v in self.num) > 1:
+            num = f"({num})"
+        delay = f" e^-{_fmt(self.delay)}s" if self.delay > 0.0 else ""
+        return f"{num}{delay} / ({_poly_str(self.den)})"
+
+
+def state_space(spec: PlantSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Delay-free realisation (A, B, C, D), B and C 1-D, in real Schur coordinates."""
+    a, b, c, d = scipy.signal.tf2ss(spec.num, spec.den)
+    t, z = scipy.linalg.schur(a, output="real")
+    return t, z.T @ b[:, 0], c[0] @ z, float(d[0, 0])
+
+
+@dataclass
+class PlantState:
+    """Mutable plant state for the kernels (see the module docstring for the ring layout)."""
+
+    x: np.ndarray  # (n,) float64
+    ring: np.ndarray  # (d+2,) float64, past inputs
+    head: np.ndarray  # (1,) int64, index in ring of the newest input
+
+
+@dataclass(frozen=True, eq=False)
+class DiscretePlant:
+    """Exact ZOH discretisation at sample_time h, with the dead time theta = d*h + f, 0 <= f < h."""
+
+    sample_time: float  # h, s
+    ad: np.ndarray  # (n, n) e^{A h}, upper quasi-triangular
+    b_early: np.ndarray  # (n,) weight of u[k-d-1]: e^{A(h-f)} int_0^f e^{As} ds B
+    b_late: np.ndarray  # (n,) weight of u[k-d]: int_0^{h-f} e^{As} ds B
+    c: np.ndarray  # (n,)
+    d: float  # feedthrough D
+    delay_samples: int  # d
+    delay_fraction: float  # f, s
+
+    @property
+    def has_fraction(self) -> bool:
+        """True when the dead time is not a whole number of samples (f > 0)."""
+        return self.delay_fraction > 0.0
+
+    def new_state(self, u_init: float) -> PlantState:
+        """Steady state for the constant input u_init held forever."""
+        n = self.ad.shape[0]
+        x = np.linalg.solve(np.eye(n) - self.ad, self.b_early + self.b_late) * float(u_init)
+        ring = np.full(self.delay_samples + 2, float(u_init))
+        return PlantState(x=x, ring=ring, head=np.zeros(1, dtype=np.int64))
+
+
+def _zoh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(e^{A dt}, int_0^dt e^{As} ds B) for 1-D B."""
+    n = a.shape[0]
+    ad, bd, *_ = scipy.signal.cont2discrete(
+        (a, b[:, None], np.zeros((1, n)), np.zeros((1, 1))), dt, method="zoh"
+    )
+    return ad, bd[:, 0]
+
+
+def discretize(spec: PlantSpec, sample_time: float) -> DiscretePlant:
+    """Exact ZOH discretisation of spec at sample_time (s); the dead time is not rounded."""
+    h = float(sample_time)
+    if not math.isfinite(h) or h <= 0.0:
+        raise PlantError(f"sample time must be finite and > 0 s, got {sample_time}")
+    ratio = spec.delay / h
+    if abs(ratio - round(ratio)) <= 1e-9:
+        delay_samples, f = round(ratio), 0.0
+    else:
+        delay_samples = math.floor(ratio)
+        f = spec.delay - delay_samples * h
+    a, b, c, d = state_space(spec)
+    if d != 0.0 and delay_samples == 0 and f == 0.0:
+        raise PlantError(
+            f"biproper plant needs a dead time of at least one sample: {spec.delay} s at h = {h} s"
+        )
+    if f == 0.0:
+        ad, b_late = _zoh(a, b, h)
+        b_early = np.zeros_like(b_late)
+    else:
+        ad, _ = _zoh(a, b, h)
+        ad_late, b_late = _zoh(a, b, h - f)
+        _, b_f = _zoh(a, b, f)
+        b_early = ad_late @ b_f
+    return DiscretePlant(
+        sample_time=h,
+        ad=np.ascontiguousarray(np.triu(ad, -1)),
+        b_early=np.ascontiguousarray(b_early),
+        b_late=np.ascontiguousarray(b_late),
+        c=np.ascontiguousarray(c),
+        d=d,
+        delay_samples=int(delay_samples),
+        delay_fraction=float(f),
+    )
+
+
+def measurement_noise(std: float, seed: int, n: int) -> np.ndarray:
+    """n samples of N(0, std^2) noise from default_rng(seed); std == 0 gives an empty array."""
+    if std == 0.0:
+        return np.zeros(0)
+    return np.random.default_rng(seed).normal(0.0, std, n)

@@ -1,0 +1,62 @@
+"""Exact continuous step responses and the model quality index I of METHOD.md."""
+
+import numpy as np
+import scipy.integrate
+import scipy.linalg
+
+from plant_sim.model import PlantError, PlantSpec, state_space
+
+_TAYLOR_TERMS = 30  # for e^{A r} w with ||A r||_1 <= 1: truncation far below 1e-16
+
+
+def step_response(spec: PlantSpec, t: np.ndarray) -> np.ndarray:
+    """Exact continuous unit-step response at times t (s); dead time not rounded.
+
+    y(t) = 0 for t < delay, else K + C e^{A tau} A^-1 B with tau = t - delay (K the static gain,
+    equal to D - C A^-1 B). e^{A tau} = e^{A q dt} e^{A r} with ||A||_1 dt = 1 and 0 <= r < dt:
+    the first factor by expm (one per distinct q), the second by a Taylor series.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    a, b, c, d = state_space(spec)
+    w = np.linalg.solve(a, b)
+    tau = t - spec.delay
+    on = tau >= 0.0
+    dt = 1.0 / np.linalg.norm(a, 1)
+    q = np.floor(tau[on] / dt)
+    r = (tau[on] - q * dt)[:, None]
+    v = np.broadcast_to(w, r.shape[:1] + w.shape)
+    for k in range(_TAYLOR_TERMS, 0, -1):  # Horner: v = sum_k (A r)^k / k! w
+        v = w + (r / k) * (v @ a.T)
+    steps, which = np.unique(q, return_inverse=True)
+    c_q = c @ scipy.linalg.expm(steps[:, None, None] * dt * a)  # C e^{A q dt}, one row per q
+    y = np.zeros_like(t)
+    y[on] = (d - c @ w) + np.einsum("ij,ij->i", c_q[which], v)
+    return y
+
+
+def lag_sum(spec: PlantSpec) -> float:
+    """S = sum over the poles p of -1/p = den[-2]/den[-1] (s).
+
+    For real poles this is the sum of the lag time constants (lead terms ignored); a complex pair
+    adds 2|Re p|/|p|^2, the ``b`` of its factor ``a s^2 + b s + 1``.
+    """
+    return spec.den[-2] / spec.den[-1]
+
+
+def quality_index(plant: PlantSpec, model: PlantSpec, points: int = 200001) -> float:
+    """I = integral_0^Tend |y_plant - y_model| dt / S for unit steps, S = lag_sum(plant),
+    Tend = 10 S; trapezoid rule on `points` equally spaced times."""
+    s = lag_sum(plant)
+    t = np.linspace(0.0, 10.0 * s, points)
+    err = np.abs(step_response(plant, t) - step_response(model, t))
+    return float(scipy.integrate.trapezoid(err, t) / s)
+
+
+def sopdt(K, theta, T1=None, T2=None, a=None, b=None) -> PlantSpec:
+    """SOPDT model K e^{-theta s} / (a s^2 + b s + 1), from T1, T2 (a = T1 T2, b = T1 + T2)
+    or from a, b directly."""
+    if T1 is not None and T2 is not None and a is None and b is None:
+        a, b = T1 * T2, T1 + T2
+    elif not (a is not None and b is not None and T1 is None and T2 is None):
+        raise PlantError("sopdt needs either T1 and T2 or a and b")
+    return PlantSpec((float(K),), (float(a), float(b), 1.0), float(theta))
