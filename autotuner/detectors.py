@@ -2,11 +2,14 @@
 
 - steady state: window means of y; the change between windows, extrapolated as a geometric
   series (Aitken), must fall below a tolerance of the step size;
+- limit-cycle delay: time from a relay switch until dy/dt reverses;
 - limit cycle: zero crossings with hysteresis and linear interpolation in time; period and
   amplitude of each full cycle; convergence when successive cycles agree.
 The memories are sub-arrays of the block state (or local arrays in the refinement), so the
 same code measures the process and the simulated model.
 """
+
+import numpy as np
 
 from .jit import jit
 
@@ -20,6 +23,7 @@ SS_M2 = 5
 SS_FINAL = 6  # extrapolated final value
 SS_REMAINING = 7  # extrapolated change still to come
 SS_RATIO = 8  # ratio of successive window changes (geometric decay per window)
+STEADY_SLOTS = 9
 
 # limit-cycle memory slots
 CY_PREV = 0  # signal at the previous scan
@@ -37,6 +41,15 @@ CY_CONVERGED = 11
 CY_PERIOD = 12  # result: mean of the last two periods
 CY_AMPLITUDE = 13  # result: mean of the last two amplitudes
 CY_STARTED = 14  # 1 after the first scan
+CYCLE_SLOTS = 15
+
+# limit-cycle delay memory slots
+LC_Y_PREV = 0  # output at the previous scan
+LC_SWITCH = 1  # scan index of the last relay switch
+LC_DIRECTION = 2  # +1 / -1: direction of dy at the switch
+LC_PENDING = 3  # 1 while waiting for dy to reverse
+LC_DELAY = 4  # last measured delay [s], NaN before the first
+LC_SLOTS = 5
 
 
 @jit
@@ -136,3 +149,27 @@ def cycle_update(m, s, t, h, eps, min_cycles, period_tol, amplitude_tol):
         m[CY_SIDE] = -1.0
     m[CY_PREV] = s
     return ended
+
+
+@jit
+def lc_delay_reset(m, y):
+    for i in range(m.shape[0]):
+        m[i] = 0.0
+    m[LC_Y_PREV] = y
+    m[LC_DELAY] = np.nan
+
+
+@jit
+def lc_delay_update(m, y, switched, k, h):
+    """Feed the output y of scan k; ``switched`` is true on the scan the relay switched.
+
+    The delay is (k - 1 - k_switch) * h for the first scan k at which dy has reversed."""
+    dy = y - m[LC_Y_PREV]
+    if switched:
+        m[LC_SWITCH] = k
+        m[LC_DIRECTION] = 1.0 if dy > 0.0 else -1.0
+        m[LC_PENDING] = 1.0
+    elif m[LC_PENDING] == 1.0 and dy * m[LC_DIRECTION] < 0.0:
+        m[LC_DELAY] = (k - 1 - m[LC_SWITCH]) * h
+        m[LC_PENDING] = 0.0
+    m[LC_Y_PREV] = y

@@ -14,17 +14,28 @@ from .detectors import (
     CY_CONVERGED,
     CY_N,
     CY_PERIOD,
+    LC_DELAY,
     SS_FINAL,
     SS_RATIO,
     cycle_reset,
     cycle_update,
+    lc_delay_reset,
+    lc_delay_update,
     steady_reset,
     steady_update,
 )
 from .enums import ErrorId, ModelForm, Phase
-from .identify import choose_dead_time, critically_damped, solve_ab, time_constants, ultimate_gain
+from .identify import (
+    THETA_CRITICAL_CAP,
+    THETA_LIMIT_CYCLE,
+    THETA_PRETEST,
+    critically_damped,
+    solve_ab,
+    time_constants,
+    ultimate_gain,
+)
 from .jit import jit
-from .refine import model_cycle_period
+from .refine import LOOP_RELAY, LOOP_SATURATION, LOOP_SATURATION_INTEGRAL, model_cycle
 from .relay import ideal_relay, saturation_relay
 from .tuning import tune
 
@@ -107,23 +118,8 @@ def phase_dead_time(st, tp, pv, t, h):
     st.dead_time = (j - 1) * h
     cycle_reset(st.cycle)
     st.relay_out = 0.0
-    st.lc_pending = 0
-    st.y_prev = pv
+    lc_delay_reset(st.lc, pv)
     return Phase.RELAY1
-
-
-@jit
-def _track_limit_cycle_delay(st, pv, previous_relay, h):
-    """Time from a relay switch to the reversal of dy/dt (the limit-cycle delay)."""
-    dy = pv - st.y_prev
-    if previous_relay != 0.0 and st.relay_out != previous_relay:
-        st.lc_switch_scan = st.tune_scans
-        st.lc_rising = 1 if dy > 0.0 else -1
-        st.lc_pending = 1
-    elif st.lc_pending == 1 and dy * st.lc_rising < 0.0:
-        st.limit_cycle_delay = (st.tune_scans - 1 - st.lc_switch_scan) * h
-        st.lc_pending = 0
-    st.y_prev = pv
 
 
 @jit
@@ -132,7 +128,8 @@ def phase_relay1(st, tp, pv, t, h):
     s = _error_signal(st, pv)
     previous = st.relay_out
     st.relay_out = ideal_relay(s, previous, tp.relay_amplitude, tp.relay_hysteresis)
-    _track_limit_cycle_delay(st, pv, previous, h)
+    switched = previous != 0.0 and st.relay_out != previous
+    lc_delay_update(st.lc, pv, switched, st.tune_scans, h)
     cycle_update(
         st.cycle, s, t, h, tp.relay_hysteresis, tp.min_cycles, tp.period_tol, tp.amplitude_tol
     )
@@ -141,6 +138,7 @@ def phase_relay1(st, tp, pv, t, h):
         st.Ku1 = ultimate_gain(tp.relay_amplitude, st.amplitude1)
         st.period1_relay = st.cycle[CY_PERIOD]
         st.slope1 = tp.sat_slope_factor * st.Ku1
+        st.limit_cycle_delay = st.lc[LC_DELAY]
         cycle_reset(st.cycle)
         return Phase.SAT_RELAY1
     if _cycle_budget_exceeded(st, tp, st.phase_scans * h):
@@ -217,18 +215,27 @@ def model_form(a, b):
 
 
 @jit
-def phase_compute(st, tp, pv, t, h):
-    """Closed form: dead-time rules, a and b, T1 and T2, the critically damped model."""
-    st.relay_out = 0.0
-    st.Tm, st.theta_c = critically_damped(st.K, st.Ku1, st.omega1)
-    st.theta, st.theta_source = choose_dead_time(
-        st.dead_time, st.limit_cycle_delay, st.theta_c, tp.lc_delay_ratio
-    )
-    st.a, st.b = solve_ab(st.theta, st.omega1, st.omega2)
+def _closed_form(st, theta):
+    """The closed-form model for dead time theta; 0 if a or b is not positive."""
+    st.theta = theta
+    st.rtheta = theta
+    st.a, st.b = solve_ab(theta, st.omega1, st.omega2)
     if not (st.a > 0.0 and st.b > 0.0):
-        return _fail(st, ErrorId.MEASUREMENTS_INCONSISTENT)
+        return 0
     st.form = model_form(st.a, st.b)
     st.T1, st.T2 = time_constants(st.a, st.b)
+    return 1
+
+
+@jit
+def phase_compute(st, tp, pv, t, h):
+    """Closed form from the pretest dead time: a and b, T1 and T2; the critically damped
+    model (its theta_c caps the dead time in the refinement)."""
+    st.relay_out = 0.0
+    st.Tm, st.theta_c = critically_damped(abs(st.K), st.Ku1, st.omega1)
+    st.theta_source = THETA_PRETEST
+    if _closed_form(st, st.dead_time) == 0:
+        return _fail(st, ErrorId.MEASUREMENTS_INCONSISTENT)
     st.omega1_eff = st.omega1
     st.omega2_eff = st.omega2
     st.refine_iter = 0
@@ -237,24 +244,74 @@ def phase_compute(st, tp, pv, t, h):
 
 
 @jit
+def _refine_again(st, tp):
+    return Phase.TUNE if st.refine_iter >= tp.refine_max_iter else Phase.REFINE
+
+
+@jit
+def _relative_gap(measured, model):
+    return abs(measured / model - 1.0) if model > 0.0 else math.inf
+
+
+@jit
+def _dead_time_rule(st, tp, amplitude_model, lc_model):
+    """Limit-cycle-delay rule, judged once on the first model; 1 when theta changed.
+
+    The ideal-relay cycle's amplitude and limit-cycle delay are measured but not used by the
+    closed form. If the model (pretest dead time) misses either by more than mismatch_tol,
+    the process has lag the SOPDT form does not hold: the limit-cycle delay becomes the dead
+    time, capped at theta_c, and the closed form is recomputed with it."""
+    st.high_order = 0
+    gap = max(
+        _relative_gap(st.amplitude1, amplitude_model),
+        _relative_gap(st.limit_cycle_delay, lc_model),
+    )
+    if not gap > tp.mismatch_tol:
+        return 0
+    st.high_order = 1
+    theta = st.limit_cycle_delay
+    st.theta_source = THETA_LIMIT_CYCLE
+    if theta > st.theta_c:
+        theta = st.theta_c
+        st.theta_source = THETA_CRITICAL_CAP
+    if not theta > st.dead_time:
+        return 0
+    if _closed_form(st, theta) == 0:
+        st.error_id = ErrorId.MEASUREMENTS_INCONSISTENT
+    st.omega1_eff = st.omega1
+    st.omega2_eff = st.omega2
+    return 1
+
+
+@jit
 def phase_refine(st, tp, pv, t, h):
-    """One refinement iteration per scan: simulate the model in both saturation-relay loops
-    and shift the effective frequencies by the period mismatch."""
+    """One refinement iteration per scan: simulate the model in the experiment's loops (the
+    first iteration also applies the dead-time rule) and shift the effective frequencies by
+    the period mismatch."""
     st.relay_out = 0.0
-    a, b = solve_ab(st.theta, st.omega1_eff, st.omega2_eff)
+    a, b = solve_ab(st.rtheta, st.omega1_eff, st.omega2_eff)
     if not (a > 0.0 and b > 0.0):
         return Phase.TUNE
-    p1 = model_cycle_period(
-        st.K, st.theta, a, b, h, st.slope1, tp.relay_amplitude, False, st.period1, tp
+    st.refine_iter += 1
+    B = tp.relay_amplitude
+    if st.refine_iter == 1:
+        _, amplitude_model, lc_model = model_cycle(
+            st.K, st.rtheta, a, b, h, LOOP_RELAY, 0.0, B, tp.relay_hysteresis, st.period1_relay,
+            tp,
+        )
+        st.lc_delay_model = lc_model
+        if _dead_time_rule(st, tp, amplitude_model, lc_model) == 1:
+            return Phase.IDLE if st.error_id != ErrorId.NONE else Phase.REFINE
+    p1, _, _ = model_cycle(
+        st.K, st.rtheta, a, b, h, LOOP_SATURATION, st.slope1, B, 0.0, st.period1, tp
     )
-    p2 = model_cycle_period(
-        st.K, st.theta, a, b, h, st.slope2, tp.relay_amplitude, True, st.period2, tp
+    p2, _, _ = model_cycle(
+        st.K, st.rtheta, a, b, h, LOOP_SATURATION_INTEGRAL, st.slope2, B, 0.0, st.period2, tp
     )
     if not (p1 > 0.0 and p2 > 0.0):
         return Phase.TUNE
     w1_model = 2.0 * math.pi / p1
     w2_model = 2.0 * math.pi / p2
-    st.refine_iter += 1
     mismatch = max(abs(w1_model / st.omega1 - 1.0), abs(w2_model / st.omega2 - 1.0))
     if mismatch <= tp.refine_tol:
         st.refined = 1
@@ -263,22 +320,20 @@ def phase_refine(st, tp, pv, t, h):
         st.rform = model_form(a, b)
         st.rT1, st.rT2 = time_constants(a, b)
         return Phase.TUNE
-    if st.refine_iter >= tp.refine_max_iter:
-        return Phase.TUNE
     st.omega1_eff += st.omega1 - w1_model
     st.omega2_eff += st.omega2 - w2_model
-    return Phase.REFINE
+    return _refine_again(st, tp)
 
 
 @jit
 def phase_tune(st, tp, pv, t, h):
     """PID settings from the refined model (when converged and chosen) or the closed form."""
     st.relay_out = 0.0
-    a, b = st.a, st.b
+    theta, a, b = st.theta, st.a, st.b
     if st.refined == 1 and tp.tune_from_refined == 1:
-        a, b = st.ra, st.rb
+        theta, a, b = st.rtheta, st.ra, st.rb
     Tu = 2.0 * math.pi / st.omega1
-    st.new_kp, st.new_ti, st.new_td = tune(tp.rule, st.K, st.theta, a, b, tp.tau_c, st.Ku1, Tu)
+    st.new_kp, st.new_ti, st.new_td = tune(tp.rule, st.K, theta, a, b, tp.tau_c, st.Ku1, Tu)
     if not (math.isfinite(st.new_kp) and math.isfinite(st.new_ti) and math.isfinite(st.new_td)):
         return _fail(st, ErrorId.MEASUREMENTS_INCONSISTENT)
     return Phase.IDLE

@@ -6,6 +6,7 @@ Times are in seconds, frequencies in rad/s, gains in output units per pv unit.
 
 import numpy as np
 
+from .detectors import CYCLE_SLOTS, LC_SLOTS, STEADY_SLOTS
 from .enums import N_PHASES
 
 PID_PARAMS = np.dtype(
@@ -47,7 +48,7 @@ TUNER_PARAMS = np.dtype(
         ("period_tol", "f8"),  # relative change of successive periods that counts as converged
         ("amplitude_tol", "f8"),  # same for amplitudes
         ("cycle_timeout_factor", "f8"),  # a cycle phase may last this many pretest durations
-        ("lc_delay_ratio", "f8"),  # limit-cycle delay / pretest dead time that means high order
+        ("mismatch_tol", "f8"),  # relay-cycle mismatch process/model that means high order
         ("refine", "i8"),  # 1: refine the closed-form model by simulation
         ("refine_max_iter", "i8"),
         ("refine_tol", "f8"),  # relative period mismatch that ends the refinement
@@ -56,10 +57,6 @@ TUNER_PARAMS = np.dtype(
         ("tau_c", "f8"),  # SIMC closed-loop time constant [s]; 0 = theta
     ]
 )
-
-# Working memory of the detectors (index constants in autotuner.detectors).
-STEADY_SLOTS = 9
-CYCLE_SLOTS = 16
 
 TUNER_STATE = np.dtype(
     [
@@ -101,10 +98,7 @@ TUNER_STATE = np.dtype(
         ("relay_out", "f8"),  # last relay contribution to the output
         ("integrator", "f8"),  # integral of the error in the second experiment [pv*s]
         ("slope", "f8"),  # saturation relay slope of the phase
-        ("y_prev", "f8"),
-        ("lc_switch_scan", "i8"),
-        ("lc_rising", "i8"),
-        ("lc_pending", "i8"),
+        ("lc", "f8", (LC_SLOTS,)),
         # measurements
         ("K", "f8"),
         ("dead_time", "f8"),
@@ -134,6 +128,9 @@ TUNER_STATE = np.dtype(
         # refined model
         ("refined", "i8"),
         ("refine_iter", "i8"),
+        ("high_order", "i8"),  # 1: the limit-cycle delay showed unmodelled lag
+        ("lc_delay_model", "f8"),  # the model's limit-cycle delay in the last iteration [s]
+        ("rtheta", "f8"),
         ("omega1_eff", "f8"),
         ("omega2_eff", "f8"),
         ("ra", "f8"),

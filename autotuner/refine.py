@@ -2,9 +2,14 @@
 
 A relay cycle's period is biased against the true phase-crossover frequency (describing
 function error). The identified model K e^{-theta s}/(a s^2 + b s + 1) is run, at the same
-sample time, through the same saturation-relay loops (same slope, amplitude and detector),
-and the frequencies fed to the closed-form solution are corrected until the model's cycle
-periods equal the measured ones (fixed-point iteration: w_eff += w_measured - w_model).
+sample time, through the same relay loops (same slope, amplitude and detectors), and the
+frequencies fed to the closed-form solution are corrected until the model's cycle periods
+equal the measured ones (fixed-point iteration: w_eff += w_measured - w_model).
+
+The same simulation gives the model's limit-cycle delay (relay switch to the reversal of
+dy/dt). A process whose measured delay is clearly longer than its model's has lag the
+SOPDT form does not hold; its dead time is then lengthened until the delays agree, at most
+to theta_c of the critically damped model (the paper's limit-cycle-delay rule and cap).
 """
 
 import math
@@ -13,10 +18,25 @@ import numpy as np
 
 from plant_sim.kernel import plant_advance, plant_output
 
-from .detectors import CY_CONVERGED, CY_N, CY_PERIOD, cycle_reset, cycle_update
-from .records import CYCLE_SLOTS
+from .detectors import (
+    CY_AMPLITUDE,
+    CY_CONVERGED,
+    CY_N,
+    CY_PERIOD,
+    CYCLE_SLOTS,
+    LC_DELAY,
+    LC_SLOTS,
+    cycle_reset,
+    cycle_update,
+    lc_delay_reset,
+    lc_delay_update,
+)
 from .jit import jit
 from .relay import ideal_relay, saturation_relay
+
+LOOP_RELAY = 0  # ideal relay on the error (first experiment, relay part)
+LOOP_SATURATION = 1  # saturation relay on the error
+LOOP_SATURATION_INTEGRAL = 2  # saturation relay on the integrated error (second experiment)
 
 
 @jit
@@ -43,7 +63,7 @@ def _expm2(a, b, t, out):
 
 
 @jit
-def _input_weight(a, b, t, e, out):
+def _input_weight(a, b, e, out):
     """out = int_0^t e^{As} ds B = A^-1 (e^{At} - I) B with B = [0, 1/a]; e = e^{At}."""
     v0 = e[0, 1] / a
     v1 = (e[1, 1] - 1.0) / a
@@ -64,30 +84,29 @@ def discretize_sopdt(K, theta, a, b, h, ad, b_early, b_late, c):
     e_late = np.empty((2, 2))
     _expm2(a, b, h, ad)
     _expm2(a, b, h - f, e_late)
-    _input_weight(a, b, h - f, e_late, b_late)
+    _input_weight(a, b, e_late, b_late)
+    b_early[0] = 0.0
+    b_early[1] = 0.0
     if f > 0.0:
         e_f = np.empty((2, 2))
         g_f = np.empty(2)
         _expm2(a, b, f, e_f)
-        _input_weight(a, b, f, e_f, g_f)
+        _input_weight(a, b, e_f, g_f)
         b_early[0] = e_late[0, 0] * g_f[0] + e_late[0, 1] * g_f[1]
         b_early[1] = e_late[1, 0] * g_f[0] + e_late[1, 1] * g_f[1]
-    else:
-        b_early[0] = 0.0
-        b_early[1] = 0.0
     c[0] = K
     c[1] = 0.0
     return d, f > 0.0
 
 
 @jit
-def model_cycle_period(K, theta, a, b, h, slope, amplitude, integrate, expected_period, tp):
-    """Period [s] of the model's saturation-relay cycle, measured like the experiment does.
+def model_cycle(K, theta, a, b, h, loop, slope, amplitude, hysteresis, expected_period, tp):
+    """(period [s], amplitude, limit-cycle delay [s]) of the model in one of the experiment's
+    loops (amplitude: half peak-to-peak of the relay's input signal).
 
-    The loop starts from rest with an ideal relay for one cycle (to reach the oscillation),
-    then runs the saturation relay of ``slope`` until the cycle detector converges. With
-    ``integrate`` the relay acts on the integral of the error (second experiment).
-    Returns NaN if it does not converge within the cycle budget."""
+    The loop starts from rest; the saturation loops first run one ideal-relay cycle to reach
+    the oscillation. The detectors are those of the experiment, with its tolerances.
+    NaN where the loop does not converge within the cycle budget."""
     ad = np.empty((2, 2))
     b_early = np.empty(2)
     b_late = np.empty(2)
@@ -98,6 +117,8 @@ def model_cycle_period(K, theta, a, b, h, slope, amplitude, integrate, expected_
     head = np.zeros(1, dtype=np.int64)
     cyc = np.zeros(CYCLE_SLOTS)
     cycle_reset(cyc)
+    lcd = np.zeros(LC_SLOTS)
+    lc_delay_reset(lcd, 0.0)
     sign = 1.0 if K > 0.0 else -1.0
     z = 0.0
     relay = 0.0
@@ -106,20 +127,22 @@ def model_cycle_period(K, theta, a, b, h, slope, amplitude, integrate, expected_
     for k in range(max_scans):
         y = plant_output(c, 0.0, d, frac, x, ring, head)
         s = -sign * y
-        if integrate:
+        if loop == LOOP_SATURATION_INTEGRAL:
             z += s * h
             s = z
+        previous = relay
         if saturating:
             relay = saturation_relay(s, slope, amplitude)
         else:
-            relay = ideal_relay(s, relay, amplitude, 0.0)
-        cycle_update(cyc, s, k * h, h, 0.0, tp.min_cycles, tp.period_tol, tp.amplitude_tol)
-        if not saturating and cyc[CY_N] >= 1.0:
+            relay = ideal_relay(s, relay, amplitude, hysteresis)
+        lc_delay_update(lcd, y, previous != 0.0 and relay != previous, k, h)
+        cycle_update(cyc, s, k * h, h, hysteresis, tp.min_cycles, tp.period_tol, tp.amplitude_tol)
+        if loop != LOOP_RELAY and not saturating and cyc[CY_N] >= 1.0:
             saturating = True
             cycle_reset(cyc)
-        elif saturating and cyc[CY_CONVERGED] == 1.0:
-            return cyc[CY_PERIOD]
+        elif cyc[CY_CONVERGED] == 1.0:
+            return cyc[CY_PERIOD], cyc[CY_AMPLITUDE], lcd[LC_DELAY]
         elif cyc[CY_N] >= tp.max_cycles:
-            return np.nan
+            break
         plant_advance(ad, b_early, b_late, d, x, ring, head, relay)
-    return np.nan
+    return np.nan, np.nan, np.nan

@@ -103,7 +103,7 @@ def read_result(state: np.ndarray, rule: str, tune_from_refined: bool) -> TuneRe
     if st["form"] != ModelForm.NONE:
         closed = Model.from_ab(st["K"], st["theta"], st["a"], st["b"], int(st["form"]))
     if st["refined"]:
-        refined = Model.from_ab(st["K"], st["theta"], st["ra"], st["rb"], int(st["rform"]))
+        refined = Model.from_ab(st["K"], st["rtheta"], st["ra"], st["rb"], int(st["rform"]))
     used = refined if (refined is not None and tune_from_refined) else closed
     phases = []
     for i, name in enumerate(PHASE_NAMES):

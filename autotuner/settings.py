@@ -51,9 +51,9 @@ class TunerSettings:
     period_tol: float = 1e-4
     amplitude_tol: float = 1e-3
     cycle_timeout_factor: float = 10.0
-    lc_delay_ratio: float = 1.3
+    mismatch_tol: float = 0.03
     refine: bool = True
-    refine_max_iter: int = 8
+    refine_max_iter: int = 30
     refine_tol: float = 1e-5
     tune_from_refined: bool = True
     rule: str = "simc"
@@ -75,7 +75,7 @@ class TunerSettings:
         _check("period_tol", self.period_tol, above=0.0, maxval=0.5)
         _check("amplitude_tol", self.amplitude_tol, above=0.0, maxval=0.5)
         _check("cycle_timeout_factor", self.cycle_timeout_factor, above=0.0)
-        _check("lc_delay_ratio", self.lc_delay_ratio, above=1.0)
+        _check("mismatch_tol", self.mismatch_tol, above=0.0, maxval=1.0)
         _check("refine_max_iter", self.refine_max_iter, minval=1, integer=True)
         _check("refine_tol", self.refine_tol, above=0.0, maxval=0.1)
         _check("tau_c", self.tau_c, minval=0.0)

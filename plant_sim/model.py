@@ -15,9 +15,9 @@ Between scans the newest is ``u[k-1]``, so ``u[k-1-j]`` is at ``(head - j) mod (
 ``0 <= j <= d + 1``. The output needs ``u(kh - theta)``, which is ``u[k-d-1]`` (``j = d``) when
 ``f > 0`` and ``u[k-d]`` (``j = d - 1``) when ``f == 0``. For ``d == 0, f == 0`` that would be
 ``u[k]``, not yet known: ``discretize`` rejects it when ``D != 0`` (with ``D == 0`` the term
-vanishes and the kernel reads a harmless in-range slot). In
-``plant_advance``, after the push the newest is ``u[k]``, so ``u[k-d]`` is at ``head - d`` and
-``u[k-d-1]`` at ``head - d - 1`` (mod ``d + 2``).
+vanishes and the kernel reads a harmless in-range slot). In ``plant_advance``, after the push
+the newest is ``u[k]``, so ``u[k-d]`` is at ``head - d`` and ``u[k-d-1]`` at ``head - d - 1``
+(mod ``d + 2``).
 
 The state coordinates are the real Schur form of the ``tf2ss`` realisation, so ``ad`` is upper
 (quasi-)triangular; the kernel relies on that (upper Hessenberg) to update ``x`` in place.
@@ -61,10 +61,11 @@ def _poly_str(coeffs: tuple[float, ...]) -> str:
             continue
         p = n - i
         power = "" if p == 0 else "s" if p == 1 else f"s^{p}"
-        mag = abs(v)
-        body = _fmt(mag) if not power else power if mag == 1.0 else f"{_fmt(mag)} {power}"
-        sign = "-" if v < 0 else "+"
-        terms.append(("-" if v < 0 else "") + body if not terms else f"{sign} {body}")
+        body = power if power and abs(v) == 1.0 else f"{_fmt(abs(v))} {power}".rstrip()
+        if terms:
+            terms.append(f"{'-' if v < 0 else '+'} {body}")
+        else:
+            terms.append(f"-{body}" if v < 0 else body)
     return " ".join(terms)
 
 

@@ -120,8 +120,11 @@ def test_discrete_plant_shapes_and_hessenberg():
     assert dplant.b_early.shape == dplant.b_late.shape == dplant.c.shape == (5,)
     assert not np.tril(dplant.ad, -2).any()  # the in-place kernel needs upper Hessenberg
     assert type(dplant.d) is float and dplant.d == 0.0
-    np.testing.assert_allclose(np.sort(np.linalg.eigvals(dplant.ad).real),
-                               np.sort(np.exp(0.01 * np.roots(plant4.den).real)), rtol=1e-12)
+    np.testing.assert_allclose(
+        np.sort(np.linalg.eigvals(dplant.ad).real),
+        np.sort(np.exp(0.01 * np.roots(plant4.den).real)),
+        rtol=1e-12,
+    )
 
 
 def test_biproper_feedthrough():
