@@ -16,9 +16,6 @@ THETA_LIMIT_CYCLE = 1
 THETA_CRITICAL_CAP = 2
 """Limit-cycle dead time exceeded theta_c of the critically damped model, theta_c used."""
 
-DEAD_TIME_RATIO = 1.3
-"""Limit-cycle delay at least 30 % longer than the pretest one means high-order lag."""
-
 _SINGULAR_TOL = 1e-12
 
 
@@ -84,21 +81,6 @@ def critically_damped(K, Ku1, w1):
         return math.nan, math.nan
     r = math.sqrt(x)
     return r / w1, (math.pi - 2.0 * math.atan(r)) / w1
-
-
-@jit
-def choose_dead_time(theta_pretest, theta_limit_cycle, theta_c, ratio=DEAD_TIME_RATIO):
-    """(theta [s], source) following the paper's dead-time rules.
-
-    The limit-cycle delay is used when it is >= ratio*theta_pretest (high-order lag), capped at
-    theta_c; otherwise (also when it is nan) the pretest delay is used, without any cap.
-    A nan theta_c disables the cap.
-    """
-    if theta_limit_cycle >= ratio * theta_pretest:
-        if theta_limit_cycle > theta_c:
-            return float(theta_c), THETA_CRITICAL_CAP
-        return float(theta_limit_cycle), THETA_LIMIT_CYCLE
-    return float(theta_pretest), THETA_PRETEST
 
 
 @jit

@@ -57,7 +57,8 @@ def _error_signal(st, pv):
 
 @jit
 def _cycle_budget_exceeded(st, tp, t_phase):
-    return st.cycle[CY_N] >= tp.max_cycles or t_phase > tp.cycle_timeout_factor * st.pretest_duration
+    too_long = t_phase > tp.cycle_timeout_factor * st.pretest_duration
+    return st.cycle[CY_N] >= tp.max_cycles or too_long
 
 
 @jit
