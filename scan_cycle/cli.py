@@ -1,0 +1,56 @@
+"""Command line: ``autotune run [CONFIG] [--json PATH] [--trace PATH]``."""
+
+import argparse
+import json
+import sys
+
+from autotuner.settings import SettingsError
+from plant_sim.model import PlantError
+
+from .config import ConfigError, load_config
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="autotune", description="Relay SOPDT PID autotuner")
+    sub = p.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="simulated autotune (default: paper plant 1, h = 0.01 s)")
+    run.add_argument("config", nargs="?", help="TOML config (see configs/)")
+    run.add_argument("--json", metavar="PATH", help="write the result as JSON")
+    run.add_argument("--trace", metavar="PATH", help="write the trace as CSV")
+    run.add_argument("--stepped", action="store_true",
+                     help="run the Python loop, one jitted scan per tick (same result, slower)")
+    return p
+
+
+def _run(args) -> int:
+    from .experiment import run_experiment
+    from .report import summary, to_json_dict
+
+    cfg = load_config(args.config)
+    x = run_experiment(cfg, stepped=args.stepped)
+    print(summary(x))
+    d = to_json_dict(x)
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump(d, f, indent=2)
+    if args.trace:
+        x.trace.to_csv(args.trace)
+    return 0 if d["status"] == "done" else 1
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "run":
+            return _run(args)
+    except (ConfigError, SettingsError, PlantError) as exc:
+        print(f"autotune: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"autotune: error: {exc.filename}: {exc.strerror}", file=sys.stderr)
+        return 2
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

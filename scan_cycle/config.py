@@ -1,0 +1,196 @@
+"""Experiment configuration: TOML (tomllib) into frozen, validated dataclasses.
+
+Sections and keys (units in the names or the comments; unknown keys are an error):
+
+    [scan]      sample_time [s], max_duration [s], start_time [s], post_time [s]
+    [plant]     num, den (coefficients in s, highest power first) or gain, lags, leads
+                (time constants [s]); delay [s] (required); noise_std [pv units]; seed;
+                operating_point [cv]; load_step [cv], load_time [s]
+    [autotune]  the tuner settings (autotuner.settings.TunerSettings, except sample_time)
+    [pid]       the PID settings before the test (autotuner.settings.PidSettings)
+"""
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+from autotuner.settings import PidSettings, SettingsError, TunerSettings
+from plant_sim.model import PlantError, PlantSpec
+
+
+class ConfigError(ValueError):
+    """The configuration cannot be used; the message is one line for the user."""
+
+
+@dataclass(frozen=True)
+class ScanConfig:
+    sample_time: float = 0.01  # s
+    max_duration: float = 20000.0  # s of simulated time at most
+    start_time: float = 1.0  # s: the tune command is given here
+    post_time: float = 0.0  # s simulated after the test ends
+
+
+@dataclass(frozen=True)
+class ProcessConfig:
+    """The simulated process around the plant: operating point, noise and load step."""
+
+    noise_std: float = 0.0  # pv units
+    seed: int = 0
+    operating_point: float = 50.0  # cv before the test; the setpoint is the matching pv
+    load_step: float = 0.0  # cv units added to the plant input
+    load_time: float = 0.0  # s
+
+
+@dataclass(frozen=True)
+class Config:
+    scan: ScanConfig
+    plant: PlantSpec
+    process: ProcessConfig
+    tuner: TunerSettings
+    pid: PidSettings
+    source: str = field(default="built-in default")
+
+
+DEFAULT_TOML = """
+[scan]
+sample_time = 0.01
+[plant]
+num = [2.0]
+den = [20.0, 12.0, 1.0]
+delay = 3.0
+[autotune]
+relay_amplitude = 0.1
+"""
+
+_SECTIONS = ("scan", "plant", "autotune", "pid")
+_PLANT_FORM_KEYS = ("num", "den", "gain", "lags", "leads", "delay")
+
+
+def _keys(cls) -> set[str]:
+    return {f.name for f in fields(cls)}
+
+
+def _reject_unknown(section: str, table: dict, allowed: set[str]) -> None:
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise ConfigError(
+            f"unknown key [{section}] {unknown[0]} (allowed: {', '.join(sorted(allowed))})"
+        )
+
+
+def _number(section: str, key: str, value, *, above=None, minval=None) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(f"[{section}] {key} must be a finite number, got {value!r}")
+    if above is not None and not value > above:
+        raise ConfigError(f"[{section}] {key} must be greater than {above}, got {value!r}")
+    if minval is not None and value < minval:
+        raise ConfigError(f"[{section}] {key} must be at least {minval}, got {value!r}")
+    return float(value)
+
+
+def _scan(table: dict) -> ScanConfig:
+    _reject_unknown("scan", table, _keys(ScanConfig))
+    positive = ("sample_time", "max_duration")
+    values = {
+        k: _number("scan", k, v, above=0.0) if k in positive else _number("scan", k, v, minval=0.0)
+        for k, v in table.items()
+    }
+    scan = ScanConfig(**values)
+    if scan.start_time >= scan.max_duration:
+        raise ConfigError("[scan] start_time must be before max_duration")
+    return scan
+
+
+def _numbers(section: str, key: str, value) -> tuple[float, ...]:
+    if not isinstance(value, list):
+        raise ConfigError(f"[{section}] {key} must be a list of numbers, got {value!r}")
+    return tuple(_number(section, key, v) for v in value)
+
+
+def _plant(table: dict) -> tuple[PlantSpec, ProcessConfig]:
+    _reject_unknown("plant", table, set(_PLANT_FORM_KEYS) | _keys(ProcessConfig))
+    if "delay" not in table:
+        raise ConfigError("[plant] delay is required (dead time in s; 0 for none)")
+    delay = _number("plant", "delay", table["delay"], minval=0.0)
+    polynomial = "num" in table or "den" in table
+    factored = any(k in table for k in ("gain", "lags", "leads"))
+    try:
+        if polynomial and factored:
+            raise ConfigError("[plant] give either num/den or gain/lags/leads, not both")
+        if polynomial:
+            if "num" not in table or "den" not in table:
+                raise ConfigError("[plant] num and den go together")
+            spec = PlantSpec(
+                _numbers("plant", "num", table["num"]),
+                _numbers("plant", "den", table["den"]),
+                delay,
+            )
+        elif factored:
+            if "gain" not in table:
+                raise ConfigError("[plant] gain is required with lags/leads")
+            spec = PlantSpec.from_factored(
+                _number("plant", "gain", table["gain"]),
+                _numbers("plant", "lags", table.get("lags", [])),
+                _numbers("plant", "leads", table.get("leads", [])),
+                delay,
+            )
+        else:
+            raise ConfigError("[plant] needs num and den, or gain (and lags, leads)")
+    except PlantError as exc:
+        raise ConfigError(f"[plant] {exc}") from None
+    process = {k: table[k] for k in _keys(ProcessConfig) if k in table}
+    for k, v in process.items():
+        if k == "seed":
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ConfigError(f"[plant] seed must be a whole number >= 0, got {v!r}")
+        else:
+            process[k] = _number("plant", k, v, minval=0.0 if k != "load_step" else None)
+    return spec, ProcessConfig(**process)
+
+
+def _settings(section: str, cls, table: dict, extra: dict):
+    allowed = _keys(cls) - set(extra)
+    _reject_unknown(section, table, allowed)
+    try:
+        return cls(**table, **extra)
+    except SettingsError as exc:
+        raise ConfigError(f"[{section}] {exc}") from None
+    except TypeError as exc:
+        raise ConfigError(f"[{section}] {exc}") from None
+
+
+def parse_config(text: str, source: str = "<string>") -> Config:
+    """Parse TOML text into a validated Config; raises ConfigError with a one-line message."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    unknown = sorted(set(data) - set(_SECTIONS))
+    if unknown:
+        raise ConfigError(f"unknown section [{unknown[0]}] (allowed: {', '.join(_SECTIONS)})")
+    for name in data:
+        if not isinstance(data[name], dict):
+            raise ConfigError(f"{name} must be a [section]")
+    scan = _scan(data.get("scan", {}))
+    if "plant" not in data:
+        raise ConfigError("the [plant] section is required")
+    plant, process = _plant(data["plant"])
+    tuner = _settings("autotune", TunerSettings, data.get("autotune", {}),
+                      {"sample_time": scan.sample_time})
+    pid = _settings("pid", PidSettings, data.get("pid", {}), {})
+    if not pid.out_min <= process.operating_point <= pid.out_max:
+        raise ConfigError("[plant] operating_point must lie inside [pid] out_min..out_max")
+    return Config(scan, plant, process, tuner, pid, source)
+
+
+def load_config(path: str | Path | None) -> Config:
+    """Load a config file, or the built-in default (paper plant 1) when path is None."""
+    if path is None:
+        return parse_config(DEFAULT_TOML, "built-in default")
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"cannot read config {p}: {exc.strerror}") from None
+    return parse_config(text, str(p))

@@ -1,0 +1,107 @@
+"""The experiment as a JSON-ready dict and as a readable text summary."""
+
+from autotuner.result import Model
+
+from .experiment import ExperimentResult
+
+
+def _model_dict(m: Model | None) -> dict | None:
+    return None if m is None else dict(m.__dict__)
+
+
+def to_json_dict(x: ExperimentResult) -> dict:
+    """The result in the documented JSON layout (times in s, frequencies in rad/s)."""
+    r = x.result
+    cfg = x.config
+    h = cfg.scan.sample_time
+    status = r.status
+    error = r.error
+    if status == "busy":
+        status = "error"
+        error = {"code": -1, "name": "simulation_too_short",
+                 "message": "the simulation ended before the test did; raise [scan] max_duration"}
+    return {
+        "status": status,
+        "error": error,
+        "warnings": r.warnings,
+        "measurements": r.measurements,
+        "model": _model_dict(r.model),
+        "model_closed_form": _model_dict(r.model_closed_form),
+        "model_refined": _model_dict(r.model_refined),
+        "model_critical": r.model_critical,
+        "theta_source": r.theta_source,
+        "refine_iterations": r.refine_iterations,
+        "pid": r.pid,
+        "plant": {"transfer_function": cfg.plant.describe(), "num": list(cfg.plant.num),
+                  "den": list(cfg.plant.den), "delay": cfg.plant.delay},
+        "quality_index": x.quality,
+        "phases": r.phases,
+        "experiment": {
+            "sample_time": h,
+            "scans": x.scans,
+            "duration_s": x.scans * h,
+            "wall_time_s": x.wall_time_s,
+            "config": cfg.source,
+        },
+    }
+
+
+def _f(v, fmt=".6g") -> str:
+    return "n/a" if v is None else format(v, fmt)
+
+
+def _model_line(name: str, m: Model | None, index: float | None) -> str:
+    if m is None:
+        return f"  {name:<14} n/a"
+    if m.T1 is not None:
+        shape = f"T1 {_f(m.T1)} s  T2 {_f(m.T2)} s"
+    else:
+        shape = f"T {_f(m.T)} s  xi {_f(m.xi, '.4f')} ({m.form})"
+    idx = "" if index is None else f"  I {index:.3g}"
+    return (f"  {name:<14} K {_f(m.K)}  theta {_f(m.theta)} s  {shape}  "
+            f"(a {_f(m.a)}, b {_f(m.b)}){idx}")
+
+
+def summary(x: ExperimentResult) -> str:
+    """A readable multi-line summary of the experiment."""
+    d = to_json_dict(x)
+    m = d["measurements"]
+    q = x.quality
+    lines = [f"Autotune on {d['plant']['transfer_function']}  ({d['experiment']['config']})"]
+    if d["status"] == "done":
+        lines.append("Status: done")
+    else:
+        e = d["error"]
+        lines.append(f"Status: ERROR {e['code']} {e['name']}: {e['message']}")
+    for w in d["warnings"]:
+        lines.append(f"Warning {w['code']} {w['name']}: {w['message']}")
+    lines += [
+        "Measurements:",
+        f"  K {_f(m['K'])}   dead time {_f(m['dead_time'])} s   "
+        f"limit-cycle delay {_f(m['limit_cycle_delay'])} s",
+        f"  relay 1: A {_f(m['amplitude1'])}  Ku1 {_f(m['Ku1'])}  period {_f(m['period1_relay'])} s;"
+        f" saturation relay: period {_f(m['period1'])} s  w1 {_f(m['omega1'])} rad/s",
+        f"  relay 2: A {_f(m['amplitude2'])}  Ku2 {_f(m['Ku2'])}  period {_f(m['period2_relay'])} s;"
+        f" saturation relay: period {_f(m['period2'])} s  w2 {_f(m['omega2'])} rad/s",
+        f"Models (dead time from {d['theta_source']}; index I of METHOD.md vs the true plant):",
+        _model_line("closed form", x.result.model_closed_form, q.get("model_closed_form")),
+        _model_line("refined", x.result.model_refined, q.get("model_refined")),
+    ]
+    c = d["model_critical"]
+    ci = q.get("model_critical")
+    lines.append(f"  {'crit. damped':<14} K {_f(c['K'])}  theta_c {_f(c['theta_c'])} s  "
+                 f"Tm {_f(c['Tm'])} s" + ("" if ci is None else f"  I {ci:.3g}"))
+    lines.append(f"  true plant     {d['plant']['transfer_function']}")
+    p = d["pid"]
+    lines += [
+        f"PID ({p['rule']}, {p['form']}):",
+        f"  Kp {_f(p['Kp'])}   Ti {_f(p['Ti'])} s   Td {_f(p['Td'])} s",
+        "Timeline:",
+    ]
+    for ph in d["phases"]:
+        lines.append(f"  {ph['phase']:<13} start {ph['start_s']:9.2f} s   "
+                     f"duration {ph['duration_s']:8.2f} s")
+    e = d["experiment"]
+    lines.append(f"Simulated {e['duration_s']:.2f} s in {e['scans']} scans of {e['sample_time']} s"
+                 f" ({e['wall_time_s']:.3f} s wall)")
+    return "\n".join(lines)

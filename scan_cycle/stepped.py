@@ -1,0 +1,44 @@
+"""The stepped path: a Python loop, one jitted scan per tick, I/O through a ProcessIO.
+
+Same scan order and stop rule as scan_cycle.sim_loop, so both give the same trace for the
+same simulated process. This loop does not pace itself: a real-time loop (fixed period,
+monotonic clock) wraps the same ``step_once``.
+"""
+
+import numpy as np
+
+from autotuner.enums import Mode
+from autotuner.function_block import FunctionBlock
+
+from .process_io import ProcessIO
+from .trace import Trace
+
+
+def step_once(fb: FunctionBlock, process: ProcessIO, k: int, sp: float, u_init: float,
+              start_scan: int) -> tuple[float, float]:
+    """Scan k: read pv, run the block (manual at u_init on scan 0, then auto), write cv."""
+    pv = process.read()
+    mode = Mode.AUTO if k > 0 else Mode.MANUAL
+    cv = fb.scan(pv, sp, mode, start=k >= start_scan, manual_value=u_init)
+    process.write(cv)
+    return pv, cv
+
+
+def run_stepped(fb: FunctionBlock, process: ProcessIO, sp: float, u_init: float,
+                start_scan: int, post_scans: int, max_scans: int) -> Trace:
+    """Run until the test has ended plus post_scans (or max_scans); returns the trace."""
+    pv_t = np.empty(max_scans)
+    cv_t = np.empty(max_scans)
+    ph_t = np.empty(max_scans, dtype=np.int64)
+    stop_at = max_scans
+    n = max_scans
+    for k in range(max_scans):
+        pv_t[k], cv_t[k] = step_once(fb, process, k, sp, u_init, start_scan)
+        ph_t[k] = fb.phase
+        if stop_at == max_scans and k > start_scan and not fb.busy:
+            stop_at = min(max_scans, k + 1 + post_scans)
+        if k + 1 >= stop_at:
+            n = k + 1
+            break
+    h = float(fb.tuner_params[0]["sample_time"])
+    return Trace.from_arrays(h, np.full(n, sp), pv_t[:n], cv_t[:n], ph_t[:n])

@@ -1,0 +1,46 @@
+"""The experiment trace: named arrays, one sample per scan, exportable as CSV or dict."""
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from autotuner.enums import PHASE_NAMES
+
+COLUMNS = ("t", "sp", "pv", "cv", "phase")
+
+
+@dataclass(frozen=True)
+class Trace:
+    """t [s], setpoint and pv [pv units], cv [output units], phase (autotuner.enums.Phase)."""
+
+    t: np.ndarray
+    sp: np.ndarray
+    pv: np.ndarray
+    cv: np.ndarray
+    phase: np.ndarray
+
+    def __len__(self) -> int:
+        return self.t.shape[0]
+
+    def __iter__(self):
+        """Rows as (t, sp, pv, cv, phase) tuples."""
+        return zip(*(getattr(self, c) for c in COLUMNS), strict=True)
+
+    def to_csv(self, path: str | Path) -> None:
+        with open(path, "w", newline="", encoding="utf-8") as f:
+            w = csv.writer(f)
+            w.writerow([*COLUMNS, "phase_name"])
+            for t, sp, pv, cv, ph in self:
+                w.writerow([f"{t:.6f}", repr(float(sp)), repr(float(pv)), repr(float(cv)),
+                            int(ph), PHASE_NAMES[int(ph)]])
+
+    def to_dict(self) -> dict:
+        return {c: getattr(self, c).tolist() for c in COLUMNS}
+
+    @classmethod
+    def from_arrays(cls, h: float, sp: np.ndarray, pv, cv, phase) -> "Trace":
+        n = len(pv)
+        return cls(np.arange(n) * h, np.asarray(sp, float), np.asarray(pv, float),
+                   np.asarray(cv, float), np.asarray(phase, np.int64))
