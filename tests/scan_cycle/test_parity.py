@@ -1,0 +1,37 @@
+"""The jitted loop and the stepped Python loop give the same trace and result."""
+
+import numpy as np
+
+from scan_cycle.config import parse_config
+from scan_cycle.experiment import run_experiment
+
+CONFIG = """
+[scan]
+sample_time = 0.01
+post_time = 5.0
+[plant]
+gain = 1.0
+lags = [10.0, 1.0]
+delay = 2.0
+noise_std = 0.0005
+seed = 7
+load_step = 0.2
+load_time = 400.0
+[autotune]
+relay_amplitude = 0.1
+period_tol = 2e-3
+amplitude_tol = 5e-3
+steady_tol = 2e-3
+dead_time_threshold = 0.05
+relay_hysteresis = 0.002
+"""
+
+
+def test_stepped_equals_jitted():
+    cfg = parse_config(CONFIG)
+    fast = run_experiment(cfg, quality=False)
+    slow = run_experiment(cfg, stepped=True, quality=False)
+    assert len(fast.trace) == len(slow.trace) > 10_000
+    for name in ("pv", "cv", "phase"):
+        np.testing.assert_array_equal(getattr(fast.trace, name), getattr(slow.trace, name))
+    assert fast.result == slow.result
