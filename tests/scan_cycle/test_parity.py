@@ -1,6 +1,8 @@
-"""The jitted loop and the stepped Python loop give the same trace and result."""
+"""The jitted loop and the stepped Python loop give the same trace and result (a complete
+test without noise, and a noisy one with a load step that ends in a fault)."""
 
 import numpy as np
+import pytest
 
 from scan_cycle.config import parse_config
 from scan_cycle.experiment import run_experiment
@@ -27,9 +29,24 @@ relay_hysteresis = 0.002
 """
 
 
-def test_stepped_equals_jitted():
-    cfg = parse_config(CONFIG)
+NOISELESS = """
+[scan]
+sample_time = 0.01
+post_time = 20.0
+[plant]
+num = [2.0]
+den = [20.0, 12.0, 1.0]
+delay = 3.0
+[autotune]
+relay_amplitude = 0.1
+"""
+
+
+@pytest.mark.parametrize("text, status", [(NOISELESS, "done"), (CONFIG, "error")])
+def test_stepped_equals_jitted(text, status):
+    cfg = parse_config(text)
     fast = run_experiment(cfg, quality=False)
+    assert fast.result.status == status
     slow = run_experiment(cfg, stepped=True, quality=False)
     assert len(fast.trace) == len(slow.trace) > 10_000
     for name in ("pv", "cv", "phase"):
