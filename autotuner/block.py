@@ -143,8 +143,9 @@ def _tuning_scan(st, tp, pp, ps, pv, sp, h):
 
 
 @jit
-def scan_step(state, tuner_params, pid_params, pid_state, pv, sp, mode_request, start, abort,
-              manual_value):
+def scan_step(
+    state, tuner_params, pid_params, pid_state, pv, sp, mode_request, start, abort, manual_value
+):
     """One scan of the function block; returns the output cv (always finite, within limits)."""
     st = state[0]
     tp = tuner_params[0]

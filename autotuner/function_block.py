@@ -27,14 +27,30 @@ class FunctionBlock:
         self.pid_params = pid.to_record()
         self.pid_state = new_record(PID_STATE)
 
-    def scan(self, pv: float, sp: float, mode: int = Mode.AUTO, start: bool = False,
-             abort: bool = False, manual_value: float = 0.0) -> float:
+    def scan(
+        self,
+        pv: float,
+        sp: float,
+        mode: int = Mode.AUTO,
+        start: bool = False,
+        abort: bool = False,
+        manual_value: float = 0.0,
+    ) -> float:
         """One scan; returns cv. Non-finite pv/sp are handled by the block (never raise)."""
         if mode not in (Mode.MANUAL, Mode.AUTO):
             raise ValueError(f"mode must be Mode.MANUAL or Mode.AUTO, got {mode!r}")
-        return scan_step(self.state, self.tuner_params, self.pid_params, self.pid_state,
-                         float(pv), float(sp), int(mode), bool(start), bool(abort),
-                         float(manual_value))
+        return scan_step(
+            self.state,
+            self.tuner_params,
+            self.pid_params,
+            self.pid_state,
+            float(pv),
+            float(sp),
+            int(mode),
+            bool(start),
+            bool(abort),
+            float(manual_value),
+        )
 
     def _field(self, name: str):
         return self.state[0][name]

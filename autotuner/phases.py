@@ -297,7 +297,16 @@ def phase_refine(st, tp, pv, t, h):
     B = tp.relay_amplitude
     if st.refine_iter == 1:
         _, amplitude_model, lc_model = model_cycle(
-            st.K, st.rtheta, a, b, h, LOOP_RELAY, 0.0, B, tp.relay_hysteresis, st.period1_relay,
+            st.K,
+            st.rtheta,
+            a,
+            b,
+            h,
+            LOOP_RELAY,
+            0.0,
+            B,
+            tp.relay_hysteresis,
+            st.period1_relay,
             tp,
         )
         st.lc_delay_model = lc_model

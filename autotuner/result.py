@@ -49,8 +49,15 @@ class Model:
             t1 = 0.5 * (b + math.sqrt(disc))
             t2 = a / t1
         return cls(
-            _num(K), _num(theta), _num(t1), _num(t2), _num(a), _num(b),
-            MODEL_FORM_NAMES[form], _num(T), _num(xi),
+            _num(K),
+            _num(theta),
+            _num(t1),
+            _num(t2),
+            _num(a),
+            _num(b),
+            MODEL_FORM_NAMES[form],
+            _num(T),
+            _num(xi),
         )
 
 
@@ -91,12 +98,21 @@ def read_result(state: np.ndarray, rule: str, tune_from_refined: bool) -> TuneRe
     m = {
         k: _num(st[f])
         for k, f in (
-            ("K", "K"), ("dead_time", "dead_time"), ("limit_cycle_delay", "limit_cycle_delay"),
-            ("omega1", "omega1"), ("omega2", "omega2"), ("Ku1", "Ku1"), ("Ku2", "Ku2"),
-            ("amplitude1", "amplitude1"), ("amplitude2", "amplitude2"),
-            ("period1", "period1"), ("period2", "period2"),
-            ("period1_relay", "period1_relay"), ("period2_relay", "period2_relay"),
-            ("slope1", "slope1"), ("slope2", "slope2"),
+            ("K", "K"),
+            ("dead_time", "dead_time"),
+            ("limit_cycle_delay", "limit_cycle_delay"),
+            ("omega1", "omega1"),
+            ("omega2", "omega2"),
+            ("Ku1", "Ku1"),
+            ("Ku2", "Ku2"),
+            ("amplitude1", "amplitude1"),
+            ("amplitude2", "amplitude2"),
+            ("period1", "period1"),
+            ("period2", "period2"),
+            ("period1_relay", "period1_relay"),
+            ("period2_relay", "period2_relay"),
+            ("slope1", "slope1"),
+            ("slope2", "slope2"),
         )
     }
     closed = refined = None

@@ -17,8 +17,11 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("config", nargs="?", help="TOML config (see configs/)")
     run.add_argument("--json", metavar="PATH", help="write the result as JSON")
     run.add_argument("--trace", metavar="PATH", help="write the trace as CSV")
-    run.add_argument("--stepped", action="store_true",
-                     help="run the Python loop, one jitted scan per tick (same result, slower)")
+    run.add_argument(
+        "--stepped",
+        action="store_true",
+        help="run the Python loop, one jitted scan per tick (same result, slower)",
+    )
     return p
 
 

@@ -176,8 +176,9 @@ def parse_config(text: str, source: str = "<string>") -> Config:
     if "plant" not in data:
         raise ConfigError("the [plant] section is required")
     plant, process = _plant(data["plant"])
-    tuner = _settings("autotune", TunerSettings, data.get("autotune", {}),
-                      {"sample_time": scan.sample_time})
+    tuner = _settings(
+        "autotune", TunerSettings, data.get("autotune", {}), {"sample_time": scan.sample_time}
+    )
     pid = _settings("pid", PidSettings, data.get("pid", {}), {})
     if not pid.out_min <= process.operating_point <= pid.out_max:
         raise ConfigError("[plant] operating_point must lie inside [pid] out_min..out_max")

@@ -57,8 +57,9 @@ def model_quality(plant: PlantSpec, r: TuneResult) -> dict:
     crit = r.model_critical
     critical = None
     if crit["theta_c"] is not None and crit["Tm"] is not None:
-        critical = quality_index(plant, sopdt(crit["K"], crit["theta_c"], T1=crit["Tm"],
-                                              T2=crit["Tm"]))
+        critical = quality_index(
+            plant, sopdt(crit["K"], crit["theta_c"], T1=crit["Tm"], T2=crit["Tm"])
+        )
     return {
         "model": _model_index(plant, r.model),
         "model_closed_form": _model_index(plant, r.model_closed_form),
@@ -81,14 +82,34 @@ def run_experiment(cfg: Config, stepped: bool = False, quality: bool = True) -> 
         cv_t = np.empty(max_scans)
         ph_t = np.empty(max_scans, dtype=np.int64)
         n = run_simulation(
-            fb.state, fb.tuner_params, fb.pid_params, fb.pid_state,
-            dplant.ad, dplant.b_early, dplant.b_late, dplant.c, dplant.d,
-            dplant.delay_samples, dplant.has_fraction, ps.x, ps.ring, ps.head,
-            noise, load_scan, cfg.process.load_step, sp, u_init, start_scan, post_scans,
-            pv_t, cv_t, ph_t,
+            fb.state,
+            fb.tuner_params,
+            fb.pid_params,
+            fb.pid_state,
+            dplant.ad,
+            dplant.b_early,
+            dplant.b_late,
+            dplant.c,
+            dplant.d,
+            dplant.delay_samples,
+            dplant.has_fraction,
+            ps.x,
+            ps.ring,
+            ps.head,
+            noise,
+            load_scan,
+            cfg.process.load_step,
+            sp,
+            u_init,
+            start_scan,
+            post_scans,
+            pv_t,
+            cv_t,
+            ph_t,
         )
-        trace = Trace.from_arrays(cfg.scan.sample_time, np.full(n, sp), pv_t[:n], cv_t[:n],
-                                  ph_t[:n])
+        trace = Trace.from_arrays(
+            cfg.scan.sample_time, np.full(n, sp), pv_t[:n], cv_t[:n], ph_t[:n]
+        )
     wall = time.perf_counter() - t0
     result = fb.result()
     q = model_quality(cfg.plant, result) if quality else {}

@@ -23,8 +23,14 @@ class ProcessIO(Protocol):
 class SimulatedProcess:
     """A discretised plant at the scan period, with measurement noise and a load step."""
 
-    def __init__(self, plant: DiscretePlant, u_init: float, noise: np.ndarray,
-                 load_scan: int, load_value: float):
+    def __init__(
+        self,
+        plant: DiscretePlant,
+        u_init: float,
+        noise: np.ndarray,
+        load_scan: int,
+        load_value: float,
+    ):
         self.plant = plant
         self.state = plant.new_state(u_init)
         self.noise = noise

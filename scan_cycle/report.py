@@ -18,8 +18,11 @@ def to_json_dict(x: ExperimentResult) -> dict:
     error = r.error
     if status == "busy":
         status = "error"
-        error = {"code": -1, "name": "simulation_too_short",
-                 "message": "the simulation ended before the test did; raise [scan] max_duration"}
+        error = {
+            "code": -1,
+            "name": "simulation_too_short",
+            "message": "the simulation ended before the test did; raise [scan] max_duration",
+        }
     return {
         "status": status,
         "error": error,
@@ -32,8 +35,12 @@ def to_json_dict(x: ExperimentResult) -> dict:
         "theta_source": r.theta_source,
         "refine_iterations": r.refine_iterations,
         "pid": r.pid,
-        "plant": {"transfer_function": cfg.plant.describe(), "num": list(cfg.plant.num),
-                  "den": list(cfg.plant.den), "delay": cfg.plant.delay},
+        "plant": {
+            "transfer_function": cfg.plant.describe(),
+            "num": list(cfg.plant.num),
+            "den": list(cfg.plant.den),
+            "delay": cfg.plant.delay,
+        },
         "quality_index": x.quality,
         "phases": r.phases,
         "experiment": {
@@ -58,8 +65,9 @@ def _model_line(name: str, m: Model | None, index: float | None) -> str:
     else:
         shape = f"T {_f(m.T)} s  xi {_f(m.xi, '.4f')} ({m.form})"
     idx = "" if index is None else f"  I {index:.3g}"
-    return (f"  {name:<14} K {_f(m.K)}  theta {_f(m.theta)} s  {shape}  "
-            f"(a {_f(m.a)}, b {_f(m.b)}){idx}")
+    return (
+        f"  {name:<14} K {_f(m.K)}  theta {_f(m.theta)} s  {shape}  (a {_f(m.a)}, b {_f(m.b)}){idx}"
+    )
 
 
 def summary(x: ExperimentResult) -> str:
@@ -89,8 +97,10 @@ def summary(x: ExperimentResult) -> str:
     ]
     c = d["model_critical"]
     ci = q.get("model_critical")
-    lines.append(f"  {'crit. damped':<14} K {_f(c['K'])}  theta_c {_f(c['theta_c'])} s  "
-                 f"Tm {_f(c['Tm'])} s" + ("" if ci is None else f"  I {ci:.3g}"))
+    lines.append(
+        f"  {'crit. damped':<14} K {_f(c['K'])}  theta_c {_f(c['theta_c'])} s  "
+        f"Tm {_f(c['Tm'])} s" + ("" if ci is None else f"  I {ci:.3g}")
+    )
     lines.append(f"  true plant     {d['plant']['transfer_function']}")
     p = d["pid"]
     lines += [
@@ -99,9 +109,12 @@ def summary(x: ExperimentResult) -> str:
         "Timeline:",
     ]
     for ph in d["phases"]:
-        lines.append(f"  {ph['phase']:<13} start {ph['start_s']:9.2f} s   "
-                     f"duration {ph['duration_s']:8.2f} s")
+        lines.append(
+            f"  {ph['phase']:<13} start {ph['start_s']:9.2f} s   duration {ph['duration_s']:8.2f} s"
+        )
     e = d["experiment"]
-    lines.append(f"Simulated {e['duration_s']:.2f} s in {e['scans']} scans of {e['sample_time']} s"
-                 f" ({e['wall_time_s']:.3f} s wall)")
+    lines.append(
+        f"Simulated {e['duration_s']:.2f} s in {e['scans']} scans of {e['sample_time']} s"
+        f" ({e['wall_time_s']:.3f} s wall)"
+    )
     return "\n".join(lines)

@@ -15,10 +15,30 @@ from plant_sim.kernel import plant_advance, plant_output
 
 @jit
 def run_simulation(
-    state, tuner_params, pid_params, pid_state,
-    ad, b_early, b_late, c, d, delay_samples, has_fraction, x, ring, head,
-    noise, load_scan, load_value, sp, u_init, start_scan, post_scans,
-    trace_pv, trace_cv, trace_phase,
+    state,
+    tuner_params,
+    pid_params,
+    pid_state,
+    ad,
+    b_early,
+    b_late,
+    c,
+    d,
+    delay_samples,
+    has_fraction,
+    x,
+    ring,
+    head,
+    noise,
+    load_scan,
+    load_value,
+    sp,
+    u_init,
+    start_scan,
+    post_scans,
+    trace_pv,
+    trace_cv,
+    trace_phase,
 ):
     """Run until the test has ended plus ``post_scans`` (or the trace is full).
 
@@ -29,8 +49,18 @@ def run_simulation(
     for k in range(n_max):
         y = plant_output(c, d, delay_samples, has_fraction, x, ring, head)
         pv = y + noise[k] if k < n_noise else y
-        cv = scan_step(state, tuner_params, pid_params, pid_state,
-                       pv, sp, Mode.AUTO if k > 0 else Mode.MANUAL, k >= start_scan, False, u_init)
+        cv = scan_step(
+            state,
+            tuner_params,
+            pid_params,
+            pid_state,
+            pv,
+            sp,
+            Mode.AUTO if k > 0 else Mode.MANUAL,
+            k >= start_scan,
+            False,
+            u_init,
+        )
         trace_pv[k] = pv
         trace_cv[k] = cv
         trace_phase[k] = state[0].phase

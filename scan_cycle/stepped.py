@@ -14,8 +14,9 @@ from .process_io import ProcessIO
 from .trace import Trace
 
 
-def step_once(fb: FunctionBlock, process: ProcessIO, k: int, sp: float, u_init: float,
-              start_scan: int) -> tuple[float, float]:
+def step_once(
+    fb: FunctionBlock, process: ProcessIO, k: int, sp: float, u_init: float, start_scan: int
+) -> tuple[float, float]:
     """Scan k: read pv, run the block (manual at u_init on scan 0, then auto), write cv."""
     pv = process.read()
     mode = Mode.AUTO if k > 0 else Mode.MANUAL
@@ -24,8 +25,15 @@ def step_once(fb: FunctionBlock, process: ProcessIO, k: int, sp: float, u_init: 
     return pv, cv
 
 
-def run_stepped(fb: FunctionBlock, process: ProcessIO, sp: float, u_init: float,
-                start_scan: int, post_scans: int, max_scans: int) -> Trace:
+def run_stepped(
+    fb: FunctionBlock,
+    process: ProcessIO,
+    sp: float,
+    u_init: float,
+    start_scan: int,
+    post_scans: int,
+    max_scans: int,
+) -> Trace:
     """Run until the test has ended plus post_scans (or max_scans); returns the trace."""
     pv_t = np.empty(max_scans)
     cv_t = np.empty(max_scans)

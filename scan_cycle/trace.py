@@ -33,8 +33,16 @@ class Trace:
             w = csv.writer(f)
             w.writerow([*COLUMNS, "phase_name"])
             for t, sp, pv, cv, ph in self:
-                w.writerow([f"{t:.6f}", repr(float(sp)), repr(float(pv)), repr(float(cv)),
-                            int(ph), PHASE_NAMES[int(ph)]])
+                w.writerow(
+                    [
+                        f"{t:.6f}",
+                        repr(float(sp)),
+                        repr(float(pv)),
+                        repr(float(cv)),
+                        int(ph),
+                        PHASE_NAMES[int(ph)],
+                    ]
+                )
 
     def to_dict(self) -> dict:
         return {c: getattr(self, c).tolist() for c in COLUMNS}
@@ -42,5 +50,10 @@ class Trace:
     @classmethod
     def from_arrays(cls, h: float, sp: np.ndarray, pv, cv, phase) -> "Trace":
         n = len(pv)
-        return cls(np.arange(n) * h, np.asarray(sp, float), np.asarray(pv, float),
-                   np.asarray(cv, float), np.asarray(phase, np.int64))
+        return cls(
+            np.arange(n) * h,
+            np.asarray(sp, float),
+            np.asarray(pv, float),
+            np.asarray(cv, float),
+            np.asarray(phase, np.int64),
+        )

@@ -32,8 +32,9 @@ def test_bad_config_exits_2_with_one_line(tmp_path, capsys, text):
 def test_console_script_bad_config_no_traceback(tmp_path):
     path = tmp_path / "bad.toml"
     path.write_text("[plant]\nnum = [1.0]\nden = [1.0, 1.0]\n")
-    p = subprocess.run([sys.executable, "-m", "scan_cycle.cli", "run", str(path)],
-                       capture_output=True, text=True)
+    p = subprocess.run(
+        [sys.executable, "-m", "scan_cycle.cli", "run", str(path)], capture_output=True, text=True
+    )
     assert p.returncode == 2
     assert "Traceback" not in p.stderr and "delay is required" in p.stderr
 
@@ -57,8 +58,10 @@ def test_run_default_writes_json_and_trace(tmp_path, capsys):
 @pytest.mark.slow
 def test_run_error_exits_1(tmp_path, capsys):
     path = tmp_path / "short.toml"
-    path.write_text("[scan]\nmax_duration = 50.0\n[plant]\nnum = [2.0]\nden = [20.0, 12.0, 1.0]\n"
-                    "delay = 3.0\n[autotune]\nrelay_amplitude = 0.1\npretest_timeout = 20.0\n")
+    path.write_text(
+        "[scan]\nmax_duration = 50.0\n[plant]\nnum = [2.0]\nden = [20.0, 12.0, 1.0]\n"
+        "delay = 3.0\n[autotune]\nrelay_amplitude = 0.1\npretest_timeout = 20.0\n"
+    )
     j = tmp_path / "r.json"
     assert main(["run", str(path), "--json", str(j)]) == 1
     d = json.loads(j.read_text())

@@ -34,30 +34,45 @@ def test_factored_form_and_noise_keys():
 
 
 BAD = [
-    ("[plant]\nnum = [1.0]\nden = [10.0, 1.0]\ndelay = 1.0\nspeed = 3\n", "unknown key [plant] speed"),
-    ("[scan]\nsample_time = -0.01\n[plant]\nnum = [1.0]\nden = [1.0, 1.0]\ndelay = 1.0\n",
-     "[scan] sample_time must be greater than 0"),
+    (
+        "[plant]\nnum = [1.0]\nden = [10.0, 1.0]\ndelay = 1.0\nspeed = 3\n",
+        "unknown key [plant] speed",
+    ),
+    (
+        "[scan]\nsample_time = -0.01\n[plant]\nnum = [1.0]\nden = [1.0, 1.0]\ndelay = 1.0\n",
+        "[scan] sample_time must be greater than 0",
+    ),
     ("[plant]\nnum = [1.0]\nden = [10.0, -1.0]\ndelay = 1.0\n", "unstable"),
     ("[plant]\nnum = [1.0]\nden = [10.0, 1.0]\n", "[plant] delay is required"),
     ("[plant]\nnum = [1.0]\nden = [10.0, 0.0]\ndelay = 1.0\n", "integrating"),
     ("[plant]\nnum = [1.0]\nden = [10.0, 1.0]\ndelay = -1.0\n", "delay must be at least 0"),
     ("[plant]\nnum = [1.0]\ndelay = 1.0\n", "num and den go together"),
     ("[plant]\nnum = [1.0]\nden = [1.0, 1.0]\ngain = 2.0\ndelay = 1.0\n", "not both"),
-    ("[plant]\nnum = [1.0]\nden = [1.0, 1.0]\ndelay = 1.0\n[autotune]\nrelay_amplitude = 0\n",
-     "[autotune] relay_amplitude must be greater than 0"),
-    ("[plant]\nnum = [1.0]\nden = [1.0, 1.0]\ndelay = 1.0\n[autotune]\nsample_time = 0.1\n",
-     "unknown key [autotune] sample_time"),
-    ("[plant]\nnum = [1.0]\nden = [1.0, 1.0]\ndelay = 1.0\n[autotune]\nrule = 'magic'\n",
-     "rule must be one of"),
+    (
+        "[plant]\nnum = [1.0]\nden = [1.0, 1.0]\ndelay = 1.0\n[autotune]\nrelay_amplitude = 0\n",
+        "[autotune] relay_amplitude must be greater than 0",
+    ),
+    (
+        "[plant]\nnum = [1.0]\nden = [1.0, 1.0]\ndelay = 1.0\n[autotune]\nsample_time = 0.1\n",
+        "unknown key [autotune] sample_time",
+    ),
+    (
+        "[plant]\nnum = [1.0]\nden = [1.0, 1.0]\ndelay = 1.0\n[autotune]\nrule = 'magic'\n",
+        "rule must be one of",
+    ),
     ("[plant]\nnum = [1.0]\nden = [1.0, 1.0]\ndelay = 1.0\n[tuning]\n", "unknown section [tuning]"),
     ("[plant]\nnum = 'x'\nden = [1.0, 1.0]\ndelay = 1.0\n", "num must be a list"),
     ("[plant\n", "not valid TOML"),
     ("[scan]\nsample_time = 0.01\n", "the [plant] section is required"),
     ("[plant]\nnum = [1.0]\nden = [1.0, 1.0]\ndelay = 1.0\nseed = -3\n", "seed must be"),
-    ("[plant]\nnum = [1.0]\nden = [1.0, 1.0]\ndelay = 1.0\noperating_point = 500.0\n",
-     "operating_point must lie inside"),
-    ("[plant]\nnum = [1.0]\nden = [1.0, 1.0]\ndelay = 1.0\n[pid]\nout_min = 5.0\nout_max = 1.0\n",
-     "out_max must be greater than"),
+    (
+        "[plant]\nnum = [1.0]\nden = [1.0, 1.0]\ndelay = 1.0\noperating_point = 500.0\n",
+        "operating_point must lie inside",
+    ),
+    (
+        "[plant]\nnum = [1.0]\nden = [1.0, 1.0]\ndelay = 1.0\n[pid]\nout_min = 5.0\nout_max = 1.0\n",
+        "out_max must be greater than",
+    ),
 ]
 
 

@@ -95,8 +95,15 @@ def test_report_has_phase_durations(runs):
     x = experiment(runs, 1)
     d = to_json_dict(x)
     names = [p["phase"] for p in d["phases"]]
-    assert names[:7] == ["freeze", "gain_pretest", "dead_time", "relay1", "sat_relay1",
-                         "relay2", "sat_relay2"]
+    assert names[:7] == [
+        "freeze",
+        "gain_pretest",
+        "dead_time",
+        "relay1",
+        "sat_relay1",
+        "relay2",
+        "sat_relay2",
+    ]
     total = sum(p["duration_s"] for p in d["phases"])
     assert total == pytest.approx(d["experiment"]["duration_s"] - 1.0, abs=0.05)
     text = summary(x)
@@ -108,8 +115,18 @@ def test_report_has_phase_durations(runs):
 def test_json_layout(runs):
     d = to_json_dict(experiment(runs, 2))
     assert d["status"] == "done" and d["error"] is None
-    for key in ("K", "dead_time", "limit_cycle_delay", "omega1", "omega2", "Ku1", "Ku2",
-                "amplitude1", "period1", "period2"):
+    for key in (
+        "K",
+        "dead_time",
+        "limit_cycle_delay",
+        "omega1",
+        "omega2",
+        "Ku1",
+        "Ku2",
+        "amplitude1",
+        "period1",
+        "period2",
+    ):
         assert isinstance(d["measurements"][key], float), key
     for section in ("model", "model_closed_form"):
         assert set(d[section]) >= {"K", "theta", "T1", "T2", "a", "b", "form"}
