@@ -87,9 +87,11 @@ def summary(x: ExperimentResult) -> str:
         "Measurements:",
         f"  K {_f(m['K'])}   dead time {_f(m['dead_time'])} s   "
         f"limit-cycle delay {_f(m['limit_cycle_delay'])} s",
-        f"  relay 1: A {_f(m['amplitude1'])}  Ku1 {_f(m['Ku1'])}  period {_f(m['period1_relay'])} s;"
+        f"  relay 1: A {_f(m['amplitude1'])}  Ku1 {_f(m['Ku1'])}  "
+        f"period {_f(m['period1_relay'])} s;"
         f" saturation relay: period {_f(m['period1'])} s  w1 {_f(m['omega1'])} rad/s",
-        f"  relay 2: A {_f(m['amplitude2'])}  Ku2 {_f(m['Ku2'])}  period {_f(m['period2_relay'])} s;"
+        f"  relay 2: A {_f(m['amplitude2'])}  Ku2 {_f(m['Ku2'])}  "
+        f"period {_f(m['period2_relay'])} s;"
         f" saturation relay: period {_f(m['period2'])} s  w2 {_f(m['omega2'])} rad/s",
         f"Models (dead time from {d['theta_source']}; index I of METHOD.md vs the true plant):",
         _model_line("closed form", x.result.model_closed_form, q.get("model_closed_form")),

@@ -70,7 +70,8 @@ BAD = [
         "operating_point must lie inside",
     ),
     (
-        "[plant]\nnum = [1.0]\nden = [1.0, 1.0]\ndelay = 1.0\n[pid]\nout_min = 5.0\nout_max = 1.0\n",
+        "[plant]\nnum = [1.0]\nden = [1.0, 1.0]\ndelay = 1.0\n"
+        "[pid]\nout_min = 5.0\nout_max = 1.0\n",
         "out_max must be greater than",
     ),
 ]
