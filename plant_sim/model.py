@@ -19,8 +19,9 @@ vanishes and the kernel reads a harmless in-range slot). In ``plant_advance``, a
 the newest is ``u[k]``, so ``u[k-d]`` is at ``head - d`` and ``u[k-d-1]`` at ``head - d - 1``
 (mod ``d + 2``).
 
-The state coordinates are the real Schur form of the ``tf2ss`` realisation, so ``ad`` is upper
-(quasi-)triangular; the kernel relies on that (upper Hessenberg) to update ``x`` in place.
+The state coordinates are the real Schur form of the controllable canonical realisation, so
+``ad`` is upper (quasi-)triangular; the kernel relies on that (upper Hessenberg) to update
+``x`` in place.
 """
 
 import math
@@ -28,7 +29,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
-import scipy.signal
 
 
 class PlantError(ValueError):
@@ -136,9 +136,19 @@ class PlantSpec:
 
 def state_space(spec: PlantSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Delay-free realisation (A, B, C, D), B and C 1-D, in real Schur coordinates."""
-    a, b, c, d = scipy.signal.tf2ss(spec.num, spec.den)
+    den = np.asarray(spec.den) / spec.den[0]
+    num = np.zeros(den.shape[0])
+    num[den.shape[0] - len(spec.num) :] = np.asarray(spec.num) / spec.den[0]
+    n = den.shape[0] - 1
+    d = num[0]
+    a = np.zeros((n, n))  # controllable canonical form (as scipy.signal.tf2ss)
+    a[0, :] = -den[1:]
+    a[1:, :-1] = np.eye(n - 1)
+    b = np.zeros(n)
+    b[0] = 1.0
+    c = num[1:] - d * den[1:]
     t, z = scipy.linalg.schur(a, output="real")
-    return t, z.T @ b[:, 0], c[0] @ z, float(d[0, 0])
+    return t, z.T @ b, c @ z, float(d)
 
 
 @dataclass
@@ -179,10 +189,11 @@ class DiscretePlant:
 def _zoh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """(e^{A dt}, int_0^dt e^{As} ds B) for 1-D B."""
     n = a.shape[0]
-    ad, bd, *_ = scipy.signal.cont2discrete(
-        (a, b[:, None], np.zeros((1, n)), np.zeros((1, 1))), dt, method="zoh"
-    )
-    return ad, bd[:, 0]
+    m = np.zeros((n + 1, n + 1))  # e^{[[A, B], [0, 0]] dt} = [[Ad, Bd], [0, 1]]
+    m[:n, :n] = a * dt
+    m[:n, n] = b * dt
+    e = scipy.linalg.expm(m)
+    return e[:n, :n], e[:n, n]
 
 
 def discretize(spec: PlantSpec, sample_time: float) -> DiscretePlant:

@@ -4,7 +4,8 @@ import numpy as np
 import scipy.integrate
 import scipy.linalg
 
-from plant_sim.model import PlantError, PlantSpec, state_space
+from plant_sim.kernel import simulate
+from plant_sim.model import PlantError, PlantSpec, discretize, state_space
 
 _TAYLOR_TERMS = 30  # for e^{A r} w with ||A r||_1 <= 1: truncation far below 1e-16
 
@@ -43,13 +44,23 @@ def lag_sum(spec: PlantSpec) -> float:
     return spec.den[-2] / spec.den[-1]
 
 
+def sampled_step_response(spec: PlantSpec, t_end: float, points: int) -> np.ndarray:
+    """Unit-step response at ``points`` equally spaced times on [0, t_end]: exact at those
+    instants (ZOH of a step is exact; the fractional dead time is kept), computed by the
+    discrete plant kernel, so it costs one short jitted loop."""
+    dt = t_end / (points - 1)
+    return simulate(discretize(spec, dt), np.ones(points))
+
+
 def quality_index(plant: PlantSpec, model: PlantSpec, points: int = 200001) -> float:
     """I = integral_0^Tend |y_plant - y_model| dt / S for unit steps, S = lag_sum(plant),
     Tend = 10 S; trapezoid rule on `points` equally spaced times."""
     s = lag_sum(plant)
-    t = np.linspace(0.0, 10.0 * s, points)
-    err = np.abs(step_response(plant, t) - step_response(model, t))
-    return float(scipy.integrate.trapezoid(err, t) / s)
+    t_end = 10.0 * s
+    err = np.abs(
+        sampled_step_response(plant, t_end, points) - sampled_step_response(model, t_end, points)
+    )
+    return float(scipy.integrate.trapezoid(err, dx=t_end / (points - 1)) / s)
 
 
 def sopdt(K, theta, T1=None, T2=None, a=None, b=None) -> PlantSpec:
