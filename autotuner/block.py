@@ -33,6 +33,8 @@ def _params_valid(tp, pp):
     ok = ok and tp.pretest_timeout > 0.0 and tp.min_cycles >= 2 and tp.max_cycles > tp.min_cycles
     ok = ok and tp.period_tol > 0.0 and tp.amplitude_tol > 0.0 and tp.sat_slope_factor > 1.0
     ok = ok and tp.dead_time_threshold > 0.0 and tp.cycle_timeout_factor > 0.0
+    ok = ok and 0 <= tp.rule <= 1 and tp.refine_max_iter >= 1 and tp.refine_tol > 0.0
+    ok = ok and tp.mismatch_tol > 0.0
     return ok and pp.out_max > pp.out_min and math.isfinite(pp.out_max + pp.out_min)
 
 
@@ -65,14 +67,11 @@ def _start_test(st, tp, pp, mode_request):
         st.error_id = ErrorId.PARAMETER_INVALID
         return
     st.u0 = st.cv
-    if st.u0 + tp.relay_amplitude <= pp.out_max:
-        st.step_sign = 1.0
-    elif st.u0 - tp.relay_amplitude >= pp.out_min:
-        st.step_sign = -1.0
-    else:
-        st.error = 1
+    if st.u0 + tp.relay_amplitude > pp.out_max or st.u0 - tp.relay_amplitude < pp.out_min:
+        st.error = 1  # the relay cycles swing u0 +- B: both sides must fit
         st.error_id = ErrorId.OUTPUT_LIMITS
         return
+    st.step_sign = 1.0
     st.mode_before = st.mode
     st.mode_request_at_start = mode_request
     st.old_kp, st.old_ti, st.old_td = pp.kp, pp.ti, pp.td
@@ -109,11 +108,12 @@ def _abort(st, pp, ps, pv, sp, h, error_id):
 
 
 @jit
-def _finish(st, pp, ps, pv, sp, h):
+def _finish(st, tp, pp, ps, pv, sp, h):
     pp.kp, pp.ti, pp.td = st.new_kp, st.new_ti, st.new_td
     if st.refined == 0 and st.refine_iter > 0:
         st.warnings |= WarningBit.REFINE_NOT_CONVERGED
-    if st.form == ModelForm.UNDERDAMPED:
+    used_form = st.rform if (st.refined == 1 and tp.tune_from_refined == 1) else st.form
+    if used_form == ModelForm.UNDERDAMPED:
         st.warnings |= WarningBit.UNDERDAMPED
     st.done = 1
     st.mode = Mode.AUTO
@@ -131,7 +131,7 @@ def _tuning_scan(st, tp, pp, ps, pv, sp, h):
         _abort(st, pp, ps, pv, sp, h, st.error_id)
         return
     if current == Phase.TUNE:
-        _finish(st, pp, ps, pv, sp, h)
+        _finish(st, tp, pp, ps, pv, sp, h)
         return
     if nxt != current:
         st.phase_end[current] = t
@@ -156,11 +156,12 @@ def scan_step(
     abort_edge = abort and st.prev_abort == 0
     st.prev_start = 1 if start else 0
     st.prev_abort = 1 if abort else 0
-    if st.initialized == 0:
+    if st.initialized == 0:  # first scan: start from manual_value (bumpless into auto)
         st.initialized = 1
         st.mode = Mode.AUTO if mode_request == Mode.AUTO else Mode.MANUAL
         st.cv = clip(manual_value, pp.out_min, pp.out_max)
         st.phase = Phase.IDLE
+        pid_track(pp, ps, sp, pv, h, st.cv)
     if st.mode == Mode.TUNING:
         if abort_edge or mode_request != st.mode_request_at_start:
             _abort(st, pp, ps, pv, sp, h, ErrorId.ABORTED)

@@ -271,12 +271,13 @@ def _dead_time_rule(st, tp, amplitude_model, lc_model):
         return 0
     st.high_order = 1
     theta = st.limit_cycle_delay
-    st.theta_source = THETA_LIMIT_CYCLE
+    source = THETA_LIMIT_CYCLE
     if theta > st.theta_c:
         theta = st.theta_c
-        st.theta_source = THETA_CRITICAL_CAP
+        source = THETA_CRITICAL_CAP
     if not theta > st.dead_time:
         return 0
+    st.theta_source = source
     if _closed_form(st, theta) == 0:
         st.error_id = ErrorId.MEASUREMENTS_INCONSISTENT
     st.omega1_eff = st.omega1

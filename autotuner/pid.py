@@ -66,8 +66,16 @@ def pid_step(params, state, sp, pv, h):
 @jit
 def pid_track(params, state, sp, pv, h, u):
     """A scan in which someone else owns the output ``u``: seed the integral for a bumpless
-    return to automatic (the next automatic scan starts from ``u``)."""
-    state.initialized = 1
+    return to automatic (the next automatic scan starts from ``u``). A non-finite pv or sp
+    seeds the integral with ``u`` alone and keeps the last good pv."""
+    if not (math.isfinite(pv) and math.isfinite(sp)):
+        state.integral = u - state.dterm
+        state.limited = 0
+        return
+    if state.initialized == 0:
+        state.pv_prev = pv
+        state.dterm = 0.0
+        state.initialized = 1
     d_term = _derivative(params, state, pv, h)
     state.integral = u - params.kp * (sp - pv) - d_term
     state.dterm = d_term

@@ -132,7 +132,7 @@ def test_sine_period_to_a_small_fraction_of_a_sample_and_amplitude(period, ampli
     assert n * H < 6.5 * period
 
 
-def test_sine_without_interpolation_would_be_off_by_up_to_a_sample():
+def test_interpolated_crossing_time_is_accurate():
     # the period is not a multiple of h, so each sample-grid crossing is off by < h;
     # the interpolated crossing time itself is accurate (checked on the last crossing)
     period = 7.3

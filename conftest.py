@@ -1,0 +1,23 @@
+"""Test-session setup: a numba cache keyed by the sources.
+
+numba invalidates a cached kernel only when its own file changes, not when a kernel it calls
+in another module does. Keying the cache folder by a hash of every package source makes any
+edit recompile everything once, so tests never run a stale kernel.
+"""
+
+import hashlib
+import os
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+
+
+def _source_hash() -> str:
+    h = hashlib.sha256()
+    for pkg in ("autotuner", "plant_sim", "scan_cycle"):
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+os.environ.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".numba_cache" / _source_hash()))
