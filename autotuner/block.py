@@ -41,7 +41,7 @@ def _params_valid(tp, pp):
 @jit
 def _clear_results(st):
     nan = np.nan
-    st.K = st.dead_time = st.limit_cycle_delay = nan
+    st.K = st.K_pretest = st.dead_time = st.limit_cycle_delay = nan
     st.amplitude1 = st.Ku1 = st.period1_relay = st.period1 = st.omega1 = nan
     st.amplitude2 = st.Ku2 = st.period2_relay = st.period2 = st.omega2 = nan
     st.slope1 = st.slope2 = nan
@@ -55,8 +55,11 @@ def _clear_results(st):
 
 
 @jit
-def _start_test(st, tp, pp, mode_request):
-    """Freeze the output at u0, save the settings, enter the first phase."""
+def _start_test(st, tp, pp, ps, mode_request):
+    """Freeze the output at u0, save the settings, enter the first phase.
+
+    In automatic with integral action u0 is the PID's integral term, its steady output: the
+    last output also carries the proportional kick of the last noise sample."""
     _clear_results(st)
     st.error = 0
     st.error_id = ErrorId.NONE
@@ -67,6 +70,8 @@ def _start_test(st, tp, pp, mode_request):
         st.error_id = ErrorId.PARAMETER_INVALID
         return
     st.u0 = st.cv
+    if st.mode == Mode.AUTO and pp.ti > 0.0 and math.isfinite(ps.integral):
+        st.u0 = clip(ps.integral, pp.out_min, pp.out_max)
     if st.u0 + tp.relay_amplitude > pp.out_max or st.u0 - tp.relay_amplitude < pp.out_min:
         st.error = 1  # the relay cycles swing u0 +- B: both sides must fit
         st.error_id = ErrorId.OUTPUT_LIMITS
@@ -80,6 +85,10 @@ def _start_test(st, tp, pp, mode_request):
     st.tune_scans = 0
     st.phase_scans = 0
     st.y_sum = 0.0
+    st.dy2_sum = 0.0
+    st.noise_std = 0.0
+    st.filter_scans = 1
+    st.hysteresis = tp.relay_hysteresis
     st.relay_out = 0.0
     st.plant_sign = 1.0
     st.phase = Phase.FREEZE
@@ -171,7 +180,7 @@ def scan_step(
             _tuning_scan(st, tp, pp, ps, pv, sp, h)
         return st.cv
     if start_edge:
-        _start_test(st, tp, pp, mode_request)
+        _start_test(st, tp, pp, ps, mode_request)
         if st.mode == Mode.TUNING:
             st.cv = clip(st.u0, pp.out_min, pp.out_max)
             return st.cv

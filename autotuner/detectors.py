@@ -4,7 +4,8 @@
   series (Aitken), must fall below a tolerance of the step size;
 - limit-cycle delay: time from a relay switch until dy/dt reverses;
 - limit cycle: zero crossings with hysteresis and linear interpolation in time; period and
-  amplitude of each full cycle; convergence when successive cycles agree.
+  first-harmonic amplitude of each full cycle; convergence when successive cycles agree;
+- moving average: the filter that makes crossings of a noisy signal usable.
 The memories are sub-arrays of the block state (or local arrays in the refinement), so the
 same code measures the process and the simulated model.
 """
@@ -26,22 +27,38 @@ SS_RATIO = 8  # ratio of successive window changes (geometric decay per window)
 STEADY_SLOTS = 9
 
 # limit-cycle memory slots
-CY_PREV = 0  # signal at the previous scan
+CY_PREV = 0  # crossing signal at the previous scan
 CY_SIDE = 1  # +1 / -1 side of the hysteresis band, 0 unknown
 CY_T_ZERO = 2  # time of the last upward zero crossing [s]
 CY_T_UP = 3  # time of the last accepted upward crossing [s], -1 none
 CY_N = 4  # full cycles measured
-CY_P_LAST = 5  # last two periods [s]
-CY_P_PREV = 6
-CY_A_LAST = 7  # last two amplitudes (half peak-to-peak)
-CY_A_PREV = 8
-CY_MAX = 9  # extremes of the running cycle
-CY_MIN = 10
-CY_CONVERGED = 11
-CY_PERIOD = 12  # result: mean of the last two periods
-CY_AMPLITUDE = 13  # result: mean of the last two amplitudes
-CY_STARTED = 14  # 1 after the first scan
-CYCLE_SLOTS = 15
+CY_P_LAST = 5  # period of the last cycle [s]
+CY_A_LAST = 6  # first-harmonic amplitude of the last cycle (0 for the first cycle)
+CY_CONVERGED = 7
+CY_PERIOD = 8  # result: mean period of the settled cycles [s]
+CY_AMPLITUDE = 9  # result: mean first-harmonic amplitude of the settled cycles
+CY_STARTED = 10  # 1 after the first scan
+CY_H_RE = 11  # sums of the running cycle: s e^{-i phi}, e^{-i phi}, s, count
+CY_H_IM = 12
+CY_E_RE = 13
+CY_E_IM = 14
+CY_SUM = 15
+CY_COUNT = 16
+CY_PH_RE = 17  # phasor e^{-i phi} of the running cycle and its rotation per scan
+CY_PH_IM = 18
+CY_ROT_RE = 19
+CY_ROT_IM = 20
+CY_HISTORY = 8  # cycles kept
+CY_P_HIST = 21  # periods of the last CY_HISTORY cycles, newest first
+CY_A_HIST = CY_P_HIST + CY_HISTORY  # their amplitudes
+CYCLE_SLOTS = CY_A_HIST + CY_HISTORY
+
+# moving-average memory slots (the samples live in a separate ring array)
+MA_SUM = 0
+MA_HEAD = 1
+MA_FILLED = 2
+MA_SLOTS = 3
+MA_MAX = 512  # longest moving average, samples
 
 # limit-cycle delay memory slots
 LC_Y_PREV = 0  # output at the previous scan
@@ -59,8 +76,11 @@ def steady_reset(m):
 
 
 @jit
-def steady_update(m, y, window, y_start, tol):
-    """Feed one sample; returns 1 when y is steady. ``window`` in samples (>= 1).
+def steady_update(m, y, window, y_start, tol, noise):
+    """Feed one sample; returns 1 when y is steady. ``window`` in samples (>= 1); ``noise`` is
+    the standard deviation of y's noise (0 when noise-free): changes between window means
+    that it explains count as steady, only changes well above it are extrapolated, and with
+    noise two successive window changes must be small.
 
     The final value estimate is left in m[SS_FINAL]."""
     m[SS_SUM] += y
@@ -78,9 +98,10 @@ def steady_update(m, y, window, y_start, tol):
         return 0
     d1 = m[SS_M1] - m[SS_M0]
     d2 = m[SS_M2] - m[SS_M1]
+    noise_floor = 3.0 * noise * np.sqrt(2.0 / window)
     remaining = d2
     m[SS_RATIO] = 0.0
-    if d1 != 0.0:
+    if d1 != 0.0 and abs(d1) > 10.0 * noise_floor:
         r = d2 / d1
         if 0.0 <= r < 0.95:
             remaining = d2 * r / (1.0 - r)
@@ -88,7 +109,8 @@ def steady_update(m, y, window, y_start, tol):
     m[SS_REMAINING] = remaining
     m[SS_FINAL] = mean + remaining
     step = abs(m[SS_FINAL] - y_start)
-    if step > 0.0 and abs(d2) + abs(remaining) <= tol * step:
+    settled = abs(d2) + abs(remaining) <= max(tol * step, noise_floor)
+    if step > 0.0 and settled and abs(d1) <= max(tol * step, 2.0 * noise_floor) + abs(remaining):
         return 1
     return 0
 
@@ -101,53 +123,115 @@ def cycle_reset(m):
 
 
 @jit
-def cycle_update(m, s, t, h, eps, min_cycles, period_tol, amplitude_tol):
-    """Feed the signal ``s`` at time ``t`` [s]; returns 1 on the scan a full cycle ends.
+def _start_cycle(m, h):
+    """New cycle: clear the harmonic sums, phasor at 1, rotation by the last period."""
+    m[CY_H_RE] = m[CY_H_IM] = m[CY_E_RE] = m[CY_E_IM] = m[CY_SUM] = m[CY_COUNT] = 0.0
+    m[CY_PH_RE] = 1.0
+    m[CY_PH_IM] = 0.0
+    if m[CY_P_LAST] > 0.0:
+        step = 2.0 * np.pi * h / m[CY_P_LAST]
+        m[CY_ROT_RE] = np.cos(step)
+        m[CY_ROT_IM] = -np.sin(step)
 
-    Crossings are upward passes through zero, accepted when s leaves the band [-eps, eps]
-    on the positive side; their time is interpolated linearly between samples."""
+
+@jit
+def _harmonic_amplitude(m):
+    """First-harmonic amplitude of the finished cycle (mean removed); 0 without a period."""
+    n = m[CY_COUNT]
+    if m[CY_ROT_RE] == 0.0 and m[CY_ROT_IM] == 0.0 or n < 4.0:
+        return 0.0
+    mean = m[CY_SUM] / n
+    re = m[CY_H_RE] - mean * m[CY_E_RE]
+    im = m[CY_H_IM] - mean * m[CY_E_IM]
+    return 2.0 * np.sqrt(re * re + im * im) / n
+
+
+@jit
+def _settled(m, k, h, period_tol, amplitude_tol, noise, cross_noise):
+    """Means of the newest k cycles against the k before: agree within the tolerances,
+    widened by what the noise explains. Writes the results."""
+    p_new = p_old = a_new = a_old = 0.0
+    for i in range(k):
+        p_new += m[CY_P_HIST + i]
+        p_old += m[CY_P_HIST + k + i]
+        a_new += m[CY_A_HIST + i]
+        a_old += m[CY_A_HIST + k + i]
+    p_new /= k
+    p_old /= k
+    a_new /= k
+    a_old /= k
+    m[CY_PERIOD] = 0.5 * (p_new + p_old)
+    m[CY_AMPLITUDE] = 0.5 * (a_new + a_old)
+    if not a_new > 0.0:
+        return 0
+    # crossing-time jitter: noise / slope at the crossing (2 pi A / P); per period x sqrt 2
+    jitter = np.sqrt(2.0) * cross_noise * p_new / (2.0 * np.pi * a_new)
+    p_tol = period_tol * p_new + 3.0 * jitter * np.sqrt(2.0 / k)
+    # first harmonic of white noise over n = P/h samples: std noise * sqrt(2/n)
+    a_tol = amplitude_tol * a_new + 3.0 * noise * np.sqrt(2.0 * h / p_new) * np.sqrt(2.0 / k)
+    return 1 if abs(p_new - p_old) <= p_tol and abs(a_new - a_old) <= a_tol else 0
+
+
+@jit
+def cycle_update(
+    m, s, s_cross, t, h, eps, min_cycles, period_tol, amplitude_tol, noise, cross_noise
+):
+    """Feed one scan; returns 1 on the scan a full cycle ends.
+
+    ``s`` is the relay's input signal, ``s_cross`` the same signal for the crossing detector
+    (filtered when noisy; a constant filter delay does not change periods). Crossings are
+    upward passes of s_cross through zero, accepted when it leaves the band [-eps, eps] on
+    the positive side; their time is interpolated linearly between samples. The amplitude of
+    a cycle is the first harmonic of s. ``noise`` and ``cross_noise`` are the standard deviations
+    of the noise on s and on s_cross (0 when noise-free): with noise the convergence tolerances
+    widen by what it explains and more cycles are averaged.
+    Converged when the mean of the newest k cycles agrees with the k before (k = 1 noise-free,
+    3 with noise) after at least min_cycles; the results are their means."""
     ended = 0
     if m[CY_STARTED] == 0.0:
         m[CY_STARTED] = 1.0
-        m[CY_PREV] = s
-        m[CY_MAX] = s
-        m[CY_MIN] = s
-        m[CY_SIDE] = 1.0 if s > eps else (-1.0 if s < -eps else 0.0)
+        m[CY_PREV] = s_cross
+        m[CY_SIDE] = 1.0 if s_cross > eps else (-1.0 if s_cross < -eps else 0.0)
         m[CY_T_ZERO] = t
+        _start_cycle(m, h)
         return 0
     prev = m[CY_PREV]
-    if prev <= 0.0 < s:
-        m[CY_T_ZERO] = t - h * s / (s - prev)
-    if s > m[CY_MAX]:
-        m[CY_MAX] = s
-    if s < m[CY_MIN]:
-        m[CY_MIN] = s
-    if s > eps and m[CY_SIDE] < 0.0:
+    if prev <= 0.0 < s_cross:
+        m[CY_T_ZERO] = t - h * s_cross / (s_cross - prev)
+    if s_cross > eps and m[CY_SIDE] < 0.0:
         tc = m[CY_T_ZERO]
         if m[CY_T_UP] >= 0.0:
-            m[CY_P_PREV] = m[CY_P_LAST]
-            m[CY_A_PREV] = m[CY_A_LAST]
+            for i in range(CY_HISTORY - 1, 0, -1):
+                m[CY_P_HIST + i] = m[CY_P_HIST + i - 1]
+                m[CY_A_HIST + i] = m[CY_A_HIST + i - 1]
+            m[CY_A_LAST] = _harmonic_amplitude(m)
             m[CY_P_LAST] = tc - m[CY_T_UP]
-            m[CY_A_LAST] = 0.5 * (m[CY_MAX] - m[CY_MIN])
+            m[CY_P_HIST] = m[CY_P_LAST]
+            m[CY_A_HIST] = m[CY_A_LAST]
             m[CY_N] += 1.0
             ended = 1
-            if m[CY_N] >= max(min_cycles, 2):
-                p1 = m[CY_P_LAST]
-                p0 = m[CY_P_PREV]
-                a1 = m[CY_A_LAST]
-                a0 = m[CY_A_PREV]
-                m[CY_PERIOD] = 0.5 * (p0 + p1)
-                m[CY_AMPLITUDE] = 0.5 * (a0 + a1)
-                if abs(p1 - p0) <= period_tol * p1 and abs(a1 - a0) <= amplitude_tol * a1:
-                    m[CY_CONVERGED] = 1.0
+            k = 1 if noise == 0.0 else 3
+            if m[CY_N] >= max(min_cycles, 2 * k + 1):
+                m[CY_CONVERGED] = _settled(
+                    m, k, h, period_tol, amplitude_tol, noise, cross_noise
+                )
         m[CY_T_UP] = tc
-        m[CY_MAX] = s
-        m[CY_MIN] = s
-    if s > eps:
+        _start_cycle(m, h)
+    # harmonic sums of the running cycle
+    pr, pi = m[CY_PH_RE], m[CY_PH_IM]
+    m[CY_H_RE] += s * pr
+    m[CY_H_IM] += s * pi
+    m[CY_E_RE] += pr
+    m[CY_E_IM] += pi
+    m[CY_SUM] += s
+    m[CY_COUNT] += 1.0
+    m[CY_PH_RE] = pr * m[CY_ROT_RE] - pi * m[CY_ROT_IM]
+    m[CY_PH_IM] = pr * m[CY_ROT_IM] + pi * m[CY_ROT_RE]
+    if s_cross > eps:
         m[CY_SIDE] = 1.0
-    elif s < -eps:
+    elif s_cross < -eps:
         m[CY_SIDE] = -1.0
-    m[CY_PREV] = s
+    m[CY_PREV] = s_cross
     return ended
 
 
@@ -173,3 +257,28 @@ def lc_delay_update(m, y, switched, k, h):
         m[LC_DELAY] = (k - 1 - m[LC_SWITCH]) * h
         m[LC_PENDING] = 0.0
     m[LC_Y_PREV] = y
+
+
+@jit
+def moving_average_reset(m):
+    for i in range(m.shape[0]):
+        m[i] = 0.0
+
+
+@jit
+def moving_average(m, ring, x, n):
+    """Mean of the last n samples (n <= ring size; fewer while filling). Delay (n-1)/2 scans."""
+    if n <= 1:
+        return x
+    head = int(m[MA_HEAD])
+    filled = int(m[MA_FILLED])
+    if filled == n:
+        m[MA_SUM] -= ring[head]
+    else:
+        filled += 1
+        m[MA_FILLED] = filled
+    ring[head] = x
+    m[MA_SUM] += x
+    head += 1
+    m[MA_HEAD] = 0.0 if head == n else head
+    return m[MA_SUM] / filled

@@ -52,6 +52,17 @@ class FunctionBlock:
             float(manual_value),
         )
 
+    def settle(self, cv: float, sp: float) -> None:
+        """Start as a loop already settled in automatic: output cv, pv at the setpoint sp."""
+        st, ps = self.state[0], self.pid_state[0]
+        st["initialized"] = 1
+        st["mode"] = Mode.AUTO
+        st["cv"] = cv
+        ps["integral"] = cv
+        ps["dterm"] = 0.0
+        ps["pv_prev"] = sp
+        ps["initialized"] = 1
+
     def _field(self, name: str):
         return self.state[0][name]
 

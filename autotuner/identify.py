@@ -15,6 +15,8 @@ THETA_LIMIT_CYCLE = 1
 """Dead time taken from the limit cycle (relay switch to the sign change of dy/dt)."""
 THETA_CRITICAL_CAP = 2
 """Limit-cycle dead time exceeded theta_c of the critically damped model, theta_c used."""
+THETA_STEP_FIT = 3
+"""Dead time fitted to the recorded falling-edge response (noisy process)."""
 
 _SINGULAR_TOL = 1e-12
 

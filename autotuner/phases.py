@@ -15,12 +15,15 @@ from .detectors import (
     CY_N,
     CY_PERIOD,
     LC_DELAY,
+    MA_MAX,
     SS_FINAL,
     SS_RATIO,
     cycle_reset,
     cycle_update,
     lc_delay_reset,
     lc_delay_update,
+    moving_average,
+    moving_average_reset,
     steady_reset,
     steady_update,
 )
@@ -29,6 +32,7 @@ from .identify import (
     THETA_CRITICAL_CAP,
     THETA_LIMIT_CYCLE,
     THETA_PRETEST,
+    THETA_STEP_FIT,
     critically_damped,
     solve_ab,
     time_constants,
@@ -37,10 +41,15 @@ from .identify import (
 from .jit import jit
 from .refine import LOOP_RELAY, LOOP_SATURATION, LOOP_SATURATION_INTEGRAL, model_cycle
 from .relay import ideal_relay, saturation_relay
+from .step_fit import fit_pretest, record_reset, record_sample
 from .tuning import tune
 
 RESPONSE_EPS = 1e-9
 """Smallest pv change (relative to 1 + |y0|) that counts as a response in the pretest."""
+FIT_TOL = 0.01
+"""Change of the fitted dead time, in scan periods, that ends the alternation."""
+FILTER_TARGET = 0.002
+"""Noise left after the moving average, as a fraction of the pretest step |K B|."""
 
 
 @jit
@@ -62,17 +71,46 @@ def _cycle_budget_exceeded(st, tp, t_phase):
 
 
 @jit
+def _record(st, pv):
+    record_sample(st.record, st.record_info, pv)
+    st.record_scans += 1
+
+
+@jit
 def phase_freeze(st, tp, pv, t, h):
-    """Hold u0 for freeze_time and average pv into y0; then step the relay to +-B."""
+    """Hold u0 for freeze_time: y0 is the mean of pv, its noise the standard deviation of the
+    sample-to-sample differences over sqrt 2 (blind to slow drift). Then step the relay."""
+    if st.phase_scans == 1:
+        record_reset(st.record_info)
+        st.record_scans = 0
+    _record(st, pv)
     st.y_sum += pv
+    if st.phase_scans > 1:
+        d = pv - st.y_last
+        st.dy2_sum += d * d
+    st.y_last = pv
     st.relay_out = 0.0
-    if st.phase_scans * h < tp.freeze_time - 0.5 * h:
+    if st.phase_scans * h < tp.freeze_time - 0.5 * h or st.phase_scans < 3:
         return Phase.FREEZE
     st.y0 = st.y_sum / st.phase_scans
+    st.noise_std = math.sqrt(st.dy2_sum / (2.0 * (st.phase_scans - 1)))
     st.relay_out = st.step_sign * tp.relay_amplitude
+    st.step_scan = st.record_scans - 1
     steady_reset(st.steady)
     st.response_scans = 0
     return Phase.GAIN_PRETEST
+
+
+@jit
+def _filter_length(st, tp):
+    """Moving-average length for the noisy signals: enough samples to bring the noise to
+    FILTER_TARGET of |K B|, at most a quarter of the pretest response delay."""
+    if st.noise_std == 0.0:
+        return 1
+    target = FILTER_TARGET * abs(st.K * tp.relay_amplitude)
+    n = (st.noise_std / target) ** 2
+    n = min(n, 0.25 * st.response_scans, float(MA_MAX))
+    return max(1, int(n))
 
 
 @jit
@@ -81,65 +119,112 @@ def phase_gain_pretest(st, tp, pv, t, h):
     t_phase = st.phase_scans * h
     if t_phase > tp.pretest_timeout:
         return _fail(st, ErrorId.NO_STEADY_STATE)
+    _record(st, pv)
     if st.response_scans == 0:
-        if abs(pv - st.y0) <= RESPONSE_EPS * (1.0 + abs(st.y0)):
+        if abs(pv - st.y0) <= max(RESPONSE_EPS * (1.0 + abs(st.y0)), 5.0 * st.noise_std):
             return Phase.GAIN_PRETEST
         st.response_scans = st.phase_scans
     window = max(tp.steady_window / h, float(st.response_scans))
-    if steady_update(st.steady, pv, window, st.y0, tp.steady_tol) == 0:
+    if steady_update(st.steady, pv, window, st.y0, tp.steady_tol, st.noise_std) == 0:
         return Phase.GAIN_PRETEST
     dy = st.steady[SS_FINAL] - st.y0
     st.K = dy / (st.step_sign * tp.relay_amplitude)
+    st.K_pretest = st.K
+    st.edge_scan = st.record_scans - 1
     if not math.isfinite(st.K) or st.K == 0.0:
         return _fail(st, ErrorId.MEASUREMENTS_INCONSISTENT)
     st.plant_sign = 1.0 if st.K > 0.0 else -1.0
     st.pretest_duration = t_phase
-    st.edge_y = pv
     st.edge_final = st.steady[SS_FINAL]
+    st.edge_y = pv if st.noise_std == 0.0 else st.edge_final
     r = st.steady[SS_RATIO]
     st.edge_rate = -math.log(r) / (window * h) if r > 0.0 else 0.0
+    st.filter_scans = _filter_length(st, tp)
+    st.hysteresis = max(tp.relay_hysteresis, 3.0 * _filtered_noise(st))
+    moving_average_reset(st.ma)
     st.relay_out = 0.0
     return Phase.DEAD_TIME
 
 
 @jit
+def _filter_n(st):
+    return max(1, st.filter_scans)
+
+
+@jit
+def _filtered(st, x):
+    return moving_average(st.ma, st.ma_ring, x, _filter_n(st))
+
+
+@jit
+def _filter_delay(st, h):
+    """Delay of the moving average [s]."""
+    return 0.5 * (_filter_n(st) - 1) * h
+
+
+@jit
+def _filtered_noise(st):
+    """Noise left on a moving-averaged signal."""
+    return st.noise_std / math.sqrt(_filter_n(st))
+
+
+@jit
 def phase_dead_time(st, tp, pv, t, h):
-    """Timer from the falling relay edge to the response: pv leaves the settling it was still
-    doing at the edge (continued as the geometric decay the steady-state detector saw) by the
-    threshold, in the expected direction. Sample j after the edge gives theta = (j-1)*h."""
+    """Timer from the falling relay edge to the response: the averaged pv leaves the settling
+    it was still doing at the edge (continued as the geometric decay the steady-state
+    detector saw) by the threshold, in the expected direction. Sample j after the edge gives
+    theta = (j-1)*h, less the averaging delay. The output stays at u0 until 2j, recording pv
+    for the dead-time fit of a noisy process."""
     j = st.phase_scans
     timeout = tp.dead_time_timeout if tp.dead_time_timeout > 0.0 else st.pretest_duration
     if j * h > timeout:
         return _fail(st, ErrorId.NO_RESPONSE)
     trend = st.edge_y + (st.edge_final - st.edge_y) * (1.0 - math.exp(-st.edge_rate * j * h))
-    deviation = (trend - pv) * st.step_sign * st.plant_sign
-    if deviation <= tp.dead_time_threshold * abs(st.K * tp.relay_amplitude):
-        st.relay_out = 0.0
-        return Phase.DEAD_TIME
-    st.dead_time = (j - 1) * h
-    cycle_reset(st.cycle)
+    deviation = (trend - _filtered(st, pv)) * st.step_sign * st.plant_sign
+    threshold = max(
+        tp.dead_time_threshold * abs(st.K * tp.relay_amplitude),
+        4.0 * _filtered_noise(st),
+    )
     st.relay_out = 0.0
+    _record(st, pv)
+    if math.isnan(st.dead_time):
+        if j < _filter_n(st) or deviation <= threshold:
+            return Phase.DEAD_TIME
+        st.dead_time = max(0.0, (j - 1) * h - _filter_delay(st, h))
+        st.hold_scans = 2 * j
+    if j < st.hold_scans:
+        return Phase.DEAD_TIME
+    cycle_reset(st.cycle)
+    moving_average_reset(st.ma)
     lc_delay_reset(st.lc, pv)
     return Phase.RELAY1
 
 
 @jit
-def phase_relay1(st, tp, pv, t, h):
-    """Ideal relay around u0: Ku1 = 4B/(pi A), the relay period, the limit-cycle delay."""
-    s = _error_signal(st, pv)
-    previous = st.relay_out
-    st.relay_out = ideal_relay(s, previous, tp.relay_amplitude, tp.relay_hysteresis)
-    switched = previous != 0.0 and st.relay_out != previous
-    lc_delay_update(st.lc, pv, switched, st.tune_scans, h)
+def _cycle(st, tp, s, s_cross, t, h, eps, cross_noise):
     cycle_update(
-        st.cycle, s, t, h, tp.relay_hysteresis, tp.min_cycles, tp.period_tol, tp.amplitude_tol
+        st.cycle, s, s_cross, t, h, eps, tp.min_cycles, tp.period_tol, tp.amplitude_tol,
+        st.noise_std, cross_noise,
     )
+
+
+@jit
+def phase_relay1(st, tp, pv, t, h):
+    """Ideal relay around u0 (on the averaged error when noisy): Ku1 = 4B/(pi A) from the
+    first harmonic A of the error, the relay period, the limit-cycle delay."""
+    s = _error_signal(st, pv)
+    s_f = _filtered(st, s)
+    previous = st.relay_out
+    st.relay_out = ideal_relay(s_f, previous, tp.relay_amplitude, st.hysteresis)
+    switched = previous != 0.0 and st.relay_out != previous
+    lc_delay_update(st.lc, -st.plant_sign * s_f, switched, st.tune_scans, h)
+    _cycle(st, tp, s, s_f, t, h, st.hysteresis, _filtered_noise(st))
     if st.cycle[CY_CONVERGED] == 1.0:
         st.amplitude1 = st.cycle[CY_AMPLITUDE]
         st.Ku1 = ultimate_gain(tp.relay_amplitude, st.amplitude1)
         st.period1_relay = st.cycle[CY_PERIOD]
         st.slope1 = tp.sat_slope_factor * st.Ku1
-        st.limit_cycle_delay = st.lc[LC_DELAY]
+        st.limit_cycle_delay = st.lc[LC_DELAY] - _filter_delay(st, h)
         cycle_reset(st.cycle)
         return Phase.SAT_RELAY1
     if _cycle_budget_exceeded(st, tp, st.phase_scans * h):
@@ -152,9 +237,7 @@ def phase_sat_relay1(st, tp, pv, t, h):
     """Saturation relay of slope 1.15*Ku1: the accurate phase-crossover frequency w1."""
     s = _error_signal(st, pv)
     st.relay_out = saturation_relay(s, st.slope1, tp.relay_amplitude)
-    cycle_update(
-        st.cycle, s, t, h, tp.relay_hysteresis, tp.min_cycles, tp.period_tol, tp.amplitude_tol
-    )
+    _cycle(st, tp, s, _filtered(st, s), t, h, st.hysteresis, _filtered_noise(st))
     if st.cycle[CY_CONVERGED] == 1.0:
         st.period1 = st.cycle[CY_PERIOD]
         st.omega1 = 2.0 * math.pi / st.period1
@@ -173,11 +256,17 @@ def _integrated_error(st, pv, h):
 
 
 @jit
+def _integral_noise(st, h):
+    """Noise of the integrated error over a cycle: sigma * sqrt(h * P1)."""
+    return st.noise_std * math.sqrt(h * st.period1_relay)
+
+
+@jit
 def phase_relay2(st, tp, pv, t, h):
     """Ideal relay on the integrated error (loop phase -90 deg lower): Ku2 of G/s."""
     z = _integrated_error(st, pv, h)
     st.relay_out = ideal_relay(z, st.relay_out, tp.relay_amplitude, 0.0)
-    cycle_update(st.cycle, z, t, h, 0.0, tp.min_cycles, tp.period_tol, tp.amplitude_tol)
+    _cycle(st, tp, z, z, t, h, 0.0, _integral_noise(st, h))
     if st.cycle[CY_CONVERGED] == 1.0:
         st.amplitude2 = st.cycle[CY_AMPLITUDE]
         st.Ku2 = ultimate_gain(tp.relay_amplitude, st.amplitude2)
@@ -195,7 +284,7 @@ def phase_sat_relay2(st, tp, pv, t, h):
     """Saturation relay of slope 1.15*Ku2 on the integrated error: the -90 deg frequency w2."""
     z = _integrated_error(st, pv, h)
     st.relay_out = saturation_relay(z, st.slope2, tp.relay_amplitude)
-    cycle_update(st.cycle, z, t, h, 0.0, tp.min_cycles, tp.period_tol, tp.amplitude_tol)
+    _cycle(st, tp, z, z, t, h, 0.0, _integral_noise(st, h))
     if st.cycle[CY_CONVERGED] == 1.0:
         st.period2 = st.cycle[CY_PERIOD]
         st.omega2 = 2.0 * math.pi / st.period2
@@ -213,6 +302,21 @@ def model_form(a, b):
     if abs(disc) <= 1e-9 * b * b:
         return ModelForm.CRITICAL
     return ModelForm.OVERDAMPED if disc > 0.0 else ModelForm.UNDERDAMPED
+
+
+@jit
+def _fit_record(st, tp, w1, w2, h):
+    """Fit K and theta to the recorded pretest (a and b from the closed form with w1, w2);
+    returns theta (NaN on failure) and updates K."""
+    theta_max = (st.record_scans - st.edge_scan) * h
+    theta, _, gain = fit_pretest(
+        st.record, st.record_info, h, st.step_scan, st.edge_scan, w1, w2, theta_max
+    )
+    K = gain / (st.step_sign * tp.relay_amplitude)
+    if not (theta > 0.0 and K * st.plant_sign > 0.0):
+        return math.nan
+    st.K = K
+    return theta
 
 
 @jit
@@ -237,6 +341,11 @@ def phase_compute(st, tp, pv, t, h):
     st.theta_source = THETA_PRETEST
     if _closed_form(st, st.dead_time) == 0:
         return _fail(st, ErrorId.MEASUREMENTS_INCONSISTENT)
+    if st.noise_std > 0.0:
+        theta = _fit_record(st, tp, st.omega1, st.omega2, h)
+        if not theta > 0.0 or _closed_form(st, theta) == 0:
+            return _fail(st, ErrorId.MEASUREMENTS_INCONSISTENT)
+        st.theta_source = THETA_STEP_FIT
     st.omega1_eff = st.omega1
     st.omega2_eff = st.omega2
     st.refine_iter = 0
@@ -255,19 +364,16 @@ def _relative_gap(measured, model):
 
 
 @jit
-def _dead_time_rule(st, tp, amplitude_model, lc_model):
+def _dead_time_rule(st, tp, amplitude_model):
     """Limit-cycle-delay rule, judged once on the first model; 1 when theta changed.
 
-    The ideal-relay cycle's amplitude and limit-cycle delay are measured but not used by the
-    closed form. If the model (pretest dead time) misses either by more than mismatch_tol,
-    the process has lag the SOPDT form does not hold: the limit-cycle delay becomes the dead
-    time, capped at theta_c, and the closed form is recomputed with it."""
+    The ideal-relay cycle's amplitude is measured but not used by the closed form. If the
+    model (pretest dead time) misses it by more than mismatch_tol (plus what the noise
+    explains), the process has lag the SOPDT form does not hold: the limit-cycle delay becomes
+    the dead time, capped at theta_c, and the closed form is recomputed with it."""
     st.high_order = 0
-    gap = max(
-        _relative_gap(st.amplitude1, amplitude_model),
-        _relative_gap(st.limit_cycle_delay, lc_model),
-    )
-    if not gap > tp.mismatch_tol:
+    allowance = 3.0 * _filtered_noise(st) / st.amplitude1
+    if not _relative_gap(st.amplitude1, amplitude_model) > tp.mismatch_tol + allowance:
         return 0
     st.high_order = 1
     theta = st.limit_cycle_delay
@@ -297,27 +403,23 @@ def phase_refine(st, tp, pv, t, h):
     st.refine_iter += 1
     B = tp.relay_amplitude
     if st.refine_iter == 1:
-        _, amplitude_model, lc_model = model_cycle(
-            st.K,
-            st.rtheta,
-            a,
-            b,
-            h,
-            LOOP_RELAY,
-            0.0,
-            B,
-            tp.relay_hysteresis,
-            st.period1_relay,
-            tp,
+        _, amplitude_model = model_cycle(
+            st.K, st.rtheta, a, b, h, LOOP_RELAY, 0.0, B, st.hysteresis, st.filter_scans,
+            st.period1_relay, tp,
         )
-        st.lc_delay_model = lc_model
-        if _dead_time_rule(st, tp, amplitude_model, lc_model) == 1:
+        st.amplitude1_model = amplitude_model
+        if _dead_time_rule(st, tp, amplitude_model) == 1:
             return Phase.IDLE if st.error_id != ErrorId.NONE else Phase.REFINE
-    p1, _, _ = model_cycle(
-        st.K, st.rtheta, a, b, h, LOOP_SATURATION, st.slope1, B, 0.0, st.period1, tp
+    if st.theta_source == THETA_STEP_FIT:
+        theta = _fit_record(st, tp, st.omega1_eff, st.omega2_eff, h)
+        if theta > 0.0 and abs(theta - st.rtheta) > FIT_TOL * h:
+            st.rtheta = theta
+            return _refine_again(st, tp)
+    p1, _ = model_cycle(
+        st.K, st.rtheta, a, b, h, LOOP_SATURATION, st.slope1, B, 0.0, 1, st.period1, tp
     )
-    p2, _, _ = model_cycle(
-        st.K, st.rtheta, a, b, h, LOOP_SATURATION_INTEGRAL, st.slope2, B, 0.0, st.period2, tp
+    p2, _ = model_cycle(
+        st.K, st.rtheta, a, b, h, LOOP_SATURATION_INTEGRAL, st.slope2, B, 0.0, 1, st.period2, tp
     )
     if not (p1 > 0.0 and p2 > 0.0):
         return Phase.TUNE

@@ -6,8 +6,11 @@ Times are in seconds, frequencies in rad/s, gains in output units per pv unit.
 
 import numpy as np
 
-from .detectors import CYCLE_SLOTS, LC_SLOTS, STEADY_SLOTS
+from .detectors import CYCLE_SLOTS, LC_SLOTS, MA_MAX, MA_SLOTS, STEADY_SLOTS
 from .enums import N_PHASES
+from .step_fit import REC_SLOTS
+
+RECORD_BLOCKS = 4096
 
 PID_PARAMS = np.dtype(
     [
@@ -82,6 +85,13 @@ TUNER_STATE = np.dtype(
         ("u0", "f8"),
         ("y0", "f8"),
         ("y_sum", "f8"),
+        ("dy2_sum", "f8"),  # sum of squared pv differences in the freeze window
+        ("y_last", "f8"),
+        ("noise_std", "f8"),  # pv noise estimated in the freeze window [pv units]
+        ("hysteresis", "f8"),  # relay hysteresis in use [pv units]
+        ("filter_scans", "i8"),  # moving-average length for noisy signals
+        ("ma", "f8", (MA_SLOTS,)),
+        ("ma_ring", "f8", (MA_MAX,)),
         ("old_kp", "f8"),
         ("old_ti", "f8"),
         ("old_td", "f8"),
@@ -92,6 +102,12 @@ TUNER_STATE = np.dtype(
         ("cycle", "f8", (CYCLE_SLOTS,)),
         ("response_scans", "i8"),  # scans from the pretest step to the first response
         ("pretest_duration", "f8"),
+        ("record", "f8", (RECORD_BLOCKS,)),  # pv of the pretest (autotuner.step_fit)
+        ("record_info", "f8", (REC_SLOTS,)),
+        ("record_scans", "i8"),  # scans recorded
+        ("step_scan", "i8"),  # record scan of the rising relay step
+        ("edge_scan", "i8"),  # record scan of the falling relay edge
+        ("hold_scans", "i8"),  # the dead-time phase holds u0 until this scan
         ("edge_y", "f8"),  # pv at the falling relay edge
         ("edge_final", "f8"),  # value pv was still settling towards at the edge
         ("edge_rate", "f8"),  # decay rate of that settling [1/s]
@@ -100,7 +116,8 @@ TUNER_STATE = np.dtype(
         ("slope", "f8"),  # saturation relay slope of the phase
         ("lc", "f8", (LC_SLOTS,)),
         # measurements
-        ("K", "f8"),
+        ("K", "f8"),  # static gain in use (the pretest's, or the record fit's when noisy)
+        ("K_pretest", "f8"),
         ("dead_time", "f8"),
         ("limit_cycle_delay", "f8"),
         ("amplitude1", "f8"),
@@ -129,7 +146,7 @@ TUNER_STATE = np.dtype(
         ("refined", "i8"),
         ("refine_iter", "i8"),
         ("high_order", "i8"),  # 1: the limit-cycle delay showed unmodelled lag
-        ("lc_delay_model", "f8"),  # the model's limit-cycle delay in the last iteration [s]
+        ("amplitude1_model", "f8"),  # the first model's relay-cycle amplitude
         ("rtheta", "f8"),
         ("omega1_eff", "f8"),
         ("omega2_eff", "f8"),

@@ -6,10 +6,9 @@ sample time, through the same relay loops (same slope, amplitude and detectors),
 frequencies fed to the closed-form solution are corrected until the model's cycle periods
 equal the measured ones (fixed-point iteration: w_eff += w_measured - w_model).
 
-The same simulation gives the model's limit-cycle delay (relay switch to the reversal of
-dy/dt). A process whose measured delay is clearly longer than its model's has lag the
-SOPDT form does not hold; its dead time is then lengthened until the delays agree, at most
-to theta_c of the critically damped model (the paper's limit-cycle-delay rule and cap).
+The same simulation gives the model's ideal-relay cycle amplitude, which the closed form
+does not use: a process whose amplitude the model misses has lag the SOPDT form does not
+hold (the phases then apply the paper's limit-cycle-delay rule and theta_c cap).
 """
 
 import math
@@ -24,12 +23,11 @@ from .detectors import (
     CY_N,
     CY_PERIOD,
     CYCLE_SLOTS,
-    LC_DELAY,
-    LC_SLOTS,
+    MA_MAX,
+    MA_SLOTS,
     cycle_reset,
     cycle_update,
-    lc_delay_reset,
-    lc_delay_update,
+    moving_average,
 )
 from .jit import jit
 from .relay import ideal_relay, saturation_relay
@@ -100,13 +98,16 @@ def discretize_sopdt(K, theta, a, b, h, ad, b_early, b_late, c):
 
 
 @jit
-def model_cycle(K, theta, a, b, h, loop, slope, amplitude, hysteresis, expected_period, tp):
-    """(period [s], amplitude, limit-cycle delay [s]) of the model in one of the experiment's
-    loops (amplitude: half peak-to-peak of the relay's input signal).
+def model_cycle(
+    K, theta, a, b, h, loop, slope, amplitude, hysteresis, filter_scans, expected_period, tp
+):
+    """(period [s], amplitude) of the model in one of the experiment's loops (amplitude: first
+    harmonic of the relay's input signal).
 
     The loop starts from rest; the saturation loops first run one ideal-relay cycle to reach
-    the oscillation. The detectors are those of the experiment, with its tolerances.
-    NaN where the loop does not converge within the cycle budget."""
+    the oscillation. The ideal relay acts on the moving average of ``filter_scans`` samples
+    with the given hysteresis, as in the experiment; the detectors are the experiment's, with
+    its tolerances. NaN where the loop does not converge within the cycle budget."""
     ad = np.empty((2, 2))
     b_early = np.empty(2)
     b_late = np.empty(2)
@@ -117,8 +118,8 @@ def model_cycle(K, theta, a, b, h, loop, slope, amplitude, hysteresis, expected_
     head = np.zeros(1, dtype=np.int64)
     cyc = np.zeros(CYCLE_SLOTS)
     cycle_reset(cyc)
-    lcd = np.zeros(LC_SLOTS)
-    lc_delay_reset(lcd, 0.0)
+    ma = np.zeros(MA_SLOTS)
+    ma_ring = np.zeros(MA_MAX)
     sign = 1.0 if K > 0.0 else -1.0
     z = 0.0
     relay = 0.0
@@ -130,19 +131,21 @@ def model_cycle(K, theta, a, b, h, loop, slope, amplitude, hysteresis, expected_
         if loop == LOOP_SATURATION_INTEGRAL:
             z += s * h
             s = z
-        previous = relay
+        s_f = moving_average(ma, ma_ring, s, filter_scans)
         if saturating:
             relay = saturation_relay(s, slope, amplitude)
         else:
-            relay = ideal_relay(s, relay, amplitude, hysteresis)
-        lc_delay_update(lcd, y, previous != 0.0 and relay != previous, k, h)
-        cycle_update(cyc, s, k * h, h, hysteresis, tp.min_cycles, tp.period_tol, tp.amplitude_tol)
+            relay = ideal_relay(s_f, relay, amplitude, hysteresis)
+        cycle_update(
+            cyc, s, s_f, k * h, h, hysteresis, tp.min_cycles, tp.period_tol, tp.amplitude_tol,
+            0.0, 0.0,
+        )
         if loop != LOOP_RELAY and not saturating and cyc[CY_N] >= 1.0:
             saturating = True
             cycle_reset(cyc)
         elif cyc[CY_CONVERGED] == 1.0:
-            return cyc[CY_PERIOD], cyc[CY_AMPLITUDE], lcd[LC_DELAY]
+            return cyc[CY_PERIOD], cyc[CY_AMPLITUDE]
         elif cyc[CY_N] >= tp.max_cycles:
             break
         plant_advance(ad, b_early, b_late, d, x, ring, head, relay)
-    return np.nan, np.nan, np.nan
+    return np.nan, np.nan

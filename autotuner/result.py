@@ -17,7 +17,7 @@ from .enums import (
 )
 from .identify import damped_form
 
-THETA_SOURCES = ("pretest", "limit_cycle", "critical_cap")
+THETA_SOURCES = ("pretest", "limit_cycle", "critical_cap", "step_fit")
 
 
 def _num(x) -> float | None:

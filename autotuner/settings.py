@@ -39,7 +39,7 @@ class TunerSettings:
     sample_time: float = 0.01
     relay_amplitude: float = 0.1
     relay_hysteresis: float = 0.0
-    freeze_time: float = 1.0
+    freeze_time: float = 10.0
     steady_window: float = 1.0
     steady_tol: float = 1e-4
     pretest_timeout: float = 3600.0

@@ -72,6 +72,7 @@ def run_experiment(cfg: Config, stepped: bool = False, quality: bool = True) -> 
     """Run the autotune on the simulated plant: the jitted loop, or the stepped Python loop."""
     dplant, max_scans, noise, u_init, sp, start_scan, post_scans, load_scan = _setup(cfg)
     fb = FunctionBlock(cfg.tuner, cfg.pid)
+    fb.settle(u_init, sp)
     t0 = time.perf_counter()
     if stepped:
         process = SimulatedProcess(dplant, u_init, noise, load_scan, cfg.process.load_step)

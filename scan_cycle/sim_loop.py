@@ -1,8 +1,7 @@
 """The fast path: one jitted loop that runs the plant and the function block for N scans.
 
 Per scan k (period h): read y[k] from the plant, add the measurement noise, run the block's
-scan step (manual at u_init on the first scan, then automatic; start commanded from
-``start_scan`` on), write the trace, add the
+scan step (automatic; start commanded from ``start_scan`` on), write the trace, add the
 load disturbance to the output and advance the plant with it. The loop stops ``post_scans``
 after the test has ended, or at the end of the trace.
 """
@@ -56,7 +55,7 @@ def run_simulation(
             pid_state,
             pv,
             sp,
-            Mode.AUTO if k > 0 else Mode.MANUAL,
+            Mode.AUTO,
             k >= start_scan,
             False,
             u_init,

@@ -17,10 +17,9 @@ from .trace import Trace
 def step_once(
     fb: FunctionBlock, process: ProcessIO, k: int, sp: float, u_init: float, start_scan: int
 ) -> tuple[float, float]:
-    """Scan k: read pv, run the block (manual at u_init on scan 0, then auto), write cv."""
+    """Scan k: read pv, run the block in automatic (start from start_scan on), write cv."""
     pv = process.read()
-    mode = Mode.AUTO if k > 0 else Mode.MANUAL
-    cv = fb.scan(pv, sp, mode, start=k >= start_scan, manual_value=u_init)
+    cv = fb.scan(pv, sp, Mode.AUTO, start=k >= start_scan, manual_value=u_init)
     process.write(cv)
     return pv, cv
 
