@@ -55,7 +55,7 @@ def _clear_results(st):
 
 
 @jit
-def _start_test(st, tp, pp, ps, mode_request):
+def _start_test(st, tp, pp, ps, mode_request, sp):
     """Freeze the output at u0, save the settings, enter the first phase.
 
     In automatic with integral action u0 is the PID's integral term, its steady output: the
@@ -76,7 +76,16 @@ def _start_test(st, tp, pp, ps, mode_request):
         st.error = 1  # the relay cycles swing u0 +- B: both sides must fit
         st.error_id = ErrorId.OUTPUT_LIMITS
         return
+    if not math.isfinite(sp):
+        st.error = 1
+        st.error_id = ErrorId.SETPOINT_CHANGED
+        return
     st.step_sign = 1.0
+    st.sp0 = sp
+    st.stale_count = 0
+    st.disturbance_retries = 0
+    st.u_bias = 0.0
+    st.recommended_amplitude = np.nan
     st.mode_before = st.mode
     st.mode_request_at_start = mode_request
     st.old_kp, st.old_ti, st.old_td = pp.kp, pp.ti, pp.td
@@ -96,14 +105,14 @@ def _start_test(st, tp, pp, ps, mode_request):
 
 
 @jit
-def _end_test(st, pp, ps, pv, sp, h):
-    """Common exit: output back to u0, PID seeded for a bumpless start."""
+def _end_test(st, pp, ps, pv, sp, h, u):
+    """Common exit: output to u, PID seeded for a bumpless start."""
     t = st.tune_scans * h
     st.phase_end[st.phase] = t
     st.phase = Phase.IDLE
     st.busy = 0
     st.relay_out = 0.0
-    st.cv = clip(st.u0, pp.out_min, pp.out_max)
+    st.cv = clip(u, pp.out_min, pp.out_max)
     pid_track(pp, ps, sp, pv, h, st.cv)
 
 
@@ -113,7 +122,7 @@ def _abort(st, pp, ps, pv, sp, h, error_id):
     st.error = 1
     st.error_id = error_id
     st.mode = st.mode_before
-    _end_test(st, pp, ps, pv if math.isfinite(pv) else ps.pv_prev, sp, h)
+    _end_test(st, pp, ps, pv if math.isfinite(pv) else ps.pv_prev, sp, h, st.u0)
 
 
 @jit
@@ -124,9 +133,13 @@ def _finish(st, tp, pp, ps, pv, sp, h):
     used_form = st.rform if (st.refined == 1 and tp.tune_from_refined == 1) else st.form
     if used_form == ModelForm.UNDERDAMPED:
         st.warnings |= WarningBit.UNDERDAMPED
+    if st.disturbance_retries > 0:
+        st.warnings |= WarningBit.DISTURBANCE_HANDLED
+    if st.high_order == 1:
+        st.warnings |= WarningBit.HIGH_ORDER
     st.done = 1
     st.mode = Mode.AUTO
-    _end_test(st, pp, ps, pv, sp, h)
+    _end_test(st, pp, ps, pv, sp, h, st.u0 + st.u_bias)
 
 
 @jit
@@ -147,15 +160,50 @@ def _tuning_scan(st, tp, pp, ps, pv, sp, h):
         st.phase_start[nxt] = t
         st.phase = nxt
         st.phase_scans = 0
-    st.cv = clip(st.u0 + st.relay_out, pp.out_min, pp.out_max)
+    st.cv = clip(st.u0 + st.u_bias + st.relay_out, pp.out_min, pp.out_max)
     pid_track(pp, ps, sp, pv, h, st.cv)
 
 
 @jit
+def _supervise(st, tp, pv, sp, mode_request, abort_edge, pv_fresh):
+    """Fault checks of a tuning scan, in priority order: an error id, -1 for a stale scan
+    that is held (no phase progress), or 0 when the scan may run."""
+    if abort_edge:
+        return ErrorId.ABORTED
+    if mode_request != st.mode_request_at_start:
+        return ErrorId.MANUAL_OVERRIDE
+    if not pv_fresh:
+        st.stale_count += 1
+        return ErrorId.STALE_INPUT if st.stale_count > tp.stale_scans else -1
+    st.stale_count = 0
+    if not math.isfinite(pv):
+        return ErrorId.PV_NOT_FINITE
+    if not (abs(sp - st.sp0) <= tp.setpoint_tol):
+        return ErrorId.SETPOINT_CHANGED
+    if st.phase > Phase.FREEZE and abs(pv - st.y0) > _pv_band(st, tp):
+        return ErrorId.PV_OUT_OF_BAND
+    return 0
+
+
+@jit
+def _pv_band(st, tp):
+    """Allowed |pv - y0| [pv units]: the parameter, else 4 |K B| (plus noise) once K is known."""
+    if tp.pv_band > 0.0:
+        return tp.pv_band
+    if math.isfinite(st.K_pretest):
+        return 4.0 * abs(st.K_pretest * tp.relay_amplitude) + 6.0 * st.noise_std
+    return math.inf
+
+
+@jit
 def scan_step(
-    state, tuner_params, pid_params, pid_state, pv, sp, mode_request, start, abort, manual_value
+    state, tuner_params, pid_params, pid_state, pv, sp, mode_request, start, abort, manual_value,
+    pv_fresh=True,
 ):
-    """One scan of the function block; returns the output cv (always finite, within limits)."""
+    """One scan of the function block; returns the output cv (always finite, within limits).
+
+    ``pv_fresh`` false marks a scan without a new measurement (bus timeout): the output is
+    held, and too many in a row during a test raise the stale-input fault."""
     st = state[0]
     tp = tuner_params[0]
     pp = pid_params[0]
@@ -172,21 +220,20 @@ def scan_step(
         st.phase = Phase.IDLE
         pid_track(pp, ps, sp, pv, h, st.cv)
     if st.mode == Mode.TUNING:
-        if abort_edge or mode_request != st.mode_request_at_start:
-            _abort(st, pp, ps, pv, sp, h, ErrorId.ABORTED)
-        elif not math.isfinite(pv):
-            _abort(st, pp, ps, pv, sp, h, ErrorId.PV_NOT_FINITE)
-        else:
+        fault = _supervise(st, tp, pv, sp, mode_request, abort_edge, pv_fresh)
+        if fault > 0:
+            _abort(st, pp, ps, pv, sp, h, fault)
+        elif fault == 0:
             _tuning_scan(st, tp, pp, ps, pv, sp, h)
         return st.cv
     if start_edge:
-        _start_test(st, tp, pp, ps, mode_request)
+        _start_test(st, tp, pp, ps, mode_request, sp)
         if st.mode == Mode.TUNING:
             st.cv = clip(st.u0, pp.out_min, pp.out_max)
             return st.cv
     st.mode = Mode.AUTO if mode_request == Mode.AUTO else Mode.MANUAL
     if st.mode == Mode.AUTO:
-        if math.isfinite(pv) and math.isfinite(sp):
+        if pv_fresh and math.isfinite(pv) and math.isfinite(sp):
             st.cv = pid_step(pp, ps, sp, pv, h)
     else:
         st.cv = clip(manual_value, pp.out_min, pp.out_max)

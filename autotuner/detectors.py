@@ -24,7 +24,8 @@ SS_M2 = 5
 SS_FINAL = 6  # extrapolated final value
 SS_REMAINING = 7  # extrapolated change still to come
 SS_RATIO = 8  # ratio of successive window changes (geometric decay per window)
-STEADY_SLOTS = 9
+SS_RAMP = 9  # successive windows whose change did not shrink (ramp or growth)
+STEADY_SLOTS = 10
 
 # limit-cycle memory slots
 CY_PREV = 0  # crossing signal at the previous scan
@@ -99,6 +100,8 @@ def steady_update(m, y, window, y_start, tol, noise):
     d1 = m[SS_M1] - m[SS_M0]
     d2 = m[SS_M2] - m[SS_M1]
     noise_floor = 3.0 * noise * np.sqrt(2.0 / window)
+    growing = d1 * d2 > 0.0 and abs(d2) >= 0.99 * abs(d1) and abs(d2) > noise_floor
+    m[SS_RAMP] = m[SS_RAMP] + 1.0 if growing else 0.0
     remaining = d2
     m[SS_RATIO] = 0.0
     if d1 != 0.0 and abs(d1) > 10.0 * noise_floor:

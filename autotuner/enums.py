@@ -58,6 +58,14 @@ class _ErrorId(NamedTuple):
     NO_OSCILLATION: int = 6
     MEASUREMENTS_INCONSISTENT: int = 7
     OUTPUT_LIMITS: int = 8
+    SETPOINT_CHANGED: int = 9
+    PV_OUT_OF_BAND: int = 10
+    MANUAL_OVERRIDE: int = 11
+    NOT_CONVERGING: int = 12
+    AMPLITUDE_TOO_LARGE: int = 13
+    STALE_INPUT: int = 14
+    PLANT_NOT_STABLE: int = 15
+    LOAD_DISTURBANCE: int = 16
 
 
 ErrorId = _ErrorId()
@@ -71,17 +79,33 @@ ERROR_NAMES = (
     "no_oscillation",
     "measurements_inconsistent",
     "output_limits",
+    "setpoint_changed",
+    "pv_out_of_band",
+    "manual_override",
+    "not_converging",
+    "amplitude_too_large",
+    "stale_input",
+    "plant_not_stable",
+    "load_disturbance",
 )
 ERROR_MESSAGES = (
     "no error",
     "a tuning parameter is invalid",
     "the process value is not a finite number",
-    "the test was aborted by command or manual override",
+    "the test was aborted by command",
     "the process value did not settle in the gain pretest in time",
     "the process did not respond to the relay step in time (dead time not found)",
-    "the relay did not produce a converged limit cycle in time",
+    "the relay produced no (or no more) oscillation in time",
     "the measurements give no valid model (a or b not positive)",
-    "the relay step does not fit inside the output limits",
+    "the relay step does not fit inside the output limits on both sides of u0",
+    "the setpoint changed during the test",
+    "pv left the safety band around the operating point",
+    "the mode was changed during the test (manual override)",
+    "the oscillation did not settle within the cycle budget",
+    "the oscillation amplitude exceeds the allowed maximum",
+    "pv was not refreshed for too many scans (stale input)",
+    "the process looks integrating or unstable (no steady state after the step)",
+    "a load disturbance spoiled the limit cycle and compensating it did not help",
 )
 
 
@@ -101,11 +125,24 @@ class _WarningBit(NamedTuple):
 
     REFINE_NOT_CONVERGED: int = 1
     UNDERDAMPED: int = 2
+    NOISE_HIGH: int = 4
+    DISTURBANCE_HANDLED: int = 8
+    HIGH_ORDER: int = 16
 
 
 WarningBit = _WarningBit()
-WARNING_NAMES = {1: "refine_not_converged", 2: "underdamped"}
+WARNING_NAMES = {
+    1: "refine_not_converged",
+    2: "underdamped",
+    4: "noise_high",
+    8: "disturbance_handled",
+    16: "high_order",
+}
 WARNING_MESSAGES = {
     1: "the model refinement did not converge; the closed-form model is used",
     2: "the identified model is underdamped (b^2 < 4a); it is reported in the damped form",
+    4: "the pv noise is high for the relay amplitude; see recommended_relay_amplitude",
+    8: "a load disturbance biased a limit cycle; the relay was re-centred and the phase repeated",
+    16: "the process has lag an SOPDT model does not hold; the dead time follows the paper's "
+    "limit-cycle rule and the model is approximate",
 }

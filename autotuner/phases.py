@@ -10,13 +10,17 @@ It writes its own fields, sets ``st.relay_out`` (the relay's contribution to the
 import math
 
 from .detectors import (
+    CY_A_LAST,
     CY_AMPLITUDE,
     CY_CONVERGED,
     CY_N,
+    CY_P_LAST,
     CY_PERIOD,
+    CY_T_UP,
     LC_DELAY,
     MA_MAX,
     SS_FINAL,
+    SS_RAMP,
     SS_RATIO,
     cycle_reset,
     cycle_update,
@@ -27,7 +31,7 @@ from .detectors import (
     steady_reset,
     steady_update,
 )
-from .enums import ErrorId, ModelForm, Phase
+from .enums import ErrorId, ModelForm, Phase, WarningBit
 from .identify import (
     THETA_CRITICAL_CAP,
     THETA_LIMIT_CYCLE,
@@ -44,6 +48,20 @@ from .relay import ideal_relay, saturation_relay
 from .step_fit import fit_pretest, record_reset, record_sample
 from .tuning import tune
 
+DISTURBANCE_EXCURSION = 2.0
+"""|error| beyond this many |K B| during the cycles means a load disturbance."""
+DISTURBANCE_BIAS = 0.1
+"""Mean relay output over a cycle, as a fraction of B, that means a biased cycle."""
+QUIET_PERIODS = 3.0
+"""Periods without a crossing that mean the oscillation stopped."""
+CYCLE_BUDGET = 1.5
+"""Time budget of a cycle phase: this many (max_cycles + 2) expected periods."""
+SECOND_PERIOD_RATIO = 6.0
+"""Upper bound of the integrator loop's period as a multiple of the first relay period."""
+RAMP_WINDOWS = 10
+"""Successive steady-state windows without any slowing down that mean integrating/unstable."""
+PRETEST_TIMEOUT_FACTOR = 200.0
+"""Default pretest timeout as a multiple of the time the response took to start."""
 RESPONSE_EPS = 1e-9
 """Smallest pv change (relative to 1 + |y0|) that counts as a response in the pretest."""
 FIT_TOL = 0.01
@@ -62,12 +80,6 @@ def _fail(st, error_id):
 def _error_signal(st, pv):
     """Control error around the operating point, signed so that positive asks for +B."""
     return st.plant_sign * (st.y0 - pv)
-
-
-@jit
-def _cycle_budget_exceeded(st, tp, t_phase):
-    too_long = t_phase > tp.cycle_timeout_factor * st.pretest_duration
-    return st.cycle[CY_N] >= tp.max_cycles or too_long
 
 
 @jit
@@ -117,15 +129,21 @@ def _filter_length(st, tp):
 def phase_gain_pretest(st, tp, pv, t, h):
     """Relay at +-B until pv is steady: K = dy/B. Then the relay steps back to 0."""
     t_phase = st.phase_scans * h
-    if t_phase > tp.pretest_timeout:
-        return _fail(st, ErrorId.NO_STEADY_STATE)
     _record(st, pv)
     if st.response_scans == 0:
+        if t_phase > tp.pretest_timeout:
+            return _fail(st, ErrorId.NO_RESPONSE)
         if abs(pv - st.y0) <= max(RESPONSE_EPS * (1.0 + abs(st.y0)), 5.0 * st.noise_std):
             return Phase.GAIN_PRETEST
         st.response_scans = st.phase_scans
     window = max(tp.steady_window / h, float(st.response_scans))
-    if steady_update(st.steady, pv, window, st.y0, tp.steady_tol, st.noise_std) == 0:
+    steady = steady_update(st.steady, pv, window, st.y0, tp.steady_tol, st.noise_std)
+    if st.steady[SS_RAMP] >= RAMP_WINDOWS:
+        return _fail(st, ErrorId.PLANT_NOT_STABLE)
+    timeout = min(tp.pretest_timeout, PRETEST_TIMEOUT_FACTOR * st.response_scans * h)
+    if steady == 0 and t_phase > max(timeout, 10.0 * window * h):
+        return _fail(st, ErrorId.NO_STEADY_STATE)
+    if steady == 0:
         return Phase.GAIN_PRETEST
     dy = st.steady[SS_FINAL] - st.y0
     st.K = dy / (st.step_sign * tp.relay_amplitude)
@@ -140,6 +158,10 @@ def phase_gain_pretest(st, tp, pv, t, h):
     r = st.steady[SS_RATIO]
     st.edge_rate = -math.log(r) / (window * h) if r > 0.0 else 0.0
     st.filter_scans = _filter_length(st, tp)
+    ratio = st.noise_std / abs(st.K * tp.relay_amplitude)
+    if ratio > tp.noise_ratio_max:
+        st.warnings |= WarningBit.NOISE_HIGH
+        st.recommended_amplitude = 2.0 * tp.relay_amplitude * ratio / tp.noise_ratio_max
     st.hysteresis = max(tp.relay_hysteresis, 3.0 * _filtered_noise(st))
     moving_average_reset(st.ma)
     st.relay_out = 0.0
@@ -194,18 +216,56 @@ def phase_dead_time(st, tp, pv, t, h):
         st.hold_scans = 2 * j
     if j < st.hold_scans:
         return Phase.DEAD_TIME
-    cycle_reset(st.cycle)
+    _start_cycles(st)
     moving_average_reset(st.ma)
     lc_delay_reset(st.lc, pv)
     return Phase.RELAY1
 
 
 @jit
-def _cycle(st, tp, s, s_cross, t, h, eps, cross_noise):
-    cycle_update(
-        st.cycle, s, s_cross, t, h, eps, tp.min_cycles, tp.period_tol, tp.amplitude_tol,
+def _cycle(st, tp, s, e, s_cross, t, h, eps, cross_noise, limit, first_experiment):
+    """One scan of a cycle phase: the cycle detector on s and the faults of the phase.
+
+    e is the control error; ``limit`` the phase's time budget [s]. Returns an error id or 0.
+    In the first experiment a cycle whose mean relay output is off zero (a load step biases
+    the duty cycle) re-centres the relay on u0 + bias and repeats the phase."""
+    c = st.cycle
+    ended = cycle_update(
+        c, s, s_cross, t, h, eps, tp.min_cycles, tp.period_tol, tp.amplitude_tol,
         st.noise_std, cross_noise,
     )
+    st.relay_sum += st.relay_out
+    st.relay_count += 1.0
+    kb = abs(st.K_pretest * tp.relay_amplitude)
+    if abs(e) > DISTURBANCE_EXCURSION * kb + 6.0 * st.noise_std:
+        return ErrorId.LOAD_DISTURBANCE
+    if c[CY_N] >= tp.max_cycles:
+        return ErrorId.NOT_CONVERGING
+    if c[CY_N] >= 1.0 and t - c[CY_T_UP] > QUIET_PERIODS * c[CY_P_LAST]:
+        return ErrorId.NO_OSCILLATION
+    if st.phase_scans * h > limit:
+        return ErrorId.NO_OSCILLATION if c[CY_N] == 0.0 else ErrorId.NOT_CONVERGING
+    if ended == 1 and first_experiment:
+        max_amp = tp.max_amplitude if tp.max_amplitude > 0.0 else 2.0 * kb + 3.0 * st.noise_std
+        if c[CY_A_LAST] > max_amp:
+            return ErrorId.AMPLITUDE_TOO_LARGE
+        bias = st.relay_sum / st.relay_count
+        st.relay_sum = 0.0
+        st.relay_count = 0.0
+        if c[CY_N] >= 3.0 and abs(bias) > DISTURBANCE_BIAS * tp.relay_amplitude:
+            if st.disturbance_retries >= tp.max_disturbance_retries:
+                return ErrorId.LOAD_DISTURBANCE
+            st.disturbance_retries += 1
+            st.u_bias += bias
+            cycle_reset(c)
+    return 0
+
+
+@jit
+def _start_cycles(st):
+    cycle_reset(st.cycle)
+    st.relay_sum = 0.0
+    st.relay_count = 0.0
 
 
 @jit
@@ -218,17 +278,18 @@ def phase_relay1(st, tp, pv, t, h):
     st.relay_out = ideal_relay(s_f, previous, tp.relay_amplitude, st.hysteresis)
     switched = previous != 0.0 and st.relay_out != previous
     lc_delay_update(st.lc, -st.plant_sign * s_f, switched, st.tune_scans, h)
-    _cycle(st, tp, s, s_f, t, h, st.hysteresis, _filtered_noise(st))
+    limit = tp.cycle_timeout_factor * st.pretest_duration
+    fault = _cycle(st, tp, s, s, s_f, t, h, st.hysteresis, _filtered_noise(st), limit, True)
+    if fault != 0:
+        return _fail(st, fault)
     if st.cycle[CY_CONVERGED] == 1.0:
         st.amplitude1 = st.cycle[CY_AMPLITUDE]
         st.Ku1 = ultimate_gain(tp.relay_amplitude, st.amplitude1)
         st.period1_relay = st.cycle[CY_PERIOD]
         st.slope1 = tp.sat_slope_factor * st.Ku1
         st.limit_cycle_delay = st.lc[LC_DELAY] - _filter_delay(st, h)
-        cycle_reset(st.cycle)
+        _start_cycles(st)
         return Phase.SAT_RELAY1
-    if _cycle_budget_exceeded(st, tp, st.phase_scans * h):
-        return _fail(st, ErrorId.NO_OSCILLATION)
     return Phase.RELAY1
 
 
@@ -237,15 +298,18 @@ def phase_sat_relay1(st, tp, pv, t, h):
     """Saturation relay of slope 1.15*Ku1: the accurate phase-crossover frequency w1."""
     s = _error_signal(st, pv)
     st.relay_out = saturation_relay(s, st.slope1, tp.relay_amplitude)
-    _cycle(st, tp, s, _filtered(st, s), t, h, st.hysteresis, _filtered_noise(st))
+    limit = CYCLE_BUDGET * (tp.max_cycles + 2) * st.period1_relay
+    fault = _cycle(
+        st, tp, s, s, _filtered(st, s), t, h, st.hysteresis, _filtered_noise(st), limit, True
+    )
+    if fault != 0:
+        return _fail(st, fault)
     if st.cycle[CY_CONVERGED] == 1.0:
         st.period1 = st.cycle[CY_PERIOD]
         st.omega1 = 2.0 * math.pi / st.period1
-        cycle_reset(st.cycle)
+        _start_cycles(st)
         st.integrator = 0.0
         return Phase.RELAY2
-    if _cycle_budget_exceeded(st, tp, st.phase_scans * h):
-        return _fail(st, ErrorId.NO_OSCILLATION)
     return Phase.SAT_RELAY1
 
 
@@ -266,16 +330,18 @@ def phase_relay2(st, tp, pv, t, h):
     """Ideal relay on the integrated error (loop phase -90 deg lower): Ku2 of G/s."""
     z = _integrated_error(st, pv, h)
     st.relay_out = ideal_relay(z, st.relay_out, tp.relay_amplitude, 0.0)
-    _cycle(st, tp, z, z, t, h, 0.0, _integral_noise(st, h))
+    limit = CYCLE_BUDGET * (tp.max_cycles + 2) * SECOND_PERIOD_RATIO * st.period1_relay
+    fault = _cycle(st, tp, z, _error_signal(st, pv), z, t, h, 0.0, _integral_noise(st, h),
+                   limit, False)
+    if fault != 0:
+        return _fail(st, fault)
     if st.cycle[CY_CONVERGED] == 1.0:
         st.amplitude2 = st.cycle[CY_AMPLITUDE]
         st.Ku2 = ultimate_gain(tp.relay_amplitude, st.amplitude2)
         st.period2_relay = st.cycle[CY_PERIOD]
         st.slope2 = tp.sat_slope_factor * st.Ku2
-        cycle_reset(st.cycle)
+        _start_cycles(st)
         return Phase.SAT_RELAY2
-    if _cycle_budget_exceeded(st, tp, st.phase_scans * h):
-        return _fail(st, ErrorId.NO_OSCILLATION)
     return Phase.RELAY2
 
 
@@ -284,14 +350,16 @@ def phase_sat_relay2(st, tp, pv, t, h):
     """Saturation relay of slope 1.15*Ku2 on the integrated error: the -90 deg frequency w2."""
     z = _integrated_error(st, pv, h)
     st.relay_out = saturation_relay(z, st.slope2, tp.relay_amplitude)
-    _cycle(st, tp, z, z, t, h, 0.0, _integral_noise(st, h))
+    limit = CYCLE_BUDGET * (tp.max_cycles + 2) * st.period2_relay
+    fault = _cycle(st, tp, z, _error_signal(st, pv), z, t, h, 0.0, _integral_noise(st, h),
+                   limit, False)
+    if fault != 0:
+        return _fail(st, fault)
     if st.cycle[CY_CONVERGED] == 1.0:
         st.period2 = st.cycle[CY_PERIOD]
         st.omega2 = 2.0 * math.pi / st.period2
         st.relay_out = 0.0
         return Phase.COMPUTE
-    if _cycle_budget_exceeded(st, tp, st.phase_scans * h):
-        return _fail(st, ErrorId.NO_OSCILLATION)
     return Phase.SAT_RELAY2
 
 

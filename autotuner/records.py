@@ -58,6 +58,12 @@ TUNER_PARAMS = np.dtype(
         ("tune_from_refined", "i8"),  # 1: tune from the refined model when it converged
         ("rule", "i8"),  # tuning rule (autotuner.tuning.RULE_*)
         ("tau_c", "f8"),  # SIMC closed-loop time constant [s]; 0 = theta
+        ("pv_band", "f8"),  # |pv - y0| that aborts the test [pv units]; 0 = 4 |K B|
+        ("max_amplitude", "f8"),  # largest cycle amplitude [pv units]; 0 = 2 |K B|
+        ("setpoint_tol", "f8"),  # setpoint change that aborts the test [pv units]
+        ("stale_scans", "i8"),  # scans without a fresh pv that abort the test
+        ("max_disturbance_retries", "i8"),  # re-centred repeats of a disturbed cycle phase
+        ("noise_ratio_max", "f8"),  # noise / |K B| above which noise_high is warned
     ]
 )
 
@@ -83,6 +89,13 @@ TUNER_STATE = np.dtype(
         ("phase_end", "f8", (N_PHASES,)),
         # operating point and saved settings
         ("u0", "f8"),
+        ("sp0", "f8"),  # setpoint at the start of the test
+        ("u_bias", "f8"),  # relay centre shift that compensates a load step [cv]
+        ("relay_sum", "f8"),  # sum and count of the relay output over the running cycle
+        ("relay_count", "f8"),
+        ("stale_count", "i8"),
+        ("disturbance_retries", "i8"),
+        ("recommended_amplitude", "f8"),  # relay amplitude for noise_ratio_max [cv]
         ("y0", "f8"),
         ("y_sum", "f8"),
         ("dy2_sum", "f8"),  # sum of squared pv differences in the freeze window

@@ -34,7 +34,15 @@ def _check(name, value, *, above=None, minval=None, maxval=None, integer=False):
 
 @dataclass(frozen=True)
 class TunerSettings:
-    """Tuner parameters; times in seconds, amplitudes in output (cv) or pv units."""
+    """Tuner parameters; times in seconds, amplitudes in output (cv) or pv units.
+
+    pv_band: the test aborts when |pv - y0| exceeds it (0: 4 |K B| once K is known).
+    max_amplitude: largest allowed first-harmonic amplitude of the relay cycles in pv units
+    (0: 2 |K B|). setpoint_tol: allowed setpoint change during the test. stale_scans: scans
+    without a fresh pv that abort the test. max_disturbance_retries: re-centred repeats of a
+    cycle phase biased by a load step. noise_ratio_max: pv noise / |K B| above which the
+    noise_high warning recommends a larger relay amplitude.
+    """
 
     sample_time: float = 0.01
     relay_amplitude: float = 0.1
@@ -58,6 +66,12 @@ class TunerSettings:
     tune_from_refined: bool = True
     rule: str = "simc"
     tau_c: float = 0.0
+    pv_band: float = 0.0
+    max_amplitude: float = 0.0
+    setpoint_tol: float = 0.0
+    stale_scans: int = 10
+    max_disturbance_retries: int = 2
+    noise_ratio_max: float = 0.05
 
     def __post_init__(self):
         _check("sample_time", self.sample_time, above=0.0, maxval=60.0)
@@ -79,6 +93,12 @@ class TunerSettings:
         _check("refine_max_iter", self.refine_max_iter, minval=1, integer=True)
         _check("refine_tol", self.refine_tol, above=0.0, maxval=0.1)
         _check("tau_c", self.tau_c, minval=0.0)
+        _check("pv_band", self.pv_band, minval=0.0)
+        _check("max_amplitude", self.max_amplitude, minval=0.0)
+        _check("setpoint_tol", self.setpoint_tol, minval=0.0)
+        _check("stale_scans", self.stale_scans, minval=1, integer=True)
+        _check("max_disturbance_retries", self.max_disturbance_retries, minval=0, integer=True)
+        _check("noise_ratio_max", self.noise_ratio_max, above=0.0, maxval=1.0)
         if self.rule not in RULE_NAMES:
             raise SettingsError(f"rule must be one of {', '.join(RULE_NAMES)}, got {self.rule!r}")
         for f in ("refine", "tune_from_refined"):
