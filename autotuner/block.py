@@ -97,6 +97,7 @@ def _start_test(st, tp, pp, ps, mode_request, sp):
     st.dy2_sum = 0.0
     st.noise_std = 0.0
     st.filter_scans = 1
+    st.filter_delay = 0.0
     st.hysteresis = tp.relay_hysteresis
     st.relay_out = 0.0
     st.plant_sign = 1.0

@@ -50,6 +50,7 @@ CY_PH_IM = 18
 CY_ROT_RE = 19
 CY_ROT_IM = 20
 CY_HISTORY = 8  # cycles kept
+NOISY_HALF = 4  # with noise: the newest 4 cycles are compared with the 4 before
 CY_P_HIST = 21  # periods of the last CY_HISTORY cycles, newest first
 CY_A_HIST = CY_P_HIST + CY_HISTORY  # their amplitudes
 CYCLE_SLOTS = CY_A_HIST + CY_HISTORY
@@ -150,29 +151,43 @@ def _harmonic_amplitude(m):
 
 
 @jit
+def _half_stats(m, base, start, k):
+    """Mean and variance of k history entries from index start."""
+    mean = 0.0
+    for i in range(k):
+        mean += m[base + start + i]
+    mean /= k
+    var = 0.0
+    for i in range(k):
+        d = m[base + start + i] - mean
+        var += d * d
+    return mean, var / max(k - 1, 1)
+
+
+@jit
 def _settled(m, k, h, period_tol, amplitude_tol, noise, cross_noise):
     """Means of the newest k cycles against the k before: agree within the tolerances,
-    widened by what the noise explains. Writes the results."""
-    p_new = p_old = a_new = a_old = 0.0
-    for i in range(k):
-        p_new += m[CY_P_HIST + i]
-        p_old += m[CY_P_HIST + k + i]
-        a_new += m[CY_A_HIST + i]
-        a_old += m[CY_A_HIST + k + i]
-    p_new /= k
-    p_old /= k
-    a_new /= k
-    a_old /= k
+    widened by the noise (the predicted crossing jitter, or with noise the spread the cycles
+    show, whichever is larger). Writes the results."""
+    p_new, vp_new = _half_stats(m, CY_P_HIST, 0, k)
+    p_old, vp_old = _half_stats(m, CY_P_HIST, k, k)
+    a_new, va_new = _half_stats(m, CY_A_HIST, 0, k)
+    a_old, va_old = _half_stats(m, CY_A_HIST, k, k)
     m[CY_PERIOD] = 0.5 * (p_new + p_old)
     m[CY_AMPLITUDE] = 0.5 * (a_new + a_old)
-    if not a_new > 0.0:
+    if not (a_new > 0.0 and a_old > 0.0):
         return 0
     # crossing-time jitter: noise / slope at the crossing (2 pi A / P); per period x sqrt 2
     jitter = np.sqrt(2.0) * cross_noise * p_new / (2.0 * np.pi * a_new)
-    p_tol = period_tol * p_new + 3.0 * jitter * np.sqrt(2.0 / k)
+    p_spread = jitter * np.sqrt(2.0 / k)
     # first harmonic of white noise over n = P/h samples: std noise * sqrt(2/n)
-    a_tol = amplitude_tol * a_new + 3.0 * noise * np.sqrt(2.0 * h / p_new) * np.sqrt(2.0 / k)
-    return 1 if abs(p_new - p_old) <= p_tol and abs(a_new - a_old) <= a_tol else 0
+    a_spread = max(noise, cross_noise) * np.sqrt(2.0 * h / p_new) * np.sqrt(2.0 / k)
+    if noise > 0.0:
+        p_spread = max(p_spread, np.sqrt((vp_new + vp_old) / k))
+        a_spread = max(a_spread, np.sqrt((va_new + va_old) / k))
+    p_ok = abs(p_new - p_old) <= period_tol * p_new + 3.0 * p_spread
+    a_ok = abs(a_new - a_old) <= amplitude_tol * a_new + 3.0 * a_spread
+    return 1 if p_ok and a_ok else 0
 
 
 @jit
@@ -213,7 +228,7 @@ def cycle_update(
             m[CY_A_HIST] = m[CY_A_LAST]
             m[CY_N] += 1.0
             ended = 1
-            k = 1 if noise == 0.0 else 3
+            k = 1 if noise == 0.0 else NOISY_HALF
             if m[CY_N] >= max(min_cycles, 2 * k + 1):
                 m[CY_CONVERGED] = _settled(
                     m, k, h, period_tol, amplitude_tol, noise, cross_noise

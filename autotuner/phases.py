@@ -158,6 +158,7 @@ def phase_gain_pretest(st, tp, pv, t, h):
     r = st.steady[SS_RATIO]
     st.edge_rate = -math.log(r) / (window * h) if r > 0.0 else 0.0
     st.filter_scans = _filter_length(st, tp)
+    st.filter_delay = _filter_delay(st, h)
     ratio = st.noise_std / abs(st.K * tp.relay_amplitude)
     if ratio > tp.noise_ratio_max:
         st.warnings |= WarningBit.NOISE_HIGH
@@ -227,12 +228,16 @@ def _cycle(st, tp, s, e, s_cross, t, h, eps, cross_noise, limit, first_experimen
     """One scan of a cycle phase: the cycle detector on s and the faults of the phase.
 
     e is the control error; ``limit`` the phase's time budget [s]. Returns an error id or 0.
+    In the first experiment pv noise enters the loop, so the detector averages more cycles and
+    allows for their spread; the integrated error of the second is smooth (only its small
+    crossing jitter widens the tolerances).
     In the first experiment a cycle whose mean relay output is off zero (a load step biases
     the duty cycle) re-centres the relay on u0 + bias and repeats the phase."""
     c = st.cycle
+    noise = st.noise_std if first_experiment else 0.0
     ended = cycle_update(
-        c, s, s_cross, t, h, eps, tp.min_cycles, tp.period_tol, tp.amplitude_tol,
-        st.noise_std, cross_noise,
+        c, s, s_cross, t, h, eps, tp.min_cycles, tp.period_tol, tp.amplitude_tol, noise,
+        cross_noise,
     )
     st.relay_sum += st.relay_out
     st.relay_count += 1.0
@@ -295,13 +300,13 @@ def phase_relay1(st, tp, pv, t, h):
 
 @jit
 def phase_sat_relay1(st, tp, pv, t, h):
-    """Saturation relay of slope 1.15*Ku1: the accurate phase-crossover frequency w1."""
+    """Saturation relay of slope 1.15*Ku1 (on the averaged error when noisy, a pure delay the
+    closed form accounts for): the accurate phase-crossover frequency w1."""
     s = _error_signal(st, pv)
-    st.relay_out = saturation_relay(s, st.slope1, tp.relay_amplitude)
+    s_f = _filtered(st, s)
+    st.relay_out = saturation_relay(s_f, st.slope1, tp.relay_amplitude)
     limit = CYCLE_BUDGET * (tp.max_cycles + 2) * st.period1_relay
-    fault = _cycle(
-        st, tp, s, s, _filtered(st, s), t, h, st.hysteresis, _filtered_noise(st), limit, True
-    )
+    fault = _cycle(st, tp, s, s, s_f, t, h, st.hysteresis, _filtered_noise(st), limit, True)
     if fault != 0:
         return _fail(st, fault)
     if st.cycle[CY_CONVERGED] == 1.0:
@@ -327,11 +332,13 @@ def _integral_noise(st, h):
 
 @jit
 def phase_relay2(st, tp, pv, t, h):
-    """Ideal relay on the integrated error (loop phase -90 deg lower): Ku2 of G/s."""
+    """Ideal relay on the integrated error (loop phase -90 deg lower): Ku2 of G/s. With noise
+    the relay and the crossings get a hysteresis of 3 times the integrated noise."""
     z = _integrated_error(st, pv, h)
-    st.relay_out = ideal_relay(z, st.relay_out, tp.relay_amplitude, 0.0)
+    eps = 3.0 * _integral_noise(st, h)
+    st.relay_out = ideal_relay(z, st.relay_out, tp.relay_amplitude, eps)
     limit = CYCLE_BUDGET * (tp.max_cycles + 2) * SECOND_PERIOD_RATIO * st.period1_relay
-    fault = _cycle(st, tp, z, _error_signal(st, pv), z, t, h, 0.0, _integral_noise(st, h),
+    fault = _cycle(st, tp, z, _error_signal(st, pv), z, t, h, eps, _integral_noise(st, h),
                    limit, False)
     if fault != 0:
         return _fail(st, fault)
@@ -351,7 +358,8 @@ def phase_sat_relay2(st, tp, pv, t, h):
     z = _integrated_error(st, pv, h)
     st.relay_out = saturation_relay(z, st.slope2, tp.relay_amplitude)
     limit = CYCLE_BUDGET * (tp.max_cycles + 2) * st.period2_relay
-    fault = _cycle(st, tp, z, _error_signal(st, pv), z, t, h, 0.0, _integral_noise(st, h),
+    eps = 3.0 * _integral_noise(st, h)
+    fault = _cycle(st, tp, z, _error_signal(st, pv), z, t, h, eps, _integral_noise(st, h),
                    limit, False)
     if fault != 0:
         return _fail(st, fault)
@@ -378,7 +386,8 @@ def _fit_record(st, tp, w1, w2, h):
     returns theta (NaN on failure) and updates K."""
     theta_max = (st.record_scans - st.edge_scan) * h
     theta, _, gain = fit_pretest(
-        st.record, st.record_info, h, st.step_scan, st.edge_scan, w1, w2, theta_max
+        st.record, st.record_info, h, st.step_scan, st.edge_scan, w1, w2, st.filter_delay,
+        theta_max,
     )
     K = gain / (st.step_sign * tp.relay_amplitude)
     if not (theta > 0.0 and K * st.plant_sign > 0.0):
@@ -392,7 +401,7 @@ def _closed_form(st, theta):
     """The closed-form model for dead time theta; 0 if a or b is not positive."""
     st.theta = theta
     st.rtheta = theta
-    st.a, st.b = solve_ab(theta, st.omega1, st.omega2)
+    st.a, st.b = solve_ab(theta, st.omega1, st.omega2, st.filter_delay)
     if not (st.a > 0.0 and st.b > 0.0):
         return 0
     st.form = model_form(st.a, st.b)
@@ -406,6 +415,7 @@ def phase_compute(st, tp, pv, t, h):
     model (its theta_c caps the dead time in the refinement)."""
     st.relay_out = 0.0
     st.Tm, st.theta_c = critically_damped(abs(st.K), st.Ku1, st.omega1)
+    st.theta_c -= st.filter_delay  # the first loop's filter delay is not the plant's
     st.theta_source = THETA_PRETEST
     if _closed_form(st, st.dead_time) == 0:
         return _fail(st, ErrorId.MEASUREMENTS_INCONSISTENT)
@@ -465,7 +475,7 @@ def phase_refine(st, tp, pv, t, h):
     first iteration also applies the dead-time rule) and shift the effective frequencies by
     the period mismatch."""
     st.relay_out = 0.0
-    a, b = solve_ab(st.rtheta, st.omega1_eff, st.omega2_eff)
+    a, b = solve_ab(st.rtheta, st.omega1_eff, st.omega2_eff, st.filter_delay)
     if not (a > 0.0 and b > 0.0):
         return Phase.TUNE
     st.refine_iter += 1
@@ -484,7 +494,8 @@ def phase_refine(st, tp, pv, t, h):
             st.rtheta = theta
             return _refine_again(st, tp)
     p1, _ = model_cycle(
-        st.K, st.rtheta, a, b, h, LOOP_SATURATION, st.slope1, B, 0.0, 1, st.period1, tp
+        st.K, st.rtheta, a, b, h, LOOP_SATURATION, st.slope1, B, 0.0, st.filter_scans,
+        st.period1, tp,
     )
     p2, _ = model_cycle(
         st.K, st.rtheta, a, b, h, LOOP_SATURATION_INTEGRAL, st.slope2, B, 0.0, 1, st.period2, tp

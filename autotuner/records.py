@@ -103,6 +103,7 @@ TUNER_STATE = np.dtype(
         ("noise_std", "f8"),  # pv noise estimated in the freeze window [pv units]
         ("hysteresis", "f8"),  # relay hysteresis in use [pv units]
         ("filter_scans", "i8"),  # moving-average length for noisy signals
+        ("filter_delay", "f8"),  # its delay (filter_scans - 1) h / 2 [s]
         ("ma", "f8", (MA_SLOTS,)),
         ("ma_ring", "f8", (MA_MAX,)),
         ("old_kp", "f8"),

@@ -105,9 +105,10 @@ def model_cycle(
     harmonic of the relay's input signal).
 
     The loop starts from rest; the saturation loops first run one ideal-relay cycle to reach
-    the oscillation. The ideal relay acts on the moving average of ``filter_scans`` samples
-    with the given hysteresis, as in the experiment; the detectors are the experiment's, with
-    its tolerances. NaN where the loop does not converge within the cycle budget."""
+    the oscillation. The relays act on the moving average of ``filter_scans`` samples (the
+    ideal one with the given hysteresis), as in the experiment; the detectors are the
+    experiment's, with its tolerances. NaN where the loop does not converge within the cycle
+    budget."""
     ad = np.empty((2, 2))
     b_early = np.empty(2)
     b_late = np.empty(2)
@@ -133,7 +134,7 @@ def model_cycle(
             s = z
         s_f = moving_average(ma, ma_ring, s, filter_scans)
         if saturating:
-            relay = saturation_relay(s, slope, amplitude)
+            relay = saturation_relay(s_f, slope, amplitude)
         else:
             relay = ideal_relay(s_f, relay, amplitude, hysteresis)
         cycle_update(

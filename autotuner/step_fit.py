@@ -82,9 +82,9 @@ def record_sample(buf, info, pv):
 
 
 @jit
-def _fit_at(theta, buf, info, h, step_scan, edge_scan, w1, w2):
+def _fit_at(theta, buf, info, h, step_scan, edge_scan, w1, w2, lag1):
     """(residual sum of squares, y0, G) of the linear fit at theta; inf without a model."""
-    a, b = solve_ab(theta, w1, w2)
+    a, b = solve_ab(theta, w1, w2, lag1)
     if not (a > 0.0 and b > 0.0):
         return math.inf, math.nan, math.nan
     n = int(info[REC_COUNT])
@@ -110,16 +110,16 @@ def _fit_at(theta, buf, info, h, step_scan, edge_scan, w1, w2):
 
 
 @jit
-def fit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, theta_max):
+def fit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lag1, theta_max):
     """(theta [s], y0, G) minimising the residual over theta in (0, theta_max]; NaNs when
-    the record is too short or no theta gives a model."""
+    the record is too short or no theta gives a model. ``lag1``: see identify.solve_ab."""
     if info[REC_COUNT] < 16 or not theta_max > 0.0:
         return math.nan, math.nan, math.nan
     best = 0.0
     best_sse = math.inf
     step = theta_max / GRID
     for k in range(1, GRID + 1):
-        e, _, _ = _fit_at(k * step, buf, info, h, step_scan, edge_scan, w1, w2)
+        e, _, _ = _fit_at(k * step, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
         if e < best_sse:
             best_sse = e
             best = k * step
@@ -130,21 +130,21 @@ def fit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, theta_max):
     g = 0.5 * (math.sqrt(5.0) - 1.0)
     x1 = hi - g * (hi - lo)
     x2 = lo + g * (hi - lo)
-    f1, _, _ = _fit_at(x1, buf, info, h, step_scan, edge_scan, w1, w2)
-    f2, _, _ = _fit_at(x2, buf, info, h, step_scan, edge_scan, w1, w2)
+    f1, _, _ = _fit_at(x1, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
+    f2, _, _ = _fit_at(x2, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
     for _ in range(GOLDEN_STEPS):
         if f1 < f2:
             hi = x2
             x2 = x1
             f2 = f1
             x1 = hi - g * (hi - lo)
-            f1, _, _ = _fit_at(x1, buf, info, h, step_scan, edge_scan, w1, w2)
+            f1, _, _ = _fit_at(x1, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
         else:
             lo = x1
             x1 = x2
             f1 = f2
             x2 = lo + g * (hi - lo)
-            f2, _, _ = _fit_at(x2, buf, info, h, step_scan, edge_scan, w1, w2)
+            f2, _, _ = _fit_at(x2, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
     theta = 0.5 * (lo + hi)
-    _, y0, gain = _fit_at(theta, buf, info, h, step_scan, edge_scan, w1, w2)
+    _, y0, gain = _fit_at(theta, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
     return theta, y0, gain
