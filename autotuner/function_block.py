@@ -35,8 +35,10 @@ class FunctionBlock:
         start: bool = False,
         abort: bool = False,
         manual_value: float = 0.0,
+        pv_fresh: bool = True,
     ) -> float:
-        """One scan; returns cv. Non-finite pv/sp are handled by the block (never raise)."""
+        """One scan; returns cv. Non-finite pv/sp are handled by the block (never raise);
+        pv_fresh false marks a scan without a new measurement (the output is held)."""
         if mode not in (Mode.MANUAL, Mode.AUTO):
             raise ValueError(f"mode must be Mode.MANUAL or Mode.AUTO, got {mode!r}")
         return scan_step(
@@ -50,6 +52,7 @@ class FunctionBlock:
             bool(start),
             bool(abort),
             float(manual_value),
+            bool(pv_fresh),
         )
 
     def settle(self, cv: float, sp: float) -> None:

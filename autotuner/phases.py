@@ -48,7 +48,7 @@ from .relay import ideal_relay, saturation_relay
 from .step_fit import fit_pretest, record_reset, record_sample
 from .tuning import tune
 
-DISTURBANCE_EXCURSION = 2.0
+DISTURBANCE_EXCURSION = 3.0
 """|error| beyond this many |K B| during the cycles means a load disturbance."""
 DISTURBANCE_BIAS = 0.1
 """Mean relay output over a cycle, as a fraction of B, that means a biased cycle."""
@@ -61,7 +61,11 @@ SECOND_PERIOD_RATIO = 6.0
 RAMP_WINDOWS = 10
 """Successive steady-state windows without any slowing down that mean integrating/unstable."""
 PRETEST_TIMEOUT_FACTOR = 200.0
-"""Default pretest timeout as a multiple of the time the response took to start."""
+"""Pretest timeout: at least this many times the delay before the response started,"""
+PRETEST_WINDOWS = 100.0
+"""... this many steady-state windows,"""
+PRETEST_TAUS = 30.0
+"""... and this many of the settling time constants seen (capped by pretest_timeout)."""
 RESPONSE_EPS = 1e-9
 """Smallest pv change (relative to 1 + |y0|) that counts as a response in the pretest."""
 FIT_TOL = 0.01
@@ -126,6 +130,17 @@ def _filter_length(st, tp):
 
 
 @jit
+def _pretest_timeout(st, tp, window_s):
+    """Time the pretest may take [s]: a multiple of the response delay, of the window and of
+    the settling time constant seen so far, at most pretest_timeout."""
+    r = st.steady[SS_RATIO]
+    tau = -window_s / math.log(r) if 0.0 < r < 1.0 else 0.0
+    scaled = max(PRETEST_TIMEOUT_FACTOR * st.response_scans * tp.sample_time,
+                 PRETEST_WINDOWS * window_s, PRETEST_TAUS * tau)
+    return min(tp.pretest_timeout, scaled)
+
+
+@jit
 def phase_gain_pretest(st, tp, pv, t, h):
     """Relay at +-B until pv is steady: K = dy/B. Then the relay steps back to 0."""
     t_phase = st.phase_scans * h
@@ -140,8 +155,9 @@ def phase_gain_pretest(st, tp, pv, t, h):
     steady = steady_update(st.steady, pv, window, st.y0, tp.steady_tol, st.noise_std)
     if st.steady[SS_RAMP] >= RAMP_WINDOWS:
         return _fail(st, ErrorId.PLANT_NOT_STABLE)
-    timeout = min(tp.pretest_timeout, PRETEST_TIMEOUT_FACTOR * st.response_scans * h)
-    if steady == 0 and t_phase > max(timeout, 10.0 * window * h):
+    if steady == 0 and t_phase > _pretest_timeout(st, tp, window * h):
+        if st.steady[SS_RAMP] >= 3.0:
+            return _fail(st, ErrorId.PLANT_NOT_STABLE)
         return _fail(st, ErrorId.NO_STEADY_STATE)
     if steady == 0:
         return Phase.GAIN_PRETEST

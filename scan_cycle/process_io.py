@@ -13,8 +13,8 @@ from plant_sim.model import DiscretePlant
 
 
 class ProcessIO(Protocol):
-    def read(self) -> float:
-        """The process value of this scan."""
+    def read(self) -> tuple[float, bool]:
+        """The process value of this scan, and whether it is a fresh measurement."""
 
     def write(self, cv: float) -> None:
         """The controller output of this scan."""
@@ -38,10 +38,10 @@ class SimulatedProcess:
         self.load_value = load_value
         self.k = 0
 
-    def read(self) -> float:
+    def read(self) -> tuple[float, bool]:
         p, s = self.plant, self.state
         y = plant_output(p.c, p.d, p.delay_samples, p.has_fraction, s.x, s.ring, s.head)
-        return y + self.noise[self.k] if self.k < self.noise.shape[0] else y
+        return (y + self.noise[self.k] if self.k < self.noise.shape[0] else y), True
 
     def write(self, cv: float) -> None:
         p, s = self.plant, self.state

@@ -18,8 +18,8 @@ def step_once(
     fb: FunctionBlock, process: ProcessIO, k: int, sp: float, u_init: float, start_scan: int
 ) -> tuple[float, float]:
     """Scan k: read pv, run the block in automatic (start from start_scan on), write cv."""
-    pv = process.read()
-    cv = fb.scan(pv, sp, Mode.AUTO, start=k >= start_scan, manual_value=u_init)
+    pv, fresh = process.read()
+    cv = fb.scan(pv, sp, Mode.AUTO, start=k >= start_scan, manual_value=u_init, pv_fresh=fresh)
     process.write(cv)
     return pv, cv
 
