@@ -35,6 +35,9 @@ def _params_valid(tp, pp):
     ok = ok and tp.dead_time_threshold > 0.0 and tp.cycle_timeout_factor > 0.0
     ok = ok and 0 <= tp.rule <= 1 and tp.refine_max_iter >= 1 and tp.refine_tol > 0.0
     ok = ok and tp.mismatch_tol > 0.0
+    ok = ok and math.isfinite(tp.sample_time + tp.relay_amplitude + tp.relay_hysteresis)
+    ok = ok and math.isfinite(tp.steady_tol + tp.period_tol + tp.amplitude_tol)
+    ok = ok and math.isfinite(tp.sat_slope_factor + tp.refine_tol + tp.mismatch_tol)
     return ok and pp.out_max > pp.out_min and math.isfinite(pp.out_max + pp.out_min)
 
 

@@ -50,7 +50,10 @@ CY_PH_IM = 18
 CY_ROT_RE = 19
 CY_ROT_IM = 20
 CY_HISTORY = 8  # cycles kept
+CLEAN_HALF = 2  # noise-free: the newest 2 cycles against the 2 before (a sampled loop may
+# alternate between two slightly different cycles)
 NOISY_HALF = 4  # with noise: the newest 4 cycles are compared with the 4 before
+QUANTUM = 1.01  # period difference, in scans, that a sampled relay loop may keep
 CY_P_HIST = 21  # periods of the last CY_HISTORY cycles, newest first
 CY_A_HIST = CY_P_HIST + CY_HISTORY  # their amplitudes
 CYCLE_SLOTS = CY_A_HIST + CY_HISTORY
@@ -185,7 +188,8 @@ def _settled(m, k, h, period_tol, amplitude_tol, noise, cross_noise):
     if noise > 0.0:
         p_spread = max(p_spread, np.sqrt((vp_new + vp_old) / k))
         a_spread = max(a_spread, np.sqrt((va_new + va_old) / k))
-    p_ok = abs(p_new - p_old) <= period_tol * p_new + 3.0 * p_spread
+    # a sampled loop may settle into a pattern of periods one scan apart: allow h
+    p_ok = abs(p_new - p_old) <= max(period_tol * p_new, QUANTUM * h) + 3.0 * p_spread
     a_ok = abs(a_new - a_old) <= amplitude_tol * a_new + 3.0 * a_spread
     return 1 if p_ok and a_ok else 0
 
@@ -203,8 +207,9 @@ def cycle_update(
     a cycle is the first harmonic of s. ``noise`` and ``cross_noise`` are the standard deviations
     of the noise on s and on s_cross (0 when noise-free): with noise the convergence tolerances
     widen by what it explains and more cycles are averaged.
-    Converged when the mean of the newest k cycles agrees with the k before (k = 1 noise-free,
-    3 with noise) after at least min_cycles; the results are their means."""
+    Converged when the mean of the newest k cycles agrees with the k before (k = CLEAN_HALF
+    noise-free, NOISY_HALF with noise) after at least min_cycles; the results are their
+    means."""
     ended = 0
     if m[CY_STARTED] == 0.0:
         m[CY_STARTED] = 1.0
@@ -228,7 +233,7 @@ def cycle_update(
             m[CY_A_HIST] = m[CY_A_LAST]
             m[CY_N] += 1.0
             ended = 1
-            k = 1 if noise == 0.0 else NOISY_HALF
+            k = CLEAN_HALF if noise == 0.0 else NOISY_HALF
             if m[CY_N] >= max(min_cycles, 2 * k + 1):
                 m[CY_CONVERGED] = _settled(
                     m, k, h, period_tol, amplitude_tol, noise, cross_noise
