@@ -308,7 +308,8 @@ def phase_relay1(st, tp, pv, t, h):
         st.Ku1 = ultimate_gain(tp.relay_amplitude, st.amplitude1)
         st.period1_relay = st.cycle[CY_PERIOD]
         st.slope1 = tp.sat_slope_factor * st.Ku1
-        st.limit_cycle_delay = st.lc[LC_DELAY] - _filter_delay(st, h)
+        lc = st.lc[LC_DELAY] - _filter_delay(st, h)
+        st.limit_cycle_delay = lc if lc > 0.0 else math.nan  # noise can fake a reversal
         _start_cycles(st)
         return Phase.SAT_RELAY1
     return Phase.RELAY1

@@ -113,6 +113,11 @@ def read_result(state: np.ndarray, rule: str, tune_from_refined: bool) -> TuneRe
             ("period2_relay", "period2_relay"),
             ("slope1", "slope1"),
             ("slope2", "slope2"),
+            ("K_pretest", "K_pretest"),
+            ("noise_std", "noise_std"),
+            ("filter_scans", "filter_scans"),
+            ("load_compensation", "u_bias"),
+            ("recommended_relay_amplitude", "recommended_amplitude"),
         )
     }
     closed = refined = None

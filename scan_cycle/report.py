@@ -83,10 +83,13 @@ def summary(x: ExperimentResult) -> str:
         lines.append(f"Status: ERROR {e['code']} {e['name']}: {e['message']}")
     for w in d["warnings"]:
         lines.append(f"Warning {w['code']} {w['name']}: {w['message']}")
+        if w["name"] == "noise_high":
+            lines.append(f"  recommended relay amplitude: "
+                         f"{_f(d['measurements']['recommended_relay_amplitude'])}")
     lines += [
         "Measurements:",
-        f"  K {_f(m['K'])}   dead time {_f(m['dead_time'])} s   "
-        f"limit-cycle delay {_f(m['limit_cycle_delay'])} s",
+        f"  K {_f(m['K'])} (pretest {_f(m['K_pretest'])})   dead time {_f(m['dead_time'])} s"
+        f"   limit-cycle delay {_f(m['limit_cycle_delay'])} s   noise {_f(m['noise_std'])}",
         f"  relay 1: A {_f(m['amplitude1'])}  Ku1 {_f(m['Ku1'])}  "
         f"period {_f(m['period1_relay'])} s;"
         f" saturation relay: period {_f(m['period1'])} s  w1 {_f(m['omega1'])} rad/s",
