@@ -70,6 +70,8 @@ RESPONSE_EPS = 1e-9
 """Smallest pv change (relative to 1 + |y0|) that counts as a response in the pretest."""
 FIT_TOL = 0.01
 """Change of the fitted dead time, in scan periods, that ends the alternation."""
+FILTER_SHARE = 0.5
+"""Longest moving average, as a share of the pretest's response delay."""
 FILTER_TARGET = 0.002
 """Noise left after the moving average, as a fraction of the pretest step |K B|."""
 
@@ -120,12 +122,12 @@ def phase_freeze(st, tp, pv, t, h):
 @jit
 def _filter_length(st, tp):
     """Moving-average length for the noisy signals: enough samples to bring the noise to
-    FILTER_TARGET of |K B|, at most a quarter of the pretest response delay."""
+    FILTER_TARGET of |K B|, at most FILTER_SHARE of the pretest response delay."""
     if st.noise_std == 0.0:
         return 1
     target = FILTER_TARGET * abs(st.K * tp.relay_amplitude)
     n = (st.noise_std / target) ** 2
-    n = min(n, 0.25 * st.response_scans, float(MA_MAX))
+    n = min(n, FILTER_SHARE * st.response_scans, float(MA_MAX))
     return max(1, int(n))
 
 
