@@ -142,15 +142,16 @@ def _start_cycle(m, h):
 
 
 @jit
-def _harmonic_amplitude(m):
-    """First-harmonic amplitude of the finished cycle (mean removed); 0 without a period."""
+def _harmonic_amplitude(m, period_scans):
+    """First-harmonic amplitude of the finished cycle (mean removed), normalised by the
+    cycle's own length in scans (not its whole-sample count); 0 without a period."""
     n = m[CY_COUNT]
     if m[CY_ROT_RE] == 0.0 and m[CY_ROT_IM] == 0.0 or n < 4.0:
         return 0.0
     mean = m[CY_SUM] / n
     re = m[CY_H_RE] - mean * m[CY_E_RE]
     im = m[CY_H_IM] - mean * m[CY_E_IM]
-    return 2.0 * np.sqrt(re * re + im * im) / n
+    return 2.0 * np.sqrt(re * re + im * im) / period_scans
 
 
 @jit
@@ -227,7 +228,7 @@ def cycle_update(
             for i in range(CY_HISTORY - 1, 0, -1):
                 m[CY_P_HIST + i] = m[CY_P_HIST + i - 1]
                 m[CY_A_HIST + i] = m[CY_A_HIST + i - 1]
-            m[CY_A_LAST] = _harmonic_amplitude(m)
+            m[CY_A_LAST] = _harmonic_amplitude(m, (tc - m[CY_T_UP]) / h)
             m[CY_P_LAST] = tc - m[CY_T_UP]
             m[CY_P_HIST] = m[CY_P_LAST]
             m[CY_A_HIST] = m[CY_A_LAST]

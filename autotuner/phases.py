@@ -20,6 +20,7 @@ from .detectors import (
     LC_DELAY,
     MA_MAX,
     SS_FINAL,
+    SS_M2,
     SS_RAMP,
     SS_RATIO,
     cycle_reset,
@@ -112,6 +113,8 @@ def phase_freeze(st, tp, pv, t, h):
         return Phase.FREEZE
     st.y0 = st.y_sum / st.phase_scans
     st.noise_std = math.sqrt(st.dy2_sum / (2.0 * (st.phase_scans - 1)))
+    if st.noise_std <= RESPONSE_EPS * (1.0 + abs(st.y0)):
+        st.noise_std = 0.0  # rounding, not noise
     st.relay_out = st.step_sign * tp.relay_amplitude
     st.step_scan = st.record_scans - 1
     steady_reset(st.steady)
@@ -172,7 +175,7 @@ def phase_gain_pretest(st, tp, pv, t, h):
     st.plant_sign = 1.0 if st.K > 0.0 else -1.0
     st.pretest_duration = t_phase
     st.edge_final = st.steady[SS_FINAL]
-    st.edge_y = pv if st.noise_std == 0.0 else st.edge_final
+    st.edge_y = pv if st.noise_std == 0.0 else st.steady[SS_M2]
     r = st.steady[SS_RATIO]
     st.edge_rate = -math.log(r) / (window * h) if r > 0.0 else 0.0
     st.filter_scans = _filter_length(st, tp)
@@ -218,7 +221,7 @@ def phase_dead_time(st, tp, pv, t, h):
     for the dead-time fit of a noisy process."""
     j = st.phase_scans
     timeout = tp.dead_time_timeout if tp.dead_time_timeout > 0.0 else st.pretest_duration
-    if j * h > timeout:
+    if math.isnan(st.dead_time) and j * h > timeout:
         return _fail(st, ErrorId.NO_RESPONSE)
     trend = st.edge_y + (st.edge_final - st.edge_y) * (1.0 - math.exp(-st.edge_rate * j * h))
     deviation = (trend - _filtered(st, pv)) * st.step_sign * st.plant_sign
@@ -436,13 +439,12 @@ def phase_compute(st, tp, pv, t, h):
     st.Tm, st.theta_c = critically_damped(abs(st.K), st.Ku1, st.omega1)
     st.theta_c -= st.filter_delay  # the first loop's filter delay is not the plant's
     st.theta_source = THETA_PRETEST
-    if _closed_form(st, st.dead_time) == 0:
-        return _fail(st, ErrorId.MEASUREMENTS_INCONSISTENT)
-    if st.noise_std > 0.0:
+    theta = st.dead_time
+    if st.noise_std > 0.0:  # the timer is late with noise: fit the recorded pretest
         theta = _fit_record(st, tp, st.omega1, st.omega2, h)
-        if not theta > 0.0 or _closed_form(st, theta) == 0:
-            return _fail(st, ErrorId.MEASUREMENTS_INCONSISTENT)
         st.theta_source = THETA_STEP_FIT
+    if not theta > 0.0 or _closed_form(st, theta) == 0:
+        return _fail(st, ErrorId.MEASUREMENTS_INCONSISTENT)
     st.omega1_eff = st.omega1
     st.omega2_eff = st.omega2
     st.refine_iter = 0

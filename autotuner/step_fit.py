@@ -89,12 +89,13 @@ def _fit_at(theta, buf, info, h, step_scan, edge_scan, w1, w2, lag1):
         return math.inf, math.nan, math.nan
     n = int(info[REC_COUNT])
     decim = info[REC_DECIM]
+    offset = buf[0]  # sums about the first sample: no cancellation for a large pv
     sx = sxx = sy = sxy = syy = 0.0
     for i in range(n):
         k = (i + 0.5) * decim - 0.5  # block centre, scans from the record start
         x = unit_step((k - step_scan) * h - theta, a, b)
         x -= unit_step((k - edge_scan) * h - theta, a, b)
-        y = buf[i]
+        y = buf[i] - offset
         sx += x
         sxx += x * x
         sy += y
@@ -106,7 +107,7 @@ def _fit_at(theta, buf, info, h, step_scan, edge_scan, w1, w2, lag1):
     g = (n * sxy - sx * sy) / det
     y0 = (sy - g * sx) / n
     sse = syy - y0 * sy - g * sxy
-    return sse, y0, g
+    return sse, y0 + offset, g
 
 
 @jit

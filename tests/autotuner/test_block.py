@@ -9,6 +9,7 @@ import pytest
 from autotuner.block import scan_step
 from autotuner.enums import ErrorId, Mode, Phase
 from autotuner.records import PID_STATE, TUNER_STATE, new_record
+from autotuner.result import THETA_SOURCES
 from autotuner.settings import PidSettings, TunerSettings
 from plant_sim.kernel import plant_advance, plant_output
 from plant_sim.model import PlantSpec, discretize
@@ -116,22 +117,55 @@ def test_start_enters_freeze_and_holds_the_output_before_start():
     for _ in range(10):
         u_before = blk.scan(1.9, 2.0)
     assert u_before != 4.0
+    integral = float(blk.ps[0]["integral"])
     cv = blk.scan(1.9, 2.0, start=True)
     s = blk.s
     assert s["mode"] == Mode.TUNING and s["busy"] == 1 and s["phase"] == Phase.FREEZE
-    assert s["u0"] == u_before
-    assert cv == u_before
+    # in automatic with integral action u0 is the PID's integral term (its steady output),
+    # not the last output, which also holds the proportional part Kp e = 0.05
+    assert s["u0"] == integral
+    assert u_before - s["u0"] == pytest.approx(0.5 * 0.1, rel=0.01)
+    assert cv == s["u0"]
+    u0 = s["u0"]
     assert s["step_sign"] == 1.0
     assert (s["old_kp"], s["old_ti"], s["old_td"]) == blk.pid()
     # freeze: the output is held whatever pv does
     for k in range(19):
-        assert blk.scan(1.9 + 0.01 * k, 2.0, start=True) == u_before
+        assert blk.scan(1.9 + 0.01 * k, 2.0, start=True) == u0
         assert blk.s["phase"] == Phase.FREEZE
     # then the relay steps up by B
-    assert blk.scan(2.0, 2.0, start=True) == pytest.approx(u_before + B, rel=1e-15)
+    assert blk.scan(2.0, 2.0, start=True) == pytest.approx(u0 + B, rel=1e-15)
     assert blk.s["phase"] == Phase.GAIN_PRETEST
     assert blk.s["y0"] == pytest.approx(np.mean([1.9 + 0.01 * k for k in range(19)] + [2.0]),
                                         rel=1e-12)
+
+
+def test_start_in_automatic_without_integral_action_freezes_the_last_output():
+    # a P-only controller has no integral term to hold: u0 is the last output
+    blk = Block(pid=PidSettings(kp=0.5, ti=0.0, out_min=0.0, out_max=10.0))
+    blk.scan(2.0, 2.0, Mode.MANUAL, manual=4.0)
+    for _ in range(5):
+        u_before = blk.scan(1.9, 2.0)
+    cv = blk.scan(1.9, 2.0, start=True)
+    assert blk.s["busy"] == 1
+    assert blk.s["u0"] == u_before == cv
+
+
+def test_start_initialises_the_noise_handling():
+    # whatever an earlier test left: no noise, no filter, the parameter's hysteresis
+    blk = Block(tuner=TunerSettings(sample_time=H, relay_amplitude=B, freeze_time=0.1,
+                                    relay_hysteresis=0.003))
+    blk.settle_auto(4.0)
+    s = blk.s
+    s["noise_std"], s["filter_scans"], s["hysteresis"] = 0.5, 77, 0.9
+    s["dy2_sum"], s["y_sum"] = 12.0, 34.0
+    blk.scan(2.0, 2.0, start=True)
+    s = blk.s
+    assert s["busy"] == 1
+    assert s["noise_std"] == 0.0 and s["filter_scans"] == 1 and s["hysteresis"] == 0.003
+    assert s["dy2_sum"] == 0.0 and s["y_sum"] == 0.0
+    for name in ("K", "K_pretest", "dead_time", "theta", "Ku1"):
+        assert math.isnan(s[name])
 
 
 def test_start_acts_on_the_rising_edge_only():
@@ -225,7 +259,7 @@ def test_manual_override_during_the_test_aborts():
     u0 = blk.s["u0"]
     cv = blk.scan(2.0, 2.0, Mode.MANUAL, manual=7.0)
     assert cv == u0
-    assert blk.s["error_id"] == ErrorId.ABORTED and blk.s["busy"] == 0
+    assert blk.s["error_id"] == ErrorId.MANUAL_OVERRIDE and blk.s["busy"] == 0
     assert blk.pid() == old
     # the override takes effect: manual output from the next scan
     assert blk.scan(2.0, 2.0, Mode.MANUAL, manual=7.0) == 7.0
@@ -261,13 +295,17 @@ def test_nan_setpoint_on_the_abort_scan_does_not_break_automatic():
     assert math.isfinite(blk.ps[0]["integral"])
 
 
-def test_nan_setpoint_during_the_test_is_harmless():
+def test_nan_setpoint_during_the_test_aborts_as_a_setpoint_change():
+    # the test identifies the process around the setpoint it started with: a setpoint that
+    # is no longer that one (here not even a number) ends the test, output back to u0
     blk = Block()
+    old = blk.pid()
     _into_pretest(blk)
     u0 = blk.s["u0"]
-    blk.scan(2.0, math.nan)
-    assert blk.s["busy"] == 1
-    blk.scan(2.0, 2.0, abort=True)
+    assert blk.scan(2.0, math.nan) == u0
+    assert blk.s["busy"] == 0 and blk.s["error"] == 1
+    assert blk.s["error_id"] == ErrorId.SETPOINT_CHANGED
+    assert blk.pid() == old
     assert blk.scan(2.0, 2.0) == pytest.approx(u0, abs=1e-9)
 
 
@@ -329,19 +367,39 @@ def test_relay_that_fits_only_downward_is_refused():
     assert cv == pytest.approx(0.95, rel=1e-14)
 
 
+def test_relay_that_fits_only_upward_is_refused():
+    blk = Block(pid=PidSettings(kp=0.5, ti=10.0, out_min=0.0, out_max=1.0))
+    blk.scan(2.0, 2.0, Mode.MANUAL, manual=0.05)
+    cv = blk.scan(2.0, 2.0, Mode.MANUAL, start=True, manual=0.05)
+    assert blk.s["busy"] == 0 and blk.s["error"] == 1
+    assert blk.s["error_id"] == ErrorId.OUTPUT_LIMITS
+    assert cv == pytest.approx(0.05, rel=1e-14)
+
+
+def test_relay_that_just_fits_on_both_sides_is_accepted():
+    blk = Block(pid=PidSettings(kp=0.5, ti=10.0, out_min=0.0, out_max=1.0))
+    blk.scan(2.0, 2.0, Mode.MANUAL, manual=0.5)
+    blk.scan(2.0, 2.0, Mode.MANUAL, start=True, manual=0.5)
+    assert blk.s["busy"] == 1 and blk.s["error"] == 0
+
+
 # --- whole tests on the paper's plant 1 ----------------------------------------------------------
 
 
 def run_plant(gain=2.0, lags=(10.0, 2.0), delay=3.0, u_init=1.0, out_min=-10.0, out_max=10.0,
-              start_scan=100, post_scans=500, n_max=200_000, tuner=None, kp=0.5):
-    """A whole test with scan_cycle.sim_loop.run_simulation (start held high from start_scan).
+              start_scan=100, post_scans=500, n_max=200_000, tuner=None, kp=0.5,
+              noise_std=0.0, seed=0, h=H):
+    """A whole test with scan_cycle.sim_loop.run_simulation (start held high from start_scan),
+    white measurement noise of std noise_std on pv.
 
     Returns (block, scans run, pv, cv, phase traces)."""
-    tuner = tuner or TunerSettings(sample_time=H, relay_amplitude=B)
+    tuner = tuner or TunerSettings(sample_time=h, relay_amplitude=B)
     blk = Block(tuner, PidSettings(kp=math.copysign(kp, gain), ti=10.0, td=0.0,
                                    out_min=out_min, out_max=out_max))
-    dp = discretize(PlantSpec.from_factored(gain, lags, delay=delay), H)
+    dp = discretize(PlantSpec.from_factored(gain, lags, delay=delay), h)
     ps = dp.new_state(u_init)
+    noise = (noise_std * np.random.default_rng(seed).standard_normal(n_max) if noise_std > 0.0
+             else np.zeros(0))
     pv = np.zeros(n_max)
     cv = np.zeros(n_max)
     ph = np.zeros(n_max, dtype=np.int64)
@@ -349,7 +407,7 @@ def run_plant(gain=2.0, lags=(10.0, 2.0), delay=3.0, u_init=1.0, out_min=-10.0, 
         blk.st, blk.tp, blk.pp, blk.ps,
         dp.ad, dp.b_early, dp.b_late, dp.c, dp.d, dp.delay_samples, dp.has_fraction,
         ps.x, ps.ring, ps.head,
-        np.zeros(0), n_max + 1, 0.0, gain * u_init, u_init, start_scan, post_scans,
+        noise, n_max + 1, 0.0, gain * u_init, u_init, start_scan, post_scans,
         pv, cv, ph,
     )
     return blk, n, pv[:n], cv[:n], ph[:n]
@@ -436,6 +494,61 @@ def test_reverse_acting_plant_completes_with_a_negative_gain():
     assert s["K"] == pytest.approx(-2.0, rel=1e-6)
     assert s["new_kp"] < 0.0
     assert blk_pid(s) == pytest.approx((-1.0, 12.0, 20.0 / 12.0), rel=5e-3)
+
+
+def test_plant1_at_a_sample_time_of_20_ms_completes():
+    # SOURCE BUG (phases.phase_gain_pretest): at h = 0.02 s the simulated plant's output in the
+    # freeze wobbles by float rounding (1e-16), so noise_std > 0 and the noisy branch sets
+    # edge_y = edge_final. pv, still settling by ~1e-5 at the falling edge, is then "beyond the
+    # threshold" on the first dead-time scan: dead time 0 and measurements_inconsistent.
+    blk, n, pv, cv, ph = run_plant(h=0.02, n_max=100_000)
+    s = blk.s
+    assert s["error_id"] == ErrorId.NONE and s["done"] == 1
+    assert s["dead_time"] == pytest.approx(3.0, abs=0.021)
+    assert s["rT1"] == pytest.approx(10.0, rel=5e-3)
+
+
+_NOISY = {}
+
+
+def noisy_plant1_run():
+    if "p1" not in _NOISY:
+        _NOISY["p1"] = run_plant(noise_std=1e-3, seed=11, n_max=300_000)
+    return _NOISY["p1"]
+
+
+def test_noisy_plant1_test_completes_with_the_dead_time_fitted_to_the_record():
+    # pv noise of 1e-3 (0.5 % of the pretest step |K B| = 0.2)
+    blk, n, pv, cv, ph = noisy_plant1_run()
+    s = blk.s
+    assert s["done"] == 1 and s["error_id"] == ErrorId.NONE
+    assert s["noise_std"] == pytest.approx(1e-3, rel=0.1)
+    # the threshold detector is late in the noise; the fit to the record is not
+    assert s["dead_time"] > 3.0
+    assert s["theta_source"] == THETA_SOURCES.index("step_fit")
+    rtheta = s["rtheta"] if s["refined"] == 1 else s["theta"]
+    assert rtheta == pytest.approx(3.0, abs=0.05)
+    assert s["K"] == pytest.approx(2.0, rel=0.01)
+    assert s["K_pretest"] == pytest.approx(2.0, rel=0.02)
+    assert s["refined"] == 1
+    assert s["rT1"] == pytest.approx(10.0, rel=0.03)
+    assert s["rT2"] == pytest.approx(2.0, rel=0.05)
+    assert blk_pid(s) == pytest.approx((1.0, 12.0, 20.0 / 12.0), rel=0.03)
+
+
+def test_noisy_plant1_output_is_u0_plus_the_relay_and_u0_the_integral_term():
+    blk, n, pv, cv, ph = noisy_plant1_run()
+    s = blk.s
+    testing = ph != Phase.IDLE
+    # start at scan 100: u0 is the PID's integral term after scan 99, i.e. the last output less
+    # its proportional part Kp e (which carries the noise of the last sample), plus that
+    # scan's integration Kp h/Ti e
+    e = 2.0 - pv[99]
+    assert s["u0"] == pytest.approx(cv[99] - 0.5 * e + 0.5 * H / 10.0 * e, abs=1e-12)
+    assert abs(s["u0"] - cv[99]) > 1e-5
+    assert s["u0"] == pytest.approx(1.0, abs=2e-3)
+    assert np.all(cv[ph == Phase.FREEZE] == s["u0"])
+    assert np.all(np.abs(cv[testing] - s["u0"]) <= B * (1.0 + 1e-12) + abs(s["u_bias"]))
 
 
 def test_test_near_the_upper_output_limit_is_refused_or_still_accurate():

@@ -1,4 +1,4 @@
-"""Detectors (steady state, limit cycle, limit-cycle delay) and the relay elements."""
+"""Detectors (steady state, limit cycle, limit-cycle delay, moving average) and the relays."""
 
 import math
 
@@ -6,9 +6,13 @@ import numpy as np
 import pytest
 
 from autotuner.detectors import (
+    CLEAN_HALF,
+    CY_A_HIST,
+    CY_A_LAST,
     CY_AMPLITUDE,
     CY_CONVERGED,
     CY_N,
+    CY_P_HIST,
     CY_P_LAST,
     CY_PERIOD,
     CY_T_UP,
@@ -16,6 +20,9 @@ from autotuner.detectors import (
     LC_DELAY,
     LC_PENDING,
     LC_SLOTS,
+    MA_MAX,
+    MA_SLOTS,
+    NOISY_HALF,
     SS_FINAL,
     SS_RATIO,
     STEADY_SLOTS,
@@ -23,6 +30,8 @@ from autotuner.detectors import (
     cycle_update,
     lc_delay_reset,
     lc_delay_update,
+    moving_average,
+    moving_average_reset,
     steady_reset,
     steady_update,
 )
@@ -31,17 +40,28 @@ from autotuner.relay import ideal_relay, saturation_relay
 H = 0.01
 
 
+def _noise(n, sigma, seed):
+    """Reproducible white noise of standard deviation sigma."""
+    return sigma * np.random.default_rng(seed).standard_normal(n)
+
+
 # --- steady state ---------------------------------------------------------------------------
 
 
-def _run_steady(signal, n, window, y_start, tol):
+def _run_steady(signal, n, window, y_start, tol, noise=0.0):
     """Feed signal(k) for k < n; (first k that reported steady or None, memory)."""
     m = np.zeros(STEADY_SLOTS)
     steady_reset(m)
     for k in range(n):
-        if steady_update(m, signal(k), window, y_start, tol) == 1:
+        if steady_update(m, signal(k), window, y_start, tol, noise) == 1:
             return k, m
     return None, m
+
+
+def _noise_floor(sigma, window):
+    """Change between window means that noise of std sigma explains (3 sigma of the difference
+    of two means of ``window`` samples)."""
+    return 3.0 * sigma * math.sqrt(2.0 / window)
 
 
 def test_steady_on_exponential_approach_extrapolates_the_final_value():
@@ -91,17 +111,110 @@ def test_constant_signal_is_steady_after_three_windows():
     assert m[SS_FINAL] == 1.25
 
 
+@pytest.mark.parametrize("stop, k_steady", [(1000, 1299), (1050, 1399)])
+def test_a_ramp_that_stops_needs_two_unchanged_windows(stop, k_steady):
+    # windows of 100 samples; the ramp stops at sample ``stop``. The first window whose mean
+    # equals the one before (d2 = 0) still follows a large change (d1): not steady yet; the
+    # window after it is.
+    k, m = _run_steady(lambda k: 1e-3 * min(k, stop), 5000, 100.0, 0.0, 1e-4)
+    assert k == k_steady
+    assert m[SS_FINAL] == pytest.approx(1e-3 * stop, rel=1e-12)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_noisy_constant_is_steady_after_three_windows(seed):
+    sigma, window = 1e-3, 100.0
+    e = _noise(5000, sigma, seed)
+    k, m = _run_steady(lambda k: 1.25 + e[k], 5000, window, 0.0, 1e-4, sigma)
+    # window-mean changes of the order of the noise count as steady
+    assert k == 299
+    assert abs(m[SS_FINAL] - 1.25) < 2.0 * _noise_floor(sigma, window)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_noisy_exponential_is_not_steady_until_it_has_settled(seed):
+    sigma, window, tau = 1e-3, 100.0, 2.0
+    e = _noise(100_000, sigma, seed)
+
+    def y(k):
+        return 1.0 - math.exp(-k * H / tau) + e[k]
+
+    k, m = _run_steady(y, 100_000, window, 0.0, 1e-4, sigma)
+    assert k is not None
+    # the noise must not make the early, still large window changes look steady...
+    assert k * H > 5.0 * tau
+    # ...and it is declared once the change still to come is within what the noise explains
+    floor = _noise_floor(sigma, window)
+    assert math.exp(-k * H / tau) < floor
+    assert abs(m[SS_FINAL] - 1.0) < 2.0 * floor
+
+
+def test_noisy_ramp_is_not_steady():
+    sigma = 1e-3
+    e = _noise(20_000, sigma, 3)
+    k, _ = _run_steady(lambda k: 0.05 * k * H + e[k], 20_000, 100.0, 0.0, 1e-4, sigma)
+    assert k is None
+
+
+# --- moving average -------------------------------------------------------------------------
+
+
+def _ma():
+    m = np.zeros(MA_SLOTS)
+    moving_average_reset(m)
+    return m, np.zeros(MA_MAX)
+
+
+@pytest.mark.parametrize("n", [2, 7, 64, MA_MAX])
+def test_moving_average_is_the_mean_of_the_last_n_samples(n):
+    m, ring = _ma()
+    x = np.random.default_rng(n).standard_normal(3 * n + 11)  # wraps the ring a few times
+    for k, xk in enumerate(x):
+        expected = np.mean(x[max(0, k - n + 1):k + 1])  # fewer while filling
+        assert moving_average(m, ring, xk, n) == pytest.approx(expected, rel=1e-9, abs=1e-12)
+
+
+def test_moving_average_of_a_ramp_lags_by_half_the_window():
+    n = 9
+    m, ring = _ma()
+    for k in range(100):
+        out = moving_average(m, ring, 0.5 * k, n)
+        if k >= n - 1:  # delay (n - 1)/2 scans once filled
+            assert out == pytest.approx(0.5 * (k - 0.5 * (n - 1)), rel=1e-12)
+
+
+@pytest.mark.parametrize("n", [0, 1])
+def test_moving_average_of_one_sample_passes_the_input(n):
+    m, ring = _ma()
+    for x in (3.0, -1.5, 7.25):
+        assert moving_average(m, ring, x, n) == x
+    assert np.all(m == 0.0)
+
+
+def test_moving_average_reset_forgets_the_past():
+    m, ring = _ma()
+    for _ in range(10):
+        moving_average(m, ring, 100.0, 4)
+    moving_average_reset(m)
+    assert moving_average(m, ring, 1.0, 4) == 1.0
+    assert moving_average(m, ring, 3.0, 4) == 2.0
+
+
 # --- limit cycle ----------------------------------------------------------------------------
 
 
-def _run_cycle(signal, n, eps=0.0, min_cycles=4, period_tol=1e-4, amplitude_tol=1e-3, stop=True):
-    """Feed signal(t) at t = k h; (scans fed, number of 'cycle ended' returns, memory)."""
+def _run_cycle(signal, n, eps=0.0, min_cycles=4, period_tol=1e-4, amplitude_tol=1e-3, stop=True,
+               noise=None, cross=None, noise_std=0.0, cross_noise=0.0):
+    """Feed s = signal(t) (+ noise[k]) at t = k h; the crossing signal is s, or cross(s) when
+    given (a filter called once per scan). (scans fed, 'cycle ended' returns, memory)."""
     m = np.zeros(CYCLE_SLOTS)
     cycle_reset(m)
     ended = 0
     for k in range(n):
-        ended += cycle_update(m, signal(k * H), k * H, H, eps, min_cycles, period_tol,
-                              amplitude_tol)
+        s = signal(k * H) + (noise[k] if noise is not None else 0.0)
+        s_cross = cross(s) if cross is not None else s
+        ended += cycle_update(m, s, s_cross, k * H, H, eps, min_cycles, period_tol,
+                              amplitude_tol, noise_std, cross_noise)
         if stop and m[CY_CONVERGED] == 1.0:
             return k + 1, ended, m
     return n, ended, m
@@ -130,6 +243,93 @@ def test_sine_period_to_a_small_fraction_of_a_sample_and_amplitude(period, ampli
     assert m[CY_AMPLITUDE] == pytest.approx(amplitude, rel=1e-4)
     # converges as soon as min_cycles periods agree: a few cycles, not the whole budget
     assert n * H < 6.5 * period
+
+
+@pytest.mark.parametrize("period", [2.345, 3.217])
+def test_first_harmonic_of_each_cycle_is_accurate_when_the_period_is_not_whole_samples(period):
+    # SOURCE BUG (detectors._harmonic_amplitude): a cycle of a sine spans floor or ceil(P/h)
+    # samples, and the harmonic sum is normalised by that sample count n instead of the period
+    # P/h, so each cycle's amplitude is off by (P/h - n)/n: +-0.21 % at P = 2.345 s, +0.22 %
+    # and -0.09 % at 3.217 s, more than amplitude_tol (1e-3) between successive cycles.
+    # It is the same sine every cycle: each cycle must give its amplitude.
+    w = 2.0 * math.pi / period
+    _, _, m = _run_cycle(lambda t: math.sin(w * t + 0.3), int(10 * period / H), stop=False)
+    amplitudes = m[CY_A_HIST:CY_A_HIST + 8]
+    assert m[CY_N] >= 9
+    assert np.all(np.abs(amplitudes - 1.0) < 1e-4)
+
+
+def test_first_cycle_has_no_amplitude_and_convergence_compares_whole_halves():
+    # the first full cycle ran before any period was known, so its harmonic is not measured;
+    # noise-free the newest CLEAN_HALF cycles are compared with the CLEAN_HALF before, all
+    # with amplitudes: at least 2 CLEAN_HALF + 1 cycles even with min_cycles = 2
+    period = 4.0
+    w = 2.0 * math.pi / period
+    m = np.zeros(CYCLE_SLOTS)
+    cycle_reset(m)
+    seen = []
+    for k in range(int(12 * period / H)):
+        s = 0.5 * math.sin(w * k * H + 0.2)
+        if cycle_update(m, s, s, k * H, H, 0.0, 2, 1e-4, 1e-3, 0.0, 0.0) == 1:
+            seen.append((m[CY_N], m[CY_A_LAST], m[CY_CONVERGED]))
+    assert seen[0] == (1.0, 0.0, 0.0)
+    assert seen[1][0] == 2.0 and seen[1][1] == pytest.approx(0.5, rel=1e-4)
+    first = 2 * CLEAN_HALF + 1
+    assert [c for c in seen if c[2] == 1.0][0][0] == first
+    assert all(c[2] == 0.0 for c in seen[:first - 1])
+
+
+def test_noise_free_results_are_the_means_of_the_cycles_compared():
+    # a slowly stretching period: the cycles differ, the results are the mean of the
+    # 2 CLEAN_HALF newest
+    def s(t):
+        return math.sin(2.0 * math.pi * (t / 3.0 - 0.002 * t * t / 9.0))
+
+    _, _, m = _run_cycle(s, int(40 * 3.0 / H), period_tol=0.1, amplitude_tol=0.1)
+    assert m[CY_CONVERGED] == 1.0
+    assert m[CY_P_HIST] != m[CY_P_HIST + 1]
+    k2 = 2 * CLEAN_HALF
+    assert m[CY_PERIOD] == pytest.approx(np.mean(m[CY_P_HIST:CY_P_HIST + k2]), rel=1e-14)
+    assert m[CY_AMPLITUDE] == pytest.approx(np.mean(m[CY_A_HIST:CY_A_HIST + k2]), rel=1e-14)
+    assert m[CY_P_LAST] == m[CY_P_HIST] and m[CY_A_LAST] == m[CY_A_HIST]
+
+
+def test_amplitude_is_the_first_harmonic_around_the_mean():
+    # a sine on a DC offset: the offset is removed, the first harmonic is the sine's amplitude
+    period = 5.0
+    w = 2.0 * math.pi / period
+    _, _, m = _run_cycle(lambda t: 0.3 + math.sin(w * t), int(20 * period / H))
+    assert m[CY_CONVERGED] == 1.0
+    assert m[CY_AMPLITUDE] == pytest.approx(1.0, rel=1e-4)
+    assert m[CY_PERIOD] == pytest.approx(period, abs=1e-3 * H)
+
+
+def test_amplitude_of_a_square_wave_is_4_over_pi_times_its_height():
+    # the first harmonic of a square wave of height A is 4A/pi, not A (half peak-to-peak)
+    period, height = 5.0, 0.7
+    w = 2.0 * math.pi / period
+    _, _, m = _run_cycle(lambda t: height if math.sin(w * t) >= 0.0 else -height,
+                         int(20 * period / H))
+    assert m[CY_CONVERGED] == 1.0
+    assert m[CY_AMPLITUDE] == pytest.approx(4.0 / math.pi * height, rel=1e-4)
+    assert m[CY_PERIOD] == pytest.approx(period, abs=H)
+
+
+def test_crossings_of_a_filtered_copy_amplitude_of_the_raw_signal():
+    # s_cross is a moving average of s: delayed and attenuated, but the crossings are equally
+    # spaced, so the period is exact; the amplitude is measured on s itself
+    period, amplitude, n_ma = 5.0, 0.4, 51
+    w = 2.0 * math.pi / period
+    ma, ring = _ma()
+
+    def cross(s):
+        return moving_average(ma, ring, s, n_ma)
+
+    _, _, m = _run_cycle(lambda t: amplitude * math.sin(w * t), int(20 * period / H),
+                         cross=cross)
+    assert m[CY_CONVERGED] == 1.0
+    assert m[CY_PERIOD] == pytest.approx(period, abs=1e-3 * H)
+    assert m[CY_AMPLITUDE] == pytest.approx(amplitude, rel=1e-4)
 
 
 def test_interpolated_crossing_time_is_accurate():
@@ -163,6 +363,50 @@ def test_decaying_sine_does_not_converge():
     sigma = -math.log(1.02) / period
     _, _, m = _run_cycle(lambda t: math.exp(sigma * t) * math.sin(w * t), int(30 * period / H))
     assert m[CY_CONVERGED] == 0.0
+
+
+# noisy cycles: sine of period 5 s, white noise of std 0.05; the crossings are found on a
+# moving average of 20 samples with a hysteresis of 3 times its remaining noise (as relay1)
+NOISY_PERIOD = 5.0
+NOISE_STD = 0.05
+NOISY_FILTER = 20
+
+
+def _run_noisy_cycle(growth, seed, cycles=40, noise_std=NOISE_STD):
+    w = 2.0 * math.pi / NOISY_PERIOD
+    n = int(cycles * NOISY_PERIOD / H)
+    ma, ring = _ma()
+    cross_noise = NOISE_STD / math.sqrt(NOISY_FILTER)
+    return _run_cycle(
+        lambda t: math.exp(growth * t) * math.sin(w * t), n, eps=3.0 * cross_noise,
+        noise=_noise(n, NOISE_STD, seed), cross=lambda s: moving_average(ma, ring, s, NOISY_FILTER),
+        noise_std=noise_std, cross_noise=cross_noise,
+    )
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_noisy_sine_converges_with_the_period_within_a_few_tenths_of_a_percent(seed):
+    n, ended, m = _run_noisy_cycle(0.0, seed)
+    assert m[CY_CONVERGED] == 1.0
+    # with noise NOISY_HALF cycles are compared with the NOISY_HALF before
+    assert m[CY_N] >= 2 * NOISY_HALF + 1
+    assert ended == m[CY_N]  # no spurious crossings from the noise
+    assert m[CY_PERIOD] == pytest.approx(NOISY_PERIOD, rel=3e-3)
+    assert m[CY_AMPLITUDE] == pytest.approx(1.0, rel=0.01)
+    # the results are the means of the cycles compared
+    k2 = 2 * NOISY_HALF
+    assert m[CY_PERIOD] == pytest.approx(np.mean(m[CY_P_HIST:CY_P_HIST + k2]), rel=1e-14)
+    assert m[CY_AMPLITUDE] == pytest.approx(np.mean(m[CY_A_HIST:CY_A_HIST + k2]), rel=1e-14)
+    assert n * H < (k2 + 6) * NOISY_PERIOD
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_growing_noisy_sine_does_not_converge(seed):
+    growth = math.log(1.05) / NOISY_PERIOD  # +5 % per cycle
+    n, ended, m = _run_noisy_cycle(growth, seed, cycles=30)
+    assert m[CY_CONVERGED] == 0.0
+    assert m[CY_N] >= 25
+    assert m[CY_P_LAST] == pytest.approx(NOISY_PERIOD, rel=0.01)
 
 
 def _chatter_sine(period, chatter):

@@ -1,4 +1,5 @@
-"""The tuning phases, one transition at a time, from hand-built state records.
+"""The tuning phases, one transition at a time, from hand-built state records; and the fit of
+the recorded pretest (autotuner.step_fit) that the compute and refine phases use when noisy.
 
 Each phase function is called once per scan the way the block calls it: ``phase_scans`` and
 ``tune_scans`` are incremented first, then ``phase_xxx(st, tp, pv, t, h)`` with the record
@@ -9,6 +10,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy.linalg import expm
 from scipy.optimize import brentq
 
 from autotuner.detectors import (
@@ -17,18 +19,26 @@ from autotuner.detectors import (
     CY_T_UP,
     LC_DELAY,
     LC_Y_PREV,
+    MA_MAX,
+    MA_SLOTS,
+    NOISY_HALF,
     SS_COUNT,
     cycle_reset,
+    moving_average,
+    moving_average_reset,
 )
 from autotuner.enums import ErrorId, ModelForm, Phase
 from autotuner.identify import (
     THETA_CRITICAL_CAP,
     THETA_LIMIT_CYCLE,
     THETA_PRETEST,
+    THETA_STEP_FIT,
     critically_damped,
     solve_ab,
 )
 from autotuner.phases import (
+    FILTER_SHARE,
+    FILTER_TARGET,
     phase_compute,
     phase_dead_time,
     phase_freeze,
@@ -41,10 +51,19 @@ from autotuner.phases import (
     phase_tune,
     run_phase,
 )
-from autotuner.records import TUNER_STATE, new_record
+from autotuner.records import RECORD_BLOCKS, TUNER_STATE, new_record
 from autotuner.refine import LOOP_RELAY, LOOP_SATURATION, LOOP_SATURATION_INTEGRAL, model_cycle
-from autotuner.relay import saturation_relay
+from autotuner.relay import ideal_relay, saturation_relay
 from autotuner.settings import TunerSettings
+from autotuner.step_fit import (
+    REC_COUNT,
+    REC_DECIM,
+    REC_SLOTS,
+    fit_pretest,
+    record_reset,
+    record_sample,
+    unit_step,
+)
 from autotuner.tuning import RULE_SIMC, RULE_ZN, tune
 from plant_sim.kernel import plant_advance, plant_output
 from plant_sim.model import PlantSpec, discretize
@@ -60,9 +79,15 @@ def params(**kw):
 
 
 def state(**fields):
+    """A state record as the block leaves it for the phase under test: detectors and record
+    reset, results not measured yet (NaN), no noise and no filter (as _start_test sets)."""
     st = new_record(TUNER_STATE)
     cycle_reset(st[0]["cycle"])
-    for k, v in fields.items():
+    record_reset(st[0]["record_info"])
+    defaults = dict(dead_time=math.nan, K_pretest=math.nan, noise_std=0.0, filter_scans=1,
+                    hysteresis=0.0)
+    defaults.update(fields)
+    for k, v in defaults.items():
         st[0][k] = v
     return st
 
@@ -88,6 +113,11 @@ def drive(fn, stay, st, tp, pv_of_j, max_scans, each=None):
         if nxt != stay:
             return nxt, j
     return stay, max_scans
+
+
+def white(n, sigma, seed):
+    """Reproducible white noise of standard deviation sigma."""
+    return sigma * np.random.default_rng(seed).standard_normal(n)
 
 
 # --- plant 1 of the paper, exact frequencies -------------------------------------------------
@@ -134,30 +164,93 @@ def test_freeze_holds_then_steps_the_relay_with_y0_the_mean(step_sign):
     nxt, j = drive(phase_freeze, Phase.FREEZE, st, tp, lambda j: pvs[j - 1], 1000, each)
     assert nxt == Phase.GAIN_PRETEST
     assert j == 100  # 100 scans of 0.01 s = freeze_time
-    assert st[0]["y0"] == pytest.approx(np.mean(pvs), rel=1e-14)
-    assert st[0]["relay_out"] == step_sign * B
-    assert np.all(st[0]["steady"] == 0.0)
-    assert st[0]["response_scans"] == 0
+    s = st[0]
+    assert s["y0"] == pytest.approx(np.mean(pvs), rel=1e-14)
+    # the noise estimate: standard deviation of the sample differences over sqrt 2
+    d = np.diff(pvs)
+    assert s["noise_std"] == pytest.approx(math.sqrt(np.sum(d * d) / (2.0 * 99)), rel=1e-12)
+    assert s["relay_out"] == step_sign * B
+    assert np.all(s["steady"] == 0.0)
+    assert s["response_scans"] == 0
+    # pv is recorded from the first freeze scan; the step comes after the last one
+    assert s["record_scans"] == 100 and s["record_info"][REC_COUNT] == 100
+    assert np.array_equal(s["record"][:100], pvs)
+    assert s["step_scan"] == 99
 
 
-def test_freeze_time_zero_leaves_on_the_first_scan():
+def test_freeze_restarts_the_record():
+    tp = params(freeze_time=0.05)
+    st = state(step_sign=1.0, record_scans=1234)
+    st[0]["record_info"][REC_COUNT] = 99.0
+    st[0]["record_info"][REC_DECIM] = 8.0
+    nxt, j = drive(phase_freeze, Phase.FREEZE, st, tp, lambda j: 2.0 + j, 100)
+    assert (nxt, j) == (Phase.GAIN_PRETEST, 5)
+    assert st[0]["record_scans"] == 5
+    assert st[0]["record_info"][REC_DECIM] == 1.0
+    assert np.array_equal(st[0]["record"][:5], [3.0, 4.0, 5.0, 6.0, 7.0])
+
+
+def test_freeze_time_zero_leaves_after_three_scans():
+    # the noise estimate needs sample differences: at least three scans, whatever freeze_time
     tp = params(freeze_time=0.0)
     st = state(step_sign=1.0)
-    assert scan(phase_freeze, st, tp, 3.5) == Phase.GAIN_PRETEST
-    assert st[0]["y0"] == 3.5
+    pvs = [3.5, 3.7, 3.4]
+    assert scan(phase_freeze, st, tp, pvs[0]) == Phase.FREEZE
+    assert scan(phase_freeze, st, tp, pvs[1]) == Phase.FREEZE
+    assert st[0]["relay_out"] == 0.0
+    assert scan(phase_freeze, st, tp, pvs[2]) == Phase.GAIN_PRETEST
+    assert st[0]["y0"] == pytest.approx(np.mean(pvs), rel=1e-15)
+    assert st[0]["noise_std"] == pytest.approx(math.sqrt((0.2**2 + 0.3**2) / 4.0), rel=1e-12)
+    assert st[0]["relay_out"] == B
+
+
+def test_default_freeze_time_is_ten_seconds():
+    assert TunerSettings().freeze_time == 10.0
+    tp = params()
+    st = state(step_sign=1.0)
+    nxt, j = drive(phase_freeze, Phase.FREEZE, st, tp, lambda j: 1.0, 5000)
+    assert (nxt, j) == (Phase.GAIN_PRETEST, 1000)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_freeze_estimates_white_noise(seed):
+    sigma = 0.02
+    e = white(1000, sigma, seed)
+    tp = params(freeze_time=10.0)
+    st = state(step_sign=1.0)
+    nxt, _ = drive(phase_freeze, Phase.FREEZE, st, tp, lambda j: 5.0 + e[j - 1], 2000)
+    assert nxt == Phase.GAIN_PRETEST
+    assert st[0]["noise_std"] == pytest.approx(sigma, rel=0.08)
+    assert st[0]["y0"] == pytest.approx(5.0, abs=4.0 * sigma / math.sqrt(1000))
+
+
+def test_freeze_noise_estimate_is_blind_to_a_slow_drift():
+    # a ramp of 0.05 pv/s: its std over the window is 0.14, its sample differences 5e-4
+    tp = params(freeze_time=10.0)
+    st = state(step_sign=1.0)
+    drive(phase_freeze, Phase.FREEZE, st, tp, lambda j: 1.0 + 0.05 * j * H, 2000)
+    assert st[0]["noise_std"] == pytest.approx(0.05 * H / math.sqrt(2.0), rel=1e-9)
+
+
+def test_freeze_of_a_constant_pv_gives_no_noise():
+    tp = params(freeze_time=1.0)
+    st = state(step_sign=1.0)
+    drive(phase_freeze, Phase.FREEZE, st, tp, lambda j: 0.7, 2000)
+    assert st[0]["noise_std"] == 0.0
 
 
 # --- gain_pretest -> dead_time -------------------------------------------------------------------
 
 
-def _first_order_response(y0, K, step, theta, tau):
+def _first_order_response(y0, K, step, theta, tau, noise=None):
     """pv after an input step ``step`` at t = 0: first order with dead time (t = j h)."""
 
     def pv(j):
         t = j * H
+        e = noise[j] if noise is not None else 0.0
         if t <= theta:
-            return y0
-        return y0 + K * step * (1.0 - math.exp(-(t - theta) / tau))
+            return y0 + e
+        return y0 + K * step * (1.0 - math.exp(-(t - theta) / tau)) + e
 
     return pv
 
@@ -165,8 +258,10 @@ def _first_order_response(y0, K, step, theta, tau):
 @pytest.mark.parametrize("K, step_sign", [(2.5, 1.0), (-1.5, 1.0), (0.8, -1.0), (-3.0, -1.0)])
 def test_gain_pretest_waits_for_steady_state_then_gives_K(K, step_sign):
     y0, theta, tau = 1.0, 2.0, 4.0
-    tp = params(steady_window=1.0, steady_tol=1e-4, pretest_timeout=3600.0)
-    st = state(y0=y0, step_sign=step_sign, plant_sign=1.0, relay_out=step_sign * B)
+    tp = params(steady_window=1.0, steady_tol=1e-4, pretest_timeout=3600.0,
+                relay_hysteresis=0.004)
+    st = state(y0=y0, step_sign=step_sign, plant_sign=1.0, relay_out=step_sign * B,
+               hysteresis=0.004, record_scans=1000, step_scan=999)
     pv = _first_order_response(y0, K, step_sign * B, theta, tau)
 
     def each(j, st, pv_j):
@@ -179,6 +274,7 @@ def test_gain_pretest_waits_for_steady_state_then_gives_K(K, step_sign):
     # the first sample that moved is j = 201 (t = 2.01 s > theta)
     assert s["response_scans"] == 201
     assert s["K"] == pytest.approx(K, rel=1e-6)
+    assert s["K_pretest"] == s["K"]
     assert s["plant_sign"] == math.copysign(1.0, K)
     assert s["relay_out"] == 0.0
     assert s["pretest_duration"] == pytest.approx(j * H, rel=1e-12)
@@ -187,26 +283,98 @@ def test_gain_pretest_waits_for_steady_state_then_gives_K(K, step_sign):
     assert s["edge_y"] == pv(j)
     assert s["edge_final"] == pytest.approx(y0 + K * step_sign * B, rel=1e-9)
     assert s["edge_rate"] == pytest.approx(1.0 / tau, rel=1e-6)
+    # pv is recorded on every scan; the falling edge follows the last one
+    assert s["record_scans"] == 1000 + j
+    assert s["edge_scan"] == 999 + j
+    # noise-free: no filter, the relay hysteresis is the parameter
+    assert s["filter_scans"] == 1
+    assert s["hysteresis"] == 0.004
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_noisy_gain_pretest_sets_the_filter_and_the_hysteresis(seed):
+    y0, K, theta, tau, sigma = 1.0, 2.5, 2.0, 4.0, 1e-3
+    tp = params(steady_window=1.0, relay_hysteresis=0.0)
+    st = state(y0=y0, step_sign=1.0, plant_sign=1.0, relay_out=B, noise_std=sigma)
+    pv = _first_order_response(y0, K, B, theta, tau, white(200_000, sigma, seed))
+    nxt, j = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, tp, pv, 199_999)
+    assert nxt == Phase.DEAD_TIME
+    s = st[0]
+    # the response counts once pv leaves y0 by 5 noise std: 5e-3 of 0.25 takes 0.08 s
+    assert 201 < s["response_scans"] <= 201 + 12
+    assert s["K"] == pytest.approx(K, rel=2e-3)
+    assert s["K_pretest"] == s["K"]
+    # moving average: (noise / (FILTER_TARGET |K B|))^2 samples (4 here), at most
+    # FILTER_SHARE of the response delay
+    n = int(min((sigma / (FILTER_TARGET * abs(s["K"]) * B)) ** 2,
+                FILTER_SHARE * s["response_scans"]))
+    assert s["filter_scans"] == n == 4
+    # relay hysteresis: 3 times the noise left on the averaged error
+    assert s["hysteresis"] == pytest.approx(3.0 * sigma / math.sqrt(n), rel=1e-12)
+    # with noise the edge value is the newest window mean, not the noisy last sample
+    from autotuner.detectors import SS_M2
+
+    assert s["edge_y"] == s["steady"][SS_M2]
+    assert s["edge_final"] == pytest.approx(y0 + K * B, abs=3.0 * sigma)
+
+
+def test_noisy_gain_pretest_filter_is_limited_by_the_response_delay():
+    # much noise, early response: the filter may not average more than FILTER_SHARE of it
+    y0, K, theta, tau, sigma = 0.0, 2.0, 0.4, 1.0, 0.004
+    tp = params(steady_window=1.0)
+    st = state(y0=y0, step_sign=1.0, plant_sign=1.0, relay_out=B, noise_std=sigma)
+    pv = _first_order_response(y0, K, B, theta, tau, white(200_000, sigma, 5))
+    nxt, _ = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, tp, pv, 199_999)
+    assert nxt == Phase.DEAD_TIME
+    s = st[0]
+    assert (sigma / (FILTER_TARGET * abs(s["K"]) * B)) ** 2 > FILTER_SHARE * s["response_scans"]
+    assert s["filter_scans"] == int(FILTER_SHARE * s["response_scans"])
+    assert s["hysteresis"] == pytest.approx(3.0 * sigma / math.sqrt(s["filter_scans"]),
+                                            rel=1e-12)
 
 
 def test_gain_pretest_stays_while_not_steady():
-    # a slow ramp after the response: never steady within the scans fed
+    # a slow first-order settling (tau = 50 s) after a 2 s delay: not steady within the 200 s
+    # fed, and well inside the time allowed
     tp = params(steady_window=1.0, pretest_timeout=3600.0)
     st = state(y0=0.0, step_sign=1.0, plant_sign=1.0, relay_out=B)
-    nxt, _ = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, tp, lambda j: 1e-3 * j, 20_000)
+    pv = _first_order_response(0.0, 1.0, B, 2.0, 50.0)
+    nxt, _ = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, tp, pv, 20_000)
     assert nxt == Phase.GAIN_PRETEST
-    assert st[0]["steady"][SS_COUNT] > 100  # windows were evaluated, none was steady
+    assert st[0]["steady"][SS_COUNT] > 50  # windows were evaluated, none was steady
     assert st[0]["relay_out"] == B
 
 
-@pytest.mark.parametrize("name, pv", [("no response", lambda j: 0.0), ("ramp", lambda j: 1e-3 * j)])
-def test_gain_pretest_timeout_gives_no_steady_state(name, pv):
+def test_gain_pretest_without_response_gives_no_response():
     tp = params(pretest_timeout=5.0)
     st = state(y0=0.0, step_sign=1.0, plant_sign=1.0, relay_out=B)
-    nxt, j = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, tp, pv, 10_000)
+    nxt, j = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, tp, lambda j: 0.0, 10_000)
+    assert nxt == Phase.IDLE
+    assert st[0]["error_id"] == ErrorId.NO_RESPONSE
+    assert 500 <= j <= 502  # just after 5 s
+
+
+def test_gain_pretest_that_never_settles_gives_no_steady_state():
+    # responds after 2 s, then settles with tau = 50 s: beyond the pretest timeout of 30 s
+    tp = params(pretest_timeout=30.0, steady_window=1.0)
+    st = state(y0=0.0, step_sign=1.0, plant_sign=1.0, relay_out=B)
+    pv = _first_order_response(0.0, 1.0, B, 2.0, 50.0)
+    nxt, j = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, tp, pv, 100_000)
     assert nxt == Phase.IDLE
     assert st[0]["error_id"] == ErrorId.NO_STEADY_STATE
-    assert 500 <= j <= 502  # just after 5 s
+    assert 30.0 <= j * H <= 30.0 + 2.0 * st[0]["response_scans"] * H  # next window after 30 s
+
+
+def test_gain_pretest_ramp_is_an_unstable_plant():
+    # after a 2 s delay pv ramps without slowing down: an integrating (or unstable) process,
+    # recognised after 10 windows (of the response delay, 2.01 s) that did not slow down
+    tp = params(steady_window=1.0, pretest_timeout=3600.0)
+    st = state(y0=0.0, step_sign=1.0, plant_sign=1.0, relay_out=B)
+    nxt, j = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, tp,
+                   lambda j: 0.0 if j <= 200 else 1e-3 * (j - 200), 100_000)
+    assert nxt == Phase.IDLE
+    assert st[0]["error_id"] == ErrorId.PLANT_NOT_STABLE
+    assert j * H < 2.0 + 15 * 2.01
 
 
 # --- dead_time -> relay1 ----------------------------------------------------------------------
@@ -214,14 +382,31 @@ def test_gain_pretest_timeout_gives_no_steady_state(name, pv):
 
 def _dead_time_state(**kw):
     fields = dict(
-        y0=1.0, K=2.0, step_sign=1.0, plant_sign=1.0, edge_y=1.2, edge_final=1.2,
-        edge_rate=0.0, pretest_duration=50.0, relay_out=0.0,
+        y0=1.0, K=2.0, K_pretest=2.0, step_sign=1.0, plant_sign=1.0, edge_y=1.2,
+        edge_final=1.2, edge_rate=0.0, pretest_duration=50.0, relay_out=0.0,
     )
     fields.update(kw)
     st = state(**fields)
     st[0]["lc"][:] = 9.0  # garbage the transition must reset
     st[0]["cycle"][:] = 9.0
     return st
+
+
+def _drive_dead_time(st, tp, pv, max_scans=20_000):
+    """Drive the dead-time phase; (next phase, j that left, j of the detection, dead time)."""
+    seen = {}
+
+    def each(j, st, pv_j):
+        assert st[0]["relay_out"] == 0.0  # the output stays at u0 the whole phase
+        if st[0]["error_id"] == ErrorId.NONE:
+            assert st[0]["record_scans"] == j  # pv is recorded on every scan
+        if "j" not in seen and not math.isnan(st[0]["dead_time"]):
+            seen["j"] = j
+            seen["dead_time"] = float(st[0]["dead_time"])
+            assert st[0]["hold_scans"] == 2 * j
+
+    nxt, j = drive(phase_dead_time, Phase.DEAD_TIME, st, tp, pv, max_scans, each)
+    return nxt, j, seen.get("j"), seen.get("dead_time")
 
 
 @pytest.mark.parametrize("k_first", [301, 42, 1])
@@ -234,13 +419,13 @@ def test_dead_time_at_the_first_sample_beyond_the_threshold(k_first):
             return 1.2 + (1e-9 if j % 2 else -1e-9)  # below the threshold 1e-7 * |K B|
         return 1.2 - 0.2 * (1.0 - math.exp(-(j - k_first + 1) * H / 4.0))
 
-    def each(j, st, pv_j):
-        assert st[0]["relay_out"] == 0.0
-
-    nxt, j = drive(phase_dead_time, Phase.DEAD_TIME, st, tp, pv, 10_000, each)
+    nxt, j, j_detect, dead_time = _drive_dead_time(st, tp, pv)
+    assert j_detect == k_first
+    assert dead_time == pytest.approx((k_first - 1) * H, abs=1e-12)
+    # the output is held at u0 until twice the detection scan (pv recorded for the fit)
     assert nxt == Phase.RELAY1
-    assert j == k_first
-    assert st[0]["dead_time"] == pytest.approx((k_first - 1) * H, abs=1e-12)
+    assert j == 2 * k_first
+    assert st[0]["dead_time"] == dead_time
     # the cycle and limit-cycle-delay detectors are reset for the relay phase
     assert st[0]["cycle"][CY_T_UP] == -1.0 and st[0]["cycle"][CY_STARTED] == 0.0
     assert st[0]["lc"][LC_Y_PREV] == pv(j)
@@ -256,22 +441,23 @@ def test_dead_time_ignores_a_deviation_in_the_wrong_direction():
             return 1.2 + 1e-3 * j  # moving away from y0: not the response to the falling edge
         return 1.0
 
-    nxt, j = drive(phase_dead_time, Phase.DEAD_TIME, st, tp, pv, 10_000)
-    assert nxt == Phase.RELAY1
-    assert j == 200
+    nxt, j, j_detect, dead_time = _drive_dead_time(st, tp, pv)
+    assert j_detect == 200 and dead_time == pytest.approx(1.99, abs=1e-12)
+    assert (nxt, j) == (Phase.RELAY1, 400)
 
 
 def test_dead_time_reverse_acting_plant():
     # K < 0: pv was below y0 in the pretest and rises back after the falling edge
     tp = params()
-    st = _dead_time_state(K=-2.0, plant_sign=-1.0, edge_y=0.8, edge_final=0.8)
+    st = _dead_time_state(K=-2.0, K_pretest=-2.0, plant_sign=-1.0, edge_y=0.8, edge_final=0.8)
 
     def pv(j):
         return 0.8 if j < 151 else 0.8 + 1e-4 * (j - 150)
 
-    nxt, j = drive(phase_dead_time, Phase.DEAD_TIME, st, tp, pv, 10_000)
-    assert nxt == Phase.RELAY1
-    assert st[0]["dead_time"] == pytest.approx(1.5, abs=1e-12)
+    nxt, j, j_detect, dead_time = _drive_dead_time(st, tp, pv)
+    assert j_detect == 151
+    assert dead_time == pytest.approx(1.5, abs=1e-12)
+    assert (nxt, j) == (Phase.RELAY1, 302)
 
 
 def test_dead_time_follows_the_settling_still_going_on_at_the_edge():
@@ -286,10 +472,40 @@ def test_dead_time_follows_the_settling_still_going_on_at_the_edge():
     def pv(j):
         return trend(j) if j < 251 else trend(j) - 1e-3 * (j - 250)
 
-    nxt, j = drive(phase_dead_time, Phase.DEAD_TIME, st, tp, pv, 10_000)
-    assert nxt == Phase.RELAY1
-    assert j == 251
-    assert st[0]["dead_time"] == pytest.approx(2.5, abs=1e-12)
+    nxt, j, j_detect, dead_time = _drive_dead_time(st, tp, pv)
+    assert j_detect == 251
+    assert dead_time == pytest.approx(2.5, abs=1e-12)
+    assert (nxt, j) == (Phase.RELAY1, 502)
+
+
+def test_dead_time_on_the_averaged_pv_waits_for_a_full_filter_and_removes_its_delay():
+    # filter of 9 samples (delay 4 scans), noise 1e-4: threshold 4e-4/3. pv steps by -0.01 from
+    # scan 1; the averaged pv is beyond the threshold at once, but the detector waits for a
+    # full filter (scan 9) and takes its delay off: (9 - 1) h - 4 h
+    tp = params()
+    st = _dead_time_state(noise_std=1e-4, filter_scans=9)
+    nxt, j, j_detect, dead_time = _drive_dead_time(st, tp, lambda j: 1.19)
+    assert j_detect == 9
+    assert dead_time == pytest.approx(4 * H, abs=1e-12)
+    assert (nxt, j) == (Phase.RELAY1, 18)
+
+
+def test_dead_time_on_the_averaged_pv_of_a_ramp_response():
+    # the response is a ramp from scan 301 on; the moving average of 9 lags by 4 scans
+    tp = params(dead_time_threshold=1e-7)
+    st = _dead_time_state(noise_std=1e-5, filter_scans=9)
+    threshold = 4.0 * 1e-5 / 3.0
+
+    def pv(j):
+        return 1.2 if j < 301 else 1.2 - 1e-4 * (j - 300)
+
+    nxt, j, j_detect, dead_time = _drive_dead_time(st, tp, pv)
+    # the average of the 9 newest samples first exceeds the threshold
+    k = next(k for k in range(301, 400) if np.mean([1.2 - pv(i) for i in range(k - 8, k + 1)])
+             > threshold)
+    assert j_detect == k
+    assert dead_time == pytest.approx((k - 1) * H - 4 * H, abs=1e-12)
+    assert (nxt, j) == (Phase.RELAY1, 2 * k)
 
 
 @pytest.mark.parametrize("timeout, pretest, t_limit", [(0.0, 5.0, 5.0), (2.0, 50.0, 2.0)])
@@ -299,27 +515,107 @@ def test_dead_time_timeout_gives_no_response(timeout, pretest, t_limit):
     nxt, j = drive(phase_dead_time, Phase.DEAD_TIME, st, tp, lambda j: 1.2, 100_000)
     assert nxt == Phase.IDLE
     assert st[0]["error_id"] == ErrorId.NO_RESPONSE
+    assert math.isnan(st[0]["dead_time"])
     assert t_limit <= j * H <= t_limit + 2.5 * H
+
+
+def test_dead_time_found_within_the_timeout_is_not_a_no_response():
+    # SOURCE BUG (phases.phase_dead_time): the response comes at 1.5 s, inside the 2 s
+    # dead_time_timeout, and is detected; but the timeout is also applied to the hold that
+    # follows (until 2 j = 3.02 s), so the phase fails with NO_RESPONSE ("dead time not
+    # found") although the dead time was found.
+    tp = params(dead_time_timeout=2.0)
+    st = _dead_time_state()
+    nxt, j, j_detect, dead_time = _drive_dead_time(
+        st, tp, lambda j: 1.2 if j < 151 else 1.2 - 1e-4 * (j - 150)
+    )
+    assert j_detect == 151 and dead_time == pytest.approx(1.5, abs=1e-12)
+    assert st[0]["error_id"] == ErrorId.NONE
+    assert (nxt, j) == (Phase.RELAY1, 302)
+
+
+def _pretest_and_dead_time(noise, theta=2.0, tau=4.0, K=2.5, y0=1.0):
+    """freeze -> gain_pretest -> dead_time on a first-order plant with dead time, pv = the
+    plant + noise[k]; returns the state after the dead-time phase left (or failed)."""
+    tp = params(freeze_time=2.0, steady_window=1.0)
+    st = state(step_sign=1.0, plant_sign=1.0)
+    k = [0]  # scans since the start of the freeze
+    t_step = [None]
+    t_edge = [None]
+
+    def pv(_j):
+        t = k[0] * H
+        y = y0
+        if t_step[0] is not None and t - t_step[0] > theta:
+            y += K * B * (1.0 - math.exp(-(t - t_step[0] - theta) / tau))
+        if t_edge[0] is not None and t - t_edge[0] > theta:
+            y -= K * B * (1.0 - math.exp(-(t - t_edge[0] - theta) / tau))
+        return y + noise[k[0]]
+
+    phase = Phase.FREEZE
+    fns = {Phase.FREEZE: phase_freeze, Phase.GAIN_PRETEST: phase_gain_pretest,
+           Phase.DEAD_TIME: phase_dead_time}
+    while phase in fns:
+        k[0] += 1
+        nxt = scan(fns[phase], st, tp, pv(0))
+        if nxt != phase:
+            st[0]["phase_scans"] = 0
+            if nxt == Phase.GAIN_PRETEST:
+                t_step[0] = k[0] * H  # the relay steps after this scan
+            elif nxt == Phase.DEAD_TIME:
+                t_edge[0] = k[0] * H
+        phase = nxt
+    return phase, st
+
+
+@pytest.mark.parametrize(
+    "name, noise",
+    [
+        ("noise-free", np.zeros(200_000)),
+        # a simulated noise-free plant whose output wobbles by one ulp (rounding)
+        ("rounding", np.where(np.arange(200_000) % 2 == 0, 0.0, 2.220446049250313e-16)),
+        ("tiny noise", white(200_000, 1e-6, 4)),
+        ("noise", white(200_000, 1e-3, 4)),
+    ],
+)
+def test_pretest_and_dead_time_of_a_first_order_plant(name, noise):
+    # SOURCE BUG for "rounding" and "tiny noise" (phases.phase_gain_pretest): any noise_std > 0,
+    # even float rounding, sets edge_y = edge_final. The pv still settling at the falling
+    # edge (by up to steady_tol of the step, 2.5e-5 here) then deviates from that flat trend by
+    # more than the threshold max(1e-7 |K B|, 4 noise) at once: dead time 0 at j = 1.
+    phase, st = _pretest_and_dead_time(noise)
+    s = st[0]
+    assert phase == Phase.RELAY1
+    assert s["K"] == pytest.approx(2.5, rel=3e-3)
+    # the threshold detector is late by what the noise hides (0.08 s for noise 1e-3)
+    assert 2.0 - 1.5 * H <= s["dead_time"] <= 2.0 + 0.15
 
 
 # --- cycle phases with a synthetic sine ------------------------------------------------------
 
 Y0 = 1.0
-PERIOD = 2.37
+PERIOD = 2.37  # 237 samples
 W = 2.0 * math.pi / PERIOD
 AMP = 0.05
 
 
 def _cycle_state(**kw):
-    fields = dict(y0=Y0, K=2.0, plant_sign=1.0, step_sign=1.0, pretest_duration=100.0)
+    fields = dict(y0=Y0, K=2.0, K_pretest=2.0, plant_sign=1.0, step_sign=1.0,
+                  pretest_duration=100.0, period1_relay=PERIOD, period2_relay=PERIOD)
     fields.update(kw)
-    st = state(**fields)
-    return st
+    return state(**fields)
 
 
-def _sine_pv(amplitude=AMP, growth=0.0):
-    """pv whose error signal plant_sign*(y0 - pv) is amplitude*e^{growth t} sin(w t)."""
-    return lambda j: Y0 - amplitude * math.exp(growth * j * H) * math.sin(W * j * H)
+def _sine_pv(amplitude=AMP, growth=0.0, harmonic3=0.0, noise=None):
+    """pv whose error signal plant_sign*(y0 - pv) is amplitude*e^{growth t} sin(w t) (plus a
+    third harmonic and noise when given)."""
+
+    def pv(j):
+        t = j * H
+        e = math.sin(W * t) + harmonic3 * math.sin(3.0 * W * t)
+        return Y0 - amplitude * math.exp(growth * t) * e - (noise[j] if noise is not None else 0.0)
+
+    return pv
 
 
 def test_relay1_converges_to_sat_relay1_with_Ku1_and_slope1():
@@ -336,6 +632,7 @@ def test_relay1_converges_to_sat_relay1_with_Ku1_and_slope1():
     nxt, j = drive(phase_relay1, Phase.RELAY1, st, tp, pv, 50_000, each)
     assert nxt == Phase.SAT_RELAY1
     s = st[0]
+    assert s["error_id"] == ErrorId.NONE
     assert s["amplitude1"] == pytest.approx(AMP, rel=1e-4)
     assert s["Ku1"] == pytest.approx(4.0 * B / (math.pi * s["amplitude1"]), rel=1e-14)
     assert s["slope1"] == pytest.approx(1.15 * s["Ku1"], rel=1e-14)
@@ -348,14 +645,101 @@ def test_relay1_converges_to_sat_relay1_with_Ku1_and_slope1():
     assert j * H < 7.0 * PERIOD
 
 
+def test_relay1_amplitude_is_the_first_harmonic_of_the_error():
+    # error AMP (sin wt + 0.3 sin 3wt): half its peak-to-peak is 0.92 AMP, its first harmonic
+    # AMP; the describing function 4B/(pi A) takes the first harmonic
+    tp = params()
+    st = _cycle_state()
+    nxt, _ = drive(phase_relay1, Phase.RELAY1, st, tp, _sine_pv(harmonic3=0.3), 50_000)
+    assert nxt == Phase.SAT_RELAY1
+    assert st[0]["amplitude1"] == pytest.approx(AMP, rel=1e-4)
+    assert st[0]["Ku1"] == pytest.approx(4.0 * B / (math.pi * AMP), rel=1e-4)
+    assert st[0]["period1_relay"] == pytest.approx(PERIOD, abs=1e-3 * H)
+
+
 def test_relay1_reverse_acting_plant_uses_the_sign_in_the_error():
     tp = params()
-    st = _cycle_state(K=-2.0, plant_sign=-1.0)
+    st = _cycle_state(K=-2.0, K_pretest=-2.0, plant_sign=-1.0)
     # error = -(y0 - pv) = AMP sin(wt)
     nxt, _ = drive(phase_relay1, Phase.RELAY1, st, tp,
                    lambda j: Y0 + AMP * math.sin(W * j * H), 50_000)
     assert nxt == Phase.SAT_RELAY1
     assert st[0]["amplitude1"] == pytest.approx(AMP, rel=1e-4)
+
+
+def test_relay1_uses_the_hysteresis_of_the_state():
+    # the hysteresis in use is st.hysteresis (the pretest may have raised it for noise), not
+    # the parameter
+    tp = params(relay_hysteresis=0.0)
+    st = _cycle_state(hysteresis=0.02)
+    previous = [0.0]
+
+    def each(j, st, pv_j):
+        s = Y0 - pv_j
+        out = st[0]["relay_out"]
+        if st[0]["phase_scans"] == j and st[0]["Ku1"] == 0.0:
+            if abs(s) <= 0.02 and previous[0] != 0.0:
+                assert out == previous[0]  # held inside the band
+            elif abs(s) > 0.02:
+                assert out == math.copysign(B, s)
+        previous[0] = out
+
+    nxt, _ = drive(phase_relay1, Phase.RELAY1, st, tp, _sine_pv(), 50_000, each)
+    assert nxt == Phase.SAT_RELAY1
+    assert st[0]["period1_relay"] == pytest.approx(PERIOD, abs=1e-3 * H)
+    assert st[0]["amplitude1"] == pytest.approx(AMP, rel=1e-4)
+
+
+def _check_relay_on_the_moving_average(n, hysteresis):
+    """each() hook: the relay output is the ideal relay on the moving average of the error."""
+    ma = np.zeros(MA_SLOTS)
+    moving_average_reset(ma)
+    ring = np.zeros(MA_MAX)
+    previous = [0.0]
+
+    def each(j, st, pv_j):
+        s_f = moving_average(ma, ring, Y0 - pv_j, n)
+        if st[0]["phase_scans"] == j:
+            assert st[0]["relay_out"] == ideal_relay(s_f, previous[0], B, hysteresis)
+        previous[0] = st[0]["relay_out"]
+
+    return each
+
+
+def test_relay1_acts_on_the_moving_average_and_corrects_the_limit_cycle_delay():
+    # a filter of 9 samples (delay 4 h): the relay switches 4 h after the error's crossing and
+    # the averaged pv reverses 4 h after pv, so the measured delay loses 4 h: P/4 - 4 h here
+    # (the synthetic pv does not follow the relay). The amplitude is that of the raw error.
+    n = 9
+    tp = params()
+    st = _cycle_state(filter_scans=n)
+    nxt, _ = drive(phase_relay1, Phase.RELAY1, st, tp, _sine_pv(), 50_000,
+                   _check_relay_on_the_moving_average(n, 0.0))
+    assert nxt == Phase.SAT_RELAY1
+    s = st[0]
+    assert s["amplitude1"] == pytest.approx(AMP, rel=1e-4)
+    assert s["period1_relay"] == pytest.approx(PERIOD, abs=1e-3 * H)
+    assert s["limit_cycle_delay"] == pytest.approx(PERIOD / 4.0 - 4 * H, abs=2.0 * H)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_noisy_relay1_converges_on_the_averaged_error(seed):
+    sigma, n = 2e-3, 16
+    hysteresis = 3.0 * sigma / math.sqrt(n)
+    tp = params()
+    st = _cycle_state(noise_std=sigma, filter_scans=n, hysteresis=hysteresis)
+    pv = _sine_pv(noise=white(60_000, sigma, seed))
+    nxt, j = drive(phase_relay1, Phase.RELAY1, st, tp, pv, 50_000,
+                   _check_relay_on_the_moving_average(n, hysteresis))
+    assert nxt == Phase.SAT_RELAY1
+    s = st[0]
+    assert s["error_id"] == ErrorId.NONE
+    assert s["cycle"][CY_N] == 0.0  # reset for the next phase
+    assert s["period1_relay"] == pytest.approx(PERIOD, rel=3e-3)
+    assert s["amplitude1"] == pytest.approx(AMP, rel=0.01)
+    assert s["Ku1"] == pytest.approx(4.0 * B / (math.pi * s["amplitude1"]), rel=1e-14)
+    # 2 NOISY_HALF cycles are averaged (more than noise-free), but not the whole budget
+    assert 2 * NOISY_HALF * PERIOD < j * H < 20.0 * PERIOD
 
 
 def test_relay1_without_oscillation_times_out_with_no_oscillation():
@@ -368,12 +752,13 @@ def test_relay1_without_oscillation_times_out_with_no_oscillation():
 
 
 def test_relay1_growing_oscillation_exceeds_the_cycle_budget():
+    # it oscillates but never settles: not converging (not "no oscillation")
     tp = params(min_cycles=4, max_cycles=8)
     st = _cycle_state(pretest_duration=1e6)
     growth = math.log(1.1) / PERIOD
     nxt, j = drive(phase_relay1, Phase.RELAY1, st, tp, _sine_pv(growth=growth), 50_000)
     assert nxt == Phase.IDLE
-    assert st[0]["error_id"] == ErrorId.NO_OSCILLATION
+    assert st[0]["error_id"] == ErrorId.NOT_CONVERGING
     assert st[0]["cycle"][CY_N] == 8
     assert j * H < 10.0 * PERIOD
 
@@ -397,12 +782,13 @@ def test_sat_relay1_converges_to_relay2_with_omega1():
 
 
 def test_sat_relay1_budget_exceeded_gives_no_oscillation():
-    tp = params(cycle_timeout_factor=2.0)
-    st = _cycle_state(slope1=30.0, pretest_duration=3.0)
+    # the budget is 1.5 (max_cycles + 2) relay periods: 1.5 * 42 * 0.1 s
+    tp = params()
+    st = _cycle_state(slope1=30.0, period1_relay=0.1)
     nxt, j = drive(phase_sat_relay1, Phase.SAT_RELAY1, st, tp, lambda j: Y0, 10_000)
     assert nxt == Phase.IDLE
     assert st[0]["error_id"] == ErrorId.NO_OSCILLATION
-    assert 600 <= j <= 602
+    assert 630 <= j <= 632
 
 
 def _integral_sine_pv(amplitude=AMP):
@@ -412,7 +798,7 @@ def _integral_sine_pv(amplitude=AMP):
 
 def test_relay2_on_the_integrated_error_converges_to_sat_relay2_with_Ku2():
     tp = params(relay_hysteresis=0.05)  # the integrated loop uses no hysteresis
-    st = _cycle_state(integrator=0.0)
+    st = _cycle_state(integrator=0.0, hysteresis=0.05)
     pv = _integral_sine_pv()
     z = [0.0]
 
@@ -433,12 +819,13 @@ def test_relay2_on_the_integrated_error_converges_to_sat_relay2_with_Ku2():
 
 
 def test_relay2_budget_exceeded_gives_no_oscillation():
-    tp = params(cycle_timeout_factor=1.0)
-    st = _cycle_state(pretest_duration=4.0)
+    # budget: 1.5 (max_cycles + 2) times 6 first-relay periods = 1.5 * 42 * 6 * 0.1 s
+    tp = params()
+    st = _cycle_state(period1_relay=0.1)
     nxt, j = drive(phase_relay2, Phase.RELAY2, st, tp, lambda j: Y0 - 1e-3, 10_000)
     assert nxt == Phase.IDLE
     assert st[0]["error_id"] == ErrorId.NO_OSCILLATION
-    assert 400 <= j <= 402
+    assert 3780 <= j <= 3782
 
 
 def test_sat_relay2_converges_to_compute_with_omega2():
@@ -460,7 +847,7 @@ def test_sat_relay2_converges_to_compute_with_omega2():
     assert s["relay_out"] == 0.0
 
 
-def test_sat_relay2_budget_exceeded_gives_no_oscillation():
+def test_sat_relay2_budget_exceeded_gives_not_converging():
     tp = params(min_cycles=3, max_cycles=5)
     st = _cycle_state(slope2=3.0, pretest_duration=1e6)
     growth = math.log(1.2) / PERIOD
@@ -468,36 +855,49 @@ def test_sat_relay2_budget_exceeded_gives_no_oscillation():
                    lambda j: Y0 - AMP * W * math.exp(growth * j * H) * math.cos(W * j * H),
                    50_000)
     assert nxt == Phase.IDLE
-    assert st[0]["error_id"] == ErrorId.NO_OSCILLATION
+    assert st[0]["error_id"] == ErrorId.NOT_CONVERGING
+    assert st[0]["cycle"][CY_N] == 5
 
 
 # --- the cycle phases in a closed loop with plant 1 ---------------------------------------------
 
+_P1_LOOP = {}
+
+
+def p1_closed_loop():
+    """relay1 -> sat_relay1 -> relay2 -> sat_relay2 -> compute on the exact discrete plant 1;
+    (phases seen, final state). Run once."""
+    if not _P1_LOOP:
+        dp = discretize(PlantSpec.from_factored(P1_K, (P1_T1, P1_T2), delay=P1_THETA), H)
+        u0 = 0.5
+        ps = dp.new_state(u0)
+        tp = params(relay_hysteresis=0.0)
+        y0 = P1_K * u0
+        st = _cycle_state(y0=y0, K=P1_K, K_pretest=P1_K, pretest_duration=200.0,
+                          dead_time=P1_THETA)
+        st[0]["phase"] = Phase.RELAY1
+        seen = [Phase.RELAY1]
+        for _ in range(200_000):
+            y = plant_output(dp.c, dp.d, dp.delay_samples, dp.has_fraction, ps.x, ps.ring,
+                             ps.head)
+            st["phase_scans"] += 1
+            st["tune_scans"] += 1
+            nxt = int(run_phase(st[0], tp[0], y, float(st[0]["tune_scans"]) * H, H))
+            assert st[0]["error_id"] == ErrorId.NONE
+            if nxt != st[0]["phase"]:
+                seen.append(nxt)
+                st[0]["phase"] = nxt
+                st[0]["phase_scans"] = 0
+            if nxt == Phase.COMPUTE:
+                break
+            plant_advance(dp.ad, dp.b_early, dp.b_late, dp.delay_samples, ps.x, ps.ring,
+                          ps.head, u0 + st[0]["relay_out"])
+        _P1_LOOP.update(seen=seen, state=st)
+    return _P1_LOOP["seen"], _P1_LOOP["state"]
+
 
 def test_cycle_phases_in_closed_loop_with_plant_1_measure_w1_and_w2():
-    """relay1 -> sat_relay1 -> relay2 -> sat_relay2 -> compute on the exact discrete plant."""
-    dp = discretize(PlantSpec.from_factored(P1_K, (P1_T1, P1_T2), delay=P1_THETA), H)
-    u0 = 0.5
-    ps = dp.new_state(u0)
-    tp = params(relay_hysteresis=0.0)
-    y0 = P1_K * u0
-    st = _cycle_state(y0=y0, K=P1_K, pretest_duration=200.0, dead_time=P1_THETA)
-    st[0]["phase"] = Phase.RELAY1
-    seen = [Phase.RELAY1]
-    for _ in range(200_000):
-        y = plant_output(dp.c, dp.d, dp.delay_samples, dp.has_fraction, ps.x, ps.ring, ps.head)
-        st["phase_scans"] += 1
-        st["tune_scans"] += 1
-        nxt = int(run_phase(st[0], tp[0], y, float(st[0]["tune_scans"]) * H, H))
-        assert st[0]["error_id"] == ErrorId.NONE
-        if nxt != st[0]["phase"]:
-            seen.append(nxt)
-            st[0]["phase"] = nxt
-            st[0]["phase_scans"] = 0
-        if nxt == Phase.COMPUTE:
-            break
-        plant_advance(dp.ad, dp.b_early, dp.b_late, dp.delay_samples, ps.x, ps.ring, ps.head,
-                      u0 + st[0]["relay_out"])
+    seen, st = p1_closed_loop()
     assert seen == [Phase.RELAY1, Phase.SAT_RELAY1, Phase.RELAY2, Phase.SAT_RELAY2,
                     Phase.COMPUTE]
     s = st[0]
@@ -515,7 +915,8 @@ def test_cycle_phases_in_closed_loop_with_plant_1_measure_w1_and_w2():
 
 
 def _compute_state(**kw):
-    fields = dict(K=P1_K, Ku1=P1_KU, omega1=P1_W1, omega2=P1_W2, dead_time=P1_THETA)
+    fields = dict(K=P1_K, K_pretest=P1_K, Ku1=P1_KU, omega1=P1_W1, omega2=P1_W2,
+                  dead_time=P1_THETA)
     fields.update(kw)
     return state(**fields)
 
@@ -534,6 +935,7 @@ def test_compute_closed_form_then_refine_or_tune(refine, expected):
     assert s["T1"] == pytest.approx(P1_T1, rel=1e-9)
     assert s["T2"] == pytest.approx(P1_T2, rel=1e-9)
     assert s["form"] == ModelForm.OVERDAMPED
+    assert s["K"] == P1_K  # noise-free: the pretest's gain
     Tm, theta_c = critically_damped(P1_K, P1_KU, P1_W1)
     assert (s["Tm"], s["theta_c"]) == pytest.approx((Tm, theta_c), rel=1e-14)
     assert 0.0 < s["theta_c"] < P1_THETA
@@ -543,7 +945,7 @@ def test_compute_closed_form_then_refine_or_tune(refine, expected):
 
 def test_compute_reverse_acting_plant_uses_abs_K_for_the_critical_model():
     tp = params()
-    st = _compute_state(K=-P1_K)
+    st = _compute_state(K=-P1_K, K_pretest=-P1_K)
     assert scan(phase_compute, st, tp, 0.0) == Phase.REFINE
     Tm, theta_c = critically_damped(P1_K, P1_KU, P1_W1)
     assert st[0]["theta_c"] == pytest.approx(theta_c, rel=1e-14)
@@ -567,24 +969,202 @@ def test_compute_inconsistent_measurements(dead_time, omega1, omega2):
     assert st[0]["error_id"] == ErrorId.MEASUREMENTS_INCONSISTENT
 
 
+def _sopdt_record(st, K, theta, a, b, y0, h, step_scan, edge_scan, n, noise=None):
+    """Fill the state's pv record with the pretest of K e^{-theta s}/(a s^2 + b s + 1): relay
+    +B after record scan step_scan, back to 0 after edge_scan; n scans, plus noise."""
+    s = st[0]
+    record_reset(s["record_info"])
+    G = K * B
+    for k in range(n):
+        pv = y0 + G * (unit_step((k - step_scan) * h - theta, a, b)
+                       - unit_step((k - edge_scan) * h - theta, a, b))
+        record_sample(s["record"], s["record_info"], pv + (noise[k] if noise is not None else 0.0))
+    s["record_scans"] = n
+    s["step_scan"] = step_scan
+    s["edge_scan"] = edge_scan
+
+
+def test_noisy_compute_fits_the_dead_time_and_the_gain_to_the_record():
+    # with noise the threshold dead time (3.2 s here) is late; theta and K are fitted to the
+    # recorded pretest instead (a, b from the closed form with the measured frequencies)
+    st = _compute_state(dead_time=3.2, K=2.04, K_pretest=2.04, noise_std=1e-3, step_sign=1.0,
+                        plant_sign=1.0)
+    _sopdt_record(st, P1_K, P1_THETA, P1_T1 * P1_T2, P1_T1 + P1_T2, 0.0, H, 999, 3999, 4000 + 640)
+    tp = params()
+    assert scan(phase_compute, st, tp, 0.0) == Phase.REFINE
+    s = st[0]
+    assert s["error_id"] == ErrorId.NONE
+    assert s["theta_source"] == THETA_STEP_FIT
+    assert s["theta"] == pytest.approx(P1_THETA, abs=1e-5)
+    assert s["rtheta"] == s["theta"]
+    assert s["K"] == pytest.approx(P1_K, rel=1e-5)
+    assert s["K_pretest"] == 2.04 and s["dead_time"] == 3.2  # the pretest's measurements stay
+    assert s["a"] == pytest.approx(P1_T1 * P1_T2, rel=1e-4)
+    assert s["b"] == pytest.approx(P1_T1 + P1_T2, rel=1e-4)
+    assert s["form"] == ModelForm.OVERDAMPED
+
+
+def test_noisy_compute_without_a_usable_record_is_inconsistent():
+    st = _compute_state(noise_std=1e-3, step_sign=1.0, plant_sign=1.0)
+    _sopdt_record(st, P1_K, P1_THETA, 20.0, 12.0, 0.0, H, 2, 8, 10)  # 10 samples: too short
+    assert scan(phase_compute, st, params(), 0.0) == Phase.IDLE
+    assert st[0]["error_id"] == ErrorId.MEASUREMENTS_INCONSISTENT
+
+
+# --- step_fit: the record and the fit of the pretest ------------------------------------------
+
+
+def _reference_step(tau, a, b):
+    """Unit step response of 1/(a s^2 + b s + 1) from the matrix exponential."""
+    A = np.array([[0.0, 1.0], [-1.0 / a, -b / a]])
+    Bv = np.array([0.0, 1.0 / a])
+    x = np.linalg.solve(A, (expm(A * tau) - np.eye(2)) @ Bv)
+    return x[0]
+
+
+@pytest.mark.parametrize(
+    "a, b",
+    [
+        (20.0, 12.0),  # overdamped, T1 = 10, T2 = 2
+        (9.0, 6.0),  # critically damped, T = 3
+        (4.0, 1.0),  # underdamped, xi = 0.25
+        (1.0, 2.0 + 1e-14),  # critical within rounding
+    ],
+)
+def test_unit_step_matches_the_analytic_sopdt_step(a, b):
+    for tau in (1e-3, 0.3, 1.0, 2.5, 7.0, 20.0, 60.0):
+        assert unit_step(tau, a, b) == pytest.approx(_reference_step(tau, a, b), rel=1e-9,
+                                                     abs=1e-12)
+    assert unit_step(0.0, a, b) == 0.0
+    assert unit_step(-1.0, a, b) == 0.0
+    assert unit_step(1e4, a, b) == pytest.approx(1.0, abs=1e-12)
+
+
+def test_record_sample_stores_block_means_and_compresses_when_full():
+    buf = np.zeros(8)
+    info = np.zeros(REC_SLOTS)
+    record_reset(info)
+    x = np.random.default_rng(7).standard_normal(64)
+    for xk in x[:7]:
+        record_sample(buf, info, xk)
+    assert info[REC_COUNT] == 7 and info[REC_DECIM] == 1
+    assert np.array_equal(buf[:7], x[:7])
+    record_sample(buf, info, x[7])  # full: neighbours merged, blocks of 2 from now on
+    assert info[REC_COUNT] == 4 and info[REC_DECIM] == 2
+    assert buf[:4] == pytest.approx(x[:8].reshape(4, 2).mean(axis=1), rel=1e-15)
+    for xk in x[8:56]:
+        record_sample(buf, info, xk)
+    # 56 samples in a buffer of 8: 7 blocks of 8 scans, each the mean of its scans
+    assert info[REC_DECIM] == 8 and info[REC_COUNT] == 7
+    assert buf[:7] == pytest.approx(x[:56].reshape(7, 8).mean(axis=1), rel=1e-13)
+    for xk in x[56:64]:
+        record_sample(buf, info, xk)
+    # the eighth block fills the buffer: 4 blocks of 16
+    assert info[REC_DECIM] == 16 and info[REC_COUNT] == 4
+    assert buf[:4] == pytest.approx(x.reshape(4, 16).mean(axis=1), rel=1e-13)
+
+
+def test_record_sample_compression_keeps_the_mean_of_the_record():
+    buf = np.zeros(RECORD_BLOCKS)
+    info = np.zeros(REC_SLOTS)
+    record_reset(info)
+    x = 3.0 + np.random.default_rng(8).standard_normal(5 * RECORD_BLOCKS + 123)
+    for xk in x:
+        record_sample(buf, info, xk)
+    n, decim = int(info[REC_COUNT]), int(info[REC_DECIM])
+    assert decim == 8
+    assert n == len(x) // decim
+    # the complete blocks hold every sample once: their mean is the mean of those samples
+    assert np.mean(buf[:n]) == pytest.approx(np.mean(x[:n * decim]), rel=1e-13)
+    assert buf[n - 1] == pytest.approx(np.mean(x[(n - 1) * decim:n * decim]), rel=1e-13)
+
+
+# a pretest of plant 1 at h = 0.02 s: relay step after scan 499 (10 s freeze), back after
+# scan 3499 (60 s pretest), record to the end of the dead-time hold; 3802 samples, no merging
+FIT_H = 0.02
+FIT_STEP, FIT_EDGE, FIT_N = 499, 3499, 3802
+
+
+def _fit_record_of_plant_1(y0, noise=None, h=FIT_H, step=FIT_STEP, edge=FIT_EDGE, n=FIT_N):
+    a, b = solve_ab(P1_THETA, P1_W1, P1_W2)
+    st = state()
+    _sopdt_record(st, P1_K, P1_THETA, a, b, y0, h, step, edge, n, noise)
+    return st[0]
+
+
+def _fit(s, h=FIT_H):
+    theta_max = (s["record_scans"] - s["edge_scan"]) * h
+    return fit_pretest(s["record"], s["record_info"], h, s["step_scan"], s["edge_scan"],
+                       P1_W1, P1_W2, 0.0, theta_max)
+
+
+def test_fit_pretest_recovers_theta_gain_and_y0_of_a_noise_free_record():
+    # a and b from the closed form with the exact frequencies of plant 1 are 20 and 12
+    assert solve_ab(P1_THETA, P1_W1, P1_W2) == pytest.approx((20.0, 12.0), rel=1e-12)
+    s = _fit_record_of_plant_1(0.0)
+    assert s["record_info"][REC_DECIM] == 1
+    theta, y0, gain = _fit(s)
+    assert theta == pytest.approx(P1_THETA, abs=1e-6)
+    assert y0 == pytest.approx(0.0, abs=1e-6)
+    assert gain == pytest.approx(P1_K * B, rel=1e-6)
+
+
+def test_fit_pretest_does_not_depend_on_the_pv_offset():
+    # SOURCE BUG (step_fit._fit_at): the residual is formed from raw sums,
+    # sse = syy - y0 sy - g sxy, which cancels catastrophically when pv sits far from 0
+    # (syy ~ n y0^2). The fitted dead time then wanders with the offset: ~3e-4 s at pv = 500,
+    # ~6e-3 s at 5000, on a noise-free record. The same record shifted by 500 pv units must
+    # give the same fit (the fit without offset is 2e-7 s off).
+    theta0, _, gain0 = _fit(_fit_record_of_plant_1(0.0))
+    theta, y0, gain = _fit(_fit_record_of_plant_1(500.0))
+    assert theta == pytest.approx(theta0, abs=1e-5)
+    assert y0 == pytest.approx(500.0, abs=1e-6)
+    assert gain == pytest.approx(gain0, rel=1e-5)
+
+
+def test_fit_pretest_on_a_merged_record():
+    # h = 0.01 s: 8100 scans in 4096 blocks, merged into block means of 2; the fit evaluates
+    # the model at the block centres
+    s = _fit_record_of_plant_1(0.0, h=H, step=999, edge=7499, n=8100)
+    assert s["record_info"][REC_DECIM] == 2
+    theta, y0, gain = _fit(s, h=H)
+    assert theta == pytest.approx(P1_THETA, abs=1e-5)
+    assert gain == pytest.approx(P1_K * B, rel=1e-5)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_fit_pretest_on_a_noisy_record(seed):
+    # noise 1e-3 on a step of 0.2: the dead time to a few hundredths of a second
+    s = _fit_record_of_plant_1(0.0, noise=white(FIT_N, 1e-3, seed))
+    theta, y0, gain = _fit(s)
+    assert theta == pytest.approx(P1_THETA, abs=0.05)
+    assert gain == pytest.approx(P1_K * B, rel=0.01)
+    assert y0 == pytest.approx(0.0, abs=3e-4)
+
+
+def test_fit_pretest_of_a_short_record_gives_nan():
+    s = _fit_record_of_plant_1(0.0, step=2, edge=8, n=15)
+    assert all(math.isnan(v) for v in _fit(s))
+
+
 # --- refine -> tune ----------------------------------------------------------------------------
 
 
 def _measure_model(K, theta, a, b, tp, ku2, period1_guess, period2_guess):
     """The experiment's measurements of the SOPDT model itself (self-consistent)."""
     tpr = tp[0]
-    p1r, a1, lc = model_cycle(K, theta, a, b, H, LOOP_RELAY, 0.0, B, tpr["relay_hysteresis"],
-                              period1_guess, tpr)
+    p1r, a1 = model_cycle(K, theta, a, b, H, LOOP_RELAY, 0.0, B, tpr["relay_hysteresis"], 1,
+                          period1_guess, tpr)
     ku1 = 4.0 * B / (math.pi * a1)
     slope1 = tpr["sat_slope_factor"] * ku1
-    p1, _, _ = model_cycle(K, theta, a, b, H, LOOP_SATURATION, slope1, B, 0.0, p1r, tpr)
+    p1, _ = model_cycle(K, theta, a, b, H, LOOP_SATURATION, slope1, B, 0.0, 1, p1r, tpr)
     slope2 = tpr["sat_slope_factor"] * ku2
-    p2, _, _ = model_cycle(K, theta, a, b, H, LOOP_SATURATION_INTEGRAL, slope2, B, 0.0,
-                           period2_guess, tpr)
+    p2, _ = model_cycle(K, theta, a, b, H, LOOP_SATURATION_INTEGRAL, slope2, B, 0.0, 1,
+                        period2_guess, tpr)
     return dict(
-        K=K, dead_time=theta, amplitude1=a1, Ku1=ku1, period1_relay=p1r, slope1=slope1,
-        period1=p1, omega1=2.0 * math.pi / p1, slope2=slope2, period2=p2,
-        omega2=2.0 * math.pi / p2, limit_cycle_delay=lc,
+        K=K, K_pretest=K, dead_time=theta, amplitude1=a1, Ku1=ku1, period1_relay=p1r,
+        slope1=slope1, period1=p1, omega1=2.0 * math.pi / p1, slope2=slope2, period2=p2,
+        omega2=2.0 * math.pi / p2,
     )
 
 
@@ -592,18 +1172,21 @@ _P1_MEAS = {}
 
 
 def p1_measurements():
+    """Plant 1's measurements: the model's own relay cycles, and the limit-cycle delay the
+    relay1 phase measured on the discrete plant 1."""
     if not _P1_MEAS:
         tp = params()
         _P1_MEAS.update(
             _measure_model(P1_K, P1_THETA, P1_T1 * P1_T2, P1_T1 + P1_T2, tp, P1_KU2,
                            2.0 * math.pi / P1_W1, 2.0 * math.pi / P1_W2)
         )
+        _P1_MEAS["limit_cycle_delay"] = float(p1_closed_loop()[1][0]["limit_cycle_delay"])
     return dict(_P1_MEAS)
 
 
-def _refine_from(meas, tp, max_calls=100):
+def _refine_from(meas, tp, max_calls=100, st=None):
     """Compute, then refine scans until it leaves; (next phase, refine calls, state)."""
-    st = state(**meas)
+    st = state(**meas) if st is None else st
     assert scan(phase_compute, st, tp, 0.0) == Phase.REFINE
     for n in range(1, max_calls + 1):
         nxt = scan(phase_refine, st, tp, 0.0)
@@ -618,11 +1201,17 @@ def test_model_measurements_show_the_relay_bias():
     assert m["omega1"] == pytest.approx(P1_W1, rel=3e-3)
     assert m["omega1"] < P1_W1
     assert m["omega2"] == pytest.approx(P1_W2, rel=6e-3)
+    # the model's relay cycle is that of the plant (same discretisation)
+    seen, st = p1_closed_loop()
+    # (to the detectors' tolerances: the two runs need not settle on the same cycle)
+    assert m["amplitude1"] == pytest.approx(st[0]["amplitude1"], rel=1e-3)
+    assert m["period1_relay"] == pytest.approx(st[0]["period1_relay"], rel=1e-4)
 
 
 def test_refine_converges_to_the_true_model_from_its_own_measurements():
     tp = params(refine=True, refine_max_iter=30, refine_tol=1e-5)
-    nxt, n, st = _refine_from(p1_measurements(), tp)
+    m = p1_measurements()
+    nxt, n, st = _refine_from(m, tp)
     s = st[0]
     assert nxt == Phase.TUNE
     assert s["error_id"] == ErrorId.NONE
@@ -638,8 +1227,8 @@ def test_refine_converges_to_the_true_model_from_its_own_measurements():
     assert s["rform"] == ModelForm.OVERDAMPED
     # the closed form from the biased frequencies was clearly worse
     assert abs(s["T1"] / P1_T1 - 1.0) > 10.0 * abs(s["rT1"] / P1_T1 - 1.0)
-    # the model's limit-cycle delay equals the measured one: same model
-    assert s["lc_delay_model"] == pytest.approx(s["limit_cycle_delay"], abs=1.5 * H)
+    # the first model's relay-cycle amplitude is close to the measured one: same plant
+    assert s["amplitude1_model"] == pytest.approx(m["amplitude1"], rel=0.01)
 
 
 def test_refine_iteration_stays_in_refine_and_shifts_the_frequencies():
@@ -666,7 +1255,8 @@ def test_refine_budget_ends_in_tune_unconverged():
 
 
 def test_refine_dead_time_rule_takes_the_limit_cycle_delay():
-    # the pretest saw a short dead time (1.5 s) but the relay cycle says otherwise
+    # the pretest saw a short dead time (1.5 s): that model misses the measured relay-cycle
+    # amplitude, so the limit-cycle delay (2.3 s here) becomes the dead time
     m = p1_measurements()
     m.update(dead_time=1.5, limit_cycle_delay=2.3)
     tp = params()
@@ -675,6 +1265,7 @@ def test_refine_dead_time_rule_takes_the_limit_cycle_delay():
     assert st[0]["theta_c"] > 2.3  # below the cap
     assert scan(phase_refine, st, tp, 0.0) == Phase.REFINE
     s = st[0]
+    assert abs(s["amplitude1_model"] / m["amplitude1"] - 1.0) > tp[0]["mismatch_tol"]
     assert s["high_order"] == 1
     assert s["theta_source"] == THETA_LIMIT_CYCLE
     assert s["theta"] == 2.3 and s["rtheta"] == 2.3
@@ -684,7 +1275,7 @@ def test_refine_dead_time_rule_takes_the_limit_cycle_delay():
 
 def test_refine_dead_time_rule_caps_at_theta_c():
     m = p1_measurements()
-    m.update(dead_time=2.0)  # measured limit-cycle delay 3.88 s > theta_c ~ 2.47 s
+    m.update(dead_time=2.0)  # measured limit-cycle delay ~3.9 s > theta_c ~ 2.47 s
     tp = params()
     st = state(**m)
     scan(phase_compute, st, tp, 0.0)
@@ -697,18 +1288,53 @@ def test_refine_dead_time_rule_caps_at_theta_c():
     assert s["theta"] == theta_c and s["rtheta"] == theta_c
 
 
+def test_refine_dead_time_rule_ignores_the_limit_cycle_delay_itself():
+    # the rule judges the amplitude only: a limit-cycle delay twice the plant's, with the
+    # amplitude the model predicts, is no sign of unmodelled lag
+    m = p1_measurements()
+    m["limit_cycle_delay"] *= 2.0
+    nxt, _, st = _refine_from(m, params())
+    s = st[0]
+    assert nxt == Phase.TUNE
+    assert s["high_order"] == 0
+    assert s["theta_source"] == THETA_PRETEST and s["rtheta"] == P1_THETA
+    assert s["refined"] == 1
+
+
 def test_refine_theta_source_matches_the_theta_used_when_the_cap_is_below_the_dead_time():
-    # The mismatch rule fires (measured limit-cycle delay twice the model's), but the cap
+    # The mismatch rule fires (the measured amplitude is 10 % above the model's), but the cap
     # theta_c is below the pretest dead time, so the dead time is kept. The model is then
     # still based on the pretest dead time and theta_source must say so.
     m = p1_measurements()
-    m["limit_cycle_delay"] *= 2.0
+    m["amplitude1"] *= 1.1
+    m["Ku1"] = 4.0 * B / (math.pi * m["amplitude1"])
     tp = params()
     nxt, _, st = _refine_from(m, tp)
     s = st[0]
     assert nxt == Phase.TUNE
+    assert s["theta_c"] < P1_THETA < m["limit_cycle_delay"]
+    assert s["high_order"] == 1  # the mismatch was seen
     assert s["theta"] == P1_THETA  # the pretest dead time was kept
     assert s["theta_source"] == THETA_PRETEST
+
+
+@pytest.mark.parametrize("noise_std, fires", [(0.0, True), (1e-3, False)])
+def test_refine_dead_time_rule_allows_for_the_noise(noise_std, fires):
+    # the measured amplitude 5 % above the plant's: beyond mismatch_tol (3 %) noise-free, but
+    # within it plus 3 noise std over the amplitude (about 5.7 % for noise 1e-3). (For plant 1
+    # the cap theta_c is below the dead time, so the dead time is kept either way.)
+    m = p1_measurements()
+    m["amplitude1"] *= 1.05
+    tp = params()
+    st = state(**m)
+    assert scan(phase_compute, st, tp, 0.0) == Phase.REFINE
+    st[0]["noise_std"] = noise_std  # (set after compute: no record to fit here)
+    assert scan(phase_refine, st, tp, 0.0) == Phase.REFINE
+    s = st[0]
+    gap = abs(s["amplitude1"] / s["amplitude1_model"] - 1.0)
+    assert tp[0]["mismatch_tol"] < gap < tp[0]["mismatch_tol"] + 3.0 * 1e-3 / s["amplitude1"]
+    assert s["high_order"] == (1 if fires else 0)
+    assert s["theta_source"] == THETA_PRETEST and s["rtheta"] == P1_THETA
 
 
 def test_refine_dead_time_rule_with_inconsistent_model_fails():
@@ -721,6 +1347,28 @@ def test_refine_dead_time_rule_with_inconsistent_model_fails():
     assert st[0]["theta_c"] > 5.5
     assert scan(phase_refine, st, tp, 0.0) == Phase.IDLE
     assert st[0]["error_id"] == ErrorId.MEASUREMENTS_INCONSISTENT
+
+
+def test_noisy_refine_refits_the_dead_time_with_the_corrected_frequencies():
+    # noisy: compute fits theta to the record with the biased measured frequencies; each
+    # refinement re-fits it with the corrected ones, which converge to the true frequencies,
+    # so the dead time and the model converge to the plant's
+    m = p1_measurements()
+    m.update(dead_time=3.3, noise_std=1e-3, step_sign=1.0, plant_sign=1.0)
+    st = state(**m)
+    _sopdt_record(st, P1_K, P1_THETA, P1_T1 * P1_T2, P1_T1 + P1_T2, 0.0, H, 999, 2999, 3640)
+    tp = params(refine_max_iter=60)
+    nxt, n, st = _refine_from(m, tp, st=st)
+    s = st[0]
+    assert nxt == Phase.TUNE
+    assert s["error_id"] == ErrorId.NONE
+    assert s["theta_source"] == THETA_STEP_FIT
+    assert s["refined"] == 1
+    assert abs(s["rtheta"] - P1_THETA) < 0.2 * abs(s["theta"] - P1_THETA)  # better than compute
+    assert s["rtheta"] == pytest.approx(P1_THETA, abs=2e-3)
+    assert s["K"] == pytest.approx(P1_K, rel=1e-4)
+    assert s["rT1"] == pytest.approx(P1_T1, rel=2e-3)
+    assert s["rT2"] == pytest.approx(P1_T2, rel=2e-3)
 
 
 # --- tune -> idle ------------------------------------------------------------------------------
