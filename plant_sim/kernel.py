@@ -72,19 +72,5 @@ def simulate(dplant: DiscretePlant, u: np.ndarray, u_init: float = 0.0) -> np.nd
     """Output samples y[k] for inputs u[k], from the steady state at u_init (scan order)."""
     u = np.ascontiguousarray(u, dtype=np.float64)
     y = np.empty_like(u)
-    state = dplant.new_state(u_init)
-    _simulate(
-        dplant.ad,
-        dplant.b_early,
-        dplant.b_late,
-        dplant.c,
-        dplant.d,
-        dplant.delay_samples,
-        dplant.has_fraction,
-        state.x,
-        state.ring,
-        state.head,
-        u,
-        y,
-    )
+    _simulate(*dplant.kernel_args(dplant.new_state(u_init)), u, y)
     return y

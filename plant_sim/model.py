@@ -178,6 +178,12 @@ class DiscretePlant:
         """True when the dead time is not a whole number of samples (f > 0)."""
         return self.delay_fraction > 0.0
 
+    def kernel_args(self, state: "PlantState") -> tuple:
+        """The arguments the kernels and loops take, in order: ad, b_early, b_late, c, d,
+        delay_samples, has_fraction, x, ring, head."""
+        return (self.ad, self.b_early, self.b_late, self.c, self.d, self.delay_samples,
+                self.has_fraction, state.x, state.ring, state.head)
+
     def new_state(self, u_init: float) -> PlantState:
         """Steady state for the constant input u_init held forever."""
         n = self.ad.shape[0]
