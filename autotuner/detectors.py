@@ -49,10 +49,10 @@ CY_PH_RE = 17  # phasor e^{-i phi} of the running cycle and its rotation per sca
 CY_PH_IM = 18
 CY_ROT_RE = 19
 CY_ROT_IM = 20
-CY_HISTORY = 8  # cycles kept
+CY_HISTORY = 12  # cycles kept
 CLEAN_HALF = 2  # noise-free: the newest 2 cycles against the 2 before (a sampled loop may
 # alternate between two slightly different cycles)
-NOISY_HALF = 4  # with noise: the newest 4 cycles are compared with the 4 before
+NOISY_HALF = 6  # with noise: the newest 6 cycles are compared with the 6 before
 QUANTUM = 1.01  # period difference, in scans, that a sampled relay loop may keep
 CY_P_HIST = 21  # periods of the last CY_HISTORY cycles, newest first
 CY_A_HIST = CY_P_HIST + CY_HISTORY  # their amplitudes
