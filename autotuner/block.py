@@ -24,6 +24,7 @@ from .enums import N_PHASES, ErrorId, Mode, ModelForm, Phase, WarningBit
 from .jit import jit
 from .phases import run_phase
 from .pid import clip, pid_step, pid_track
+from .tuning import RULE_NAMES
 
 
 @jit
@@ -33,7 +34,7 @@ def _params_valid(tp, pp):
     ok = ok and tp.pretest_timeout > 0.0 and tp.min_cycles >= 2 and tp.max_cycles > tp.min_cycles
     ok = ok and tp.period_tol > 0.0 and tp.amplitude_tol > 0.0 and tp.sat_slope_factor > 1.0
     ok = ok and tp.dead_time_threshold > 0.0 and tp.cycle_timeout_factor > 0.0
-    ok = ok and 0 <= tp.rule <= 1 and tp.refine_max_iter >= 1 and tp.refine_tol > 0.0
+    ok = ok and 0 <= tp.rule < len(RULE_NAMES) and tp.refine_max_iter >= 1 and tp.refine_tol > 0.0
     ok = ok and tp.mismatch_tol > 0.0
     ok = ok and math.isfinite(tp.sample_time + tp.relay_amplitude + tp.relay_hysteresis)
     ok = ok and math.isfinite(tp.steady_tol + tp.period_tol + tp.amplitude_tol)

@@ -15,7 +15,9 @@ from autotuner.jit import jit
 
 RULE_SIMC = 0
 RULE_ZN = 1
-RULE_NAMES = ("simc", "zn")
+RULE_IMC = 2
+RULE_AMIGO = 3
+RULE_NAMES = ("simc", "zn", "imc", "amigo")
 
 
 @jit
@@ -58,11 +60,89 @@ def ziegler_nichols_pid(Ku, Tu):
 
 
 @jit
+def imc_pid(K, theta, a, b, lam):
+    """IMC-PID for K exp(-theta s)/(a s^2 + b s + 1) (Lee, Park, Lee and Brosilow 1998,
+    "PID controller tuning for desired closed-loop responses for SI/SO systems", AIChE J.
+    44(1):106-115, SOPDT case), ideal form (Kp, Ti [s], Td [s]).
+
+    The IMC controller q = (a s^2 + b s + 1)/(K (lam s + 1)^2) gives the ideal feedback
+    controller c(s) = (a s^2 + b s + 1)/(K ((lam s + 1)^2 - exp(-theta s))) = f(s)/s; the PID
+    is the Maclaurin series of f: Kp = f'(0), Kp/Ti = f(0), Kp Td = f''(0)/2. With
+    d = 2 lam + theta:
+
+        Ti = b - (2 lam^2 - theta^2) / (2 d)
+        Kp = Ti / (K d)
+        Td = Ti - b + (a - theta^3 / (6 d)) / Ti
+
+    lam [s] is the closed-loop time constant; lam <= 0 selects lam = theta. Valid for
+    overdamped and underdamped models alike (it uses a, b directly). A negative Td (large lam)
+    is set to 0 (PI); Ti <= 0 or d <= 0 gives nan.
+    """
+    if not (math.isfinite(K) and math.isfinite(theta) and math.isfinite(a)):
+        return math.nan, math.nan, math.nan
+    if not (math.isfinite(b) and math.isfinite(lam)):
+        return math.nan, math.nan, math.nan
+    if K == 0.0 or theta < 0.0 or a <= 0.0 or b <= 0.0:
+        return math.nan, math.nan, math.nan
+    lam = lam if lam > 0.0 else theta
+    d = 2.0 * lam + theta
+    if d <= 0.0:
+        return math.nan, math.nan, math.nan
+    ti = b - (2.0 * lam * lam - theta * theta) / (2.0 * d)
+    if ti <= 0.0:
+        return math.nan, math.nan, math.nan
+    td = ti - b + (a - theta * theta * theta / (6.0 * d)) / ti
+    return ti / (K * d), ti, max(td, 0.0)
+
+
+@jit
+def fopdt_half_rule(theta, a, b):
+    """FOPDT (T [s], L [s]) approximating exp(-theta s)/(a s^2 + b s + 1) by Skogestad's half
+    rule (Skogestad 2003): with T1 >= T2, T = T1 + T2/2, L = theta + T2/2. An underdamped
+    model (no real T1, T2) is treated as critically damped with T1 = T2 = b/2, which keeps
+    the same average residence time T + L = b + theta."""
+    t1, t2 = time_constants(a, b)
+    if math.isnan(t1):
+        t1 = t2 = 0.5 * b
+    return t1 + 0.5 * t2, theta + 0.5 * t2
+
+
+@jit
+def amigo_pid(K, theta, a, b):
+    """AMIGO PID (Astrom and Hagglund, "Advanced PID Control", ISA 2006, section 7.6; also
+    "Revisiting the Ziegler-Nichols step response method", J. Process Control 14 (2004)
+    635-650) for the FOPDT K exp(-L s)/(T s + 1) that approximates the SOPDT model by the half
+    rule (``fopdt_half_rule``), ideal form:
+
+        Kp = (0.2 + 0.45 T/L) / K
+        Ti = L (0.4 L + 0.8 T) / (L + 0.1 T)
+        Td = 0.5 L T / (0.3 L + T)
+
+    nan when L <= 0 (the rule needs a dead time) or the model is invalid.
+    """
+    if not (math.isfinite(K) and math.isfinite(theta) and math.isfinite(a) and math.isfinite(b)):
+        return math.nan, math.nan, math.nan
+    if K == 0.0 or theta < 0.0 or a <= 0.0 or b <= 0.0:
+        return math.nan, math.nan, math.nan
+    T, L = fopdt_half_rule(theta, a, b)
+    if not L > 0.0:
+        return math.nan, math.nan, math.nan
+    kp = (0.2 + 0.45 * T / L) / K
+    ti = L * (0.4 * L + 0.8 * T) / (L + 0.1 * T)
+    td = 0.5 * L * T / (0.3 * L + T)
+    return kp, ti, td
+
+
+@jit
 def tune(rule, K, theta, a, b, tau_c, Ku, Tu):
-    """(Kp, Ti [s], Td [s]) by rule RULE_SIMC (uses K, theta, a, b, tau_c) or RULE_ZN (uses Ku,
-    Tu); nan for an unknown rule."""
+    """(Kp, Ti [s], Td [s]) by rule RULE_SIMC or RULE_IMC (use K, theta, a, b, tau_c),
+    RULE_AMIGO (K, theta, a, b) or RULE_ZN (Ku, Tu); nan for an unknown rule."""
     if rule == RULE_SIMC:
         return simc_pid(K, theta, a, b, tau_c)
     if rule == RULE_ZN:
         return ziegler_nichols_pid(Ku, Tu)
+    if rule == RULE_IMC:
+        return imc_pid(K, theta, a, b, tau_c)
+    if rule == RULE_AMIGO:
+        return amigo_pid(K, theta, a, b)
     return math.nan, math.nan, math.nan

@@ -1,13 +1,16 @@
-"""Command line: ``autotune run [CONFIG] [--json PATH] [--trace PATH]``."""
+"""Command line: ``autotune run [CONFIG] [--json PATH] [--trace PATH]`` and
+``autotune tune RESULT.json [--rule RULE] [--tau-c X]``."""
 
 import argparse
 import json
+import math
 import sys
 
 from autotuner.settings import SettingsError
 from plant_sim.model import PlantError
 
 from .config import ConfigError, load_config
+from .retune import RetuneError
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -22,7 +25,31 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="run the Python loop, one jitted scan per tick (same result, slower)",
     )
+    tune = sub.add_parser(
+        "tune", help="retune from a saved result (autotune run --json) without retesting"
+    )
+    tune.add_argument("result", help="result JSON written by 'autotune run --json'")
+    tune.add_argument("--rule", help="simc, zn, imc or amigo (default: the rule of the run)")
+    tune.add_argument(
+        "--tau-c", type=float, default=None, metavar="X",
+        help="closed-loop time constant [s] for simc/imc (default: the run's; 0 = theta)",
+    )
+    tune.add_argument("--json", metavar="PATH", help="write the settings and robustness as JSON")
     return p
+
+
+def _tune(args) -> int:
+    from .retune import format_retune, load_result, retune
+
+    d = load_result(args.result)
+    rule = args.rule if args.rule is not None else d["pid"].get("rule", "simc")
+    r = retune(d, rule, args.tau_c)
+    print(format_retune(r))
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump({k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                       for k, v in r.items()}, f, indent=2)
+    return 0
 
 
 def _run(args) -> int:
@@ -46,7 +73,9 @@ def main(argv=None) -> int:
     try:
         if args.command == "run":
             return _run(args)
-    except (ConfigError, SettingsError, PlantError) as exc:
+        if args.command == "tune":
+            return _tune(args)
+    except (ConfigError, SettingsError, PlantError, RetuneError) as exc:
         print(f"autotune: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:

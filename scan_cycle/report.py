@@ -34,7 +34,7 @@ def to_json_dict(x: ExperimentResult) -> dict:
         "model_critical": r.model_critical,
         "theta_source": r.theta_source,
         "refine_iterations": r.refine_iterations,
-        "pid": r.pid,
+        "pid": dict(r.pid, tau_c=cfg.tuner.tau_c),
         "plant": {
             "transfer_function": cfg.plant.describe(),
             "num": list(cfg.plant.num),

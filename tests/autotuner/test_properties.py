@@ -14,6 +14,7 @@ from autotuner.block import scan_step
 from autotuner.enums import N_PHASES, ErrorId, Mode, Phase
 from autotuner.records import PID_STATE, TUNER_STATE, new_record
 from autotuner.settings import PidSettings, TunerSettings
+from autotuner.tuning import RULE_NAMES
 from plant_sim.kernel import plant_advance, plant_output
 from plant_sim.model import PlantSpec, discretize
 
@@ -128,7 +129,7 @@ def test_invalid_parameters_refuse_the_test_without_raising(field, value):
     valid = (tp[0]["sample_time"] > 0 and tp[0]["relay_amplitude"] > 0
              and tp[0]["steady_tol"] > 0 and tp[0]["period_tol"] > 0
              and tp[0]["max_cycles"] > tp[0]["min_cycles"] >= 2
-             and tp[0]["sat_slope_factor"] > 1 and 0 <= tp[0]["rule"] <= 1
+             and tp[0]["sat_slope_factor"] > 1 and 0 <= tp[0]["rule"] < len(RULE_NAMES)
              and all(np.isfinite([tp[0]["sample_time"], tp[0]["relay_amplitude"]])))
     if not valid:
         assert s[0]["error_id"] == ErrorId.PARAMETER_INVALID and s[0]["busy"] == 0

@@ -6,9 +6,14 @@ import numpy as np
 import pytest
 
 from autotuner.tuning import (
+    RULE_AMIGO,
+    RULE_IMC,
     RULE_NAMES,
     RULE_SIMC,
     RULE_ZN,
+    amigo_pid,
+    fopdt_half_rule,
+    imc_pid,
     simc_pid,
     tune,
     ziegler_nichols_pid,
@@ -116,5 +121,71 @@ def test_tune_dispatch():
     cycle = (2.534264, 16.20145)
     assert tune(RULE_SIMC, *model, *cycle) == pytest.approx((1.0, 12.0, 20.0 / 12.0), rel=1e-14)
     assert tune(RULE_ZN, *model, *cycle) == pytest.approx((1.5205584, 8.100725, 2.02518125))
-    for rule in (-1, 2, 99):
+    for rule in (-1, 4, 99):
         assert all(math.isnan(v) for v in tune(rule, *model, *cycle))
+
+
+def test_rule_numbers_appended():
+    assert RULE_NAMES == ("simc", "zn", "imc", "amigo")
+    assert (RULE_SIMC, RULE_ZN, RULE_IMC, RULE_AMIGO) == (0, 1, 2, 3)
+
+
+def test_imc_plant1_by_hand():
+    # K=2, theta=3, a=20, b=12, lam=3: d = 9, Ti = 12 - (18 - 9)/18 = 11.5,
+    # Kp = 11.5/18, Td = 11.5 - 12 + (20 - 27/54)/11.5 = 13.75/11.5
+    assert imc_pid(2.0, 3.0, 20.0, 12.0, 3.0) == pytest.approx(
+        (11.5 / 18.0, 11.5, 13.75 / 11.5), rel=1e-14
+    )
+    assert imc_pid(2.0, 3.0, 20.0, 12.0, 0.0) == imc_pid(2.0, 3.0, 20.0, 12.0, 3.0)
+    kp, ti, td = imc_pid(-2.0, 3.0, 20.0, 12.0, 3.0)
+    assert kp == pytest.approx(-11.5 / 18.0, rel=1e-14) and ti > 0 and td > 0
+
+
+@pytest.mark.parametrize(
+    "k, theta, a, b, lam",
+    [(2.0, 3.0, 20.0, 12.0, 3.0), (1.0, 2.0, 10.0, 11.0, 1.0), (0.37, 4.48, 11.4, 6.42, 2.0)],
+)
+def test_imc_is_maclaurin_pid_of_ideal_controller(k, theta, a, b, lam):
+    """s C_PID(s) agrees with s c(s) = s (a s^2 + b s + 1)/(K ((lam s+1)^2 - e^{-theta s}))
+    to second order in s: the error falls as w^3."""
+    kp, ti, td = imc_pid(k, theta, a, b, lam)
+    errs = []
+    for w in (1e-3, 2e-3):
+        s = 1j * w
+        ideal_c = (a * s**2 + b * s + 1) / (k * ((lam * s + 1) ** 2 - np.exp(-theta * s)))
+        errs.append(abs(s * ideal(kp, ti, td, w) - s * ideal_c))
+    assert errs[1] / errs[0] == pytest.approx(8.0, rel=0.05)
+
+
+def test_imc_invalid():
+    for args in [(0.0, 3.0, 20.0, 12.0, 3.0), (2.0, 3.0, -1.0, 12.0, 3.0),
+                 (2.0, 0.0, 20.0, 12.0, 0.0), (2.0, 3.0, 20.0, 12.0, math.nan),
+                 (2.0, 3.0, 1.0, 2.0, 100.0)]:  # Ti = 2 - (2e4 - 9)/406 < 0
+        assert all(math.isnan(v) for v in imc_pid(*args))
+    # large lam: Td would be negative, set to 0 (PI)
+    kp, ti, td = imc_pid(1.0, 1.0, 1.0, 20.0, 5.0)
+    assert td == 0.0 and ti > 0 and kp > 0
+
+
+def test_half_rule():
+    assert fopdt_half_rule(3.0, 20.0, 12.0) == pytest.approx((11.0, 4.0), rel=1e-14)
+    # underdamped: treated as T1 = T2 = b/2
+    assert fopdt_half_rule(4.48, 11.4, 6.42) == pytest.approx((4.815, 6.085), rel=1e-14)
+
+
+def test_amigo_plant1_by_hand():
+    # T = 11, L = 4: Kp = (0.2 + 0.45*11/4)/2 = 0.71875, Ti = 4*(1.6 + 8.8)/(4 + 1.1),
+    # Td = 0.5*4*11/(1.2 + 11)
+    assert amigo_pid(2.0, 3.0, 20.0, 12.0) == pytest.approx(
+        (0.71875, 41.6 / 5.1, 22.0 / 12.2), rel=1e-14
+    )
+    assert amigo_pid(-2.0, 3.0, 20.0, 12.0)[0] == pytest.approx(-0.71875, rel=1e-14)
+    for args in [(0.0, 3.0, 20.0, 12.0), (2.0, 3.0, 20.0, math.nan), (2.0, -1.0, 20.0, 12.0)]:
+        assert all(math.isnan(v) for v in amigo_pid(*args))
+
+
+def test_tune_dispatch_new_rules():
+    model = (2.0, 3.0, 20.0, 12.0, 3.0)
+    cycle = (2.534264, 16.20145)
+    assert tune(RULE_IMC, *model, *cycle) == imc_pid(*model)
+    assert tune(RULE_AMIGO, *model, *cycle) == amigo_pid(*model[:4])

@@ -1,0 +1,233 @@
+"""Retune without retesting: PID settings from a saved result, and their predicted robustness.
+
+``autotune tune RESULT.json --rule R [--tau-c X]`` reads the JSON of ``autotune run --json``
+(its ``model``: K, theta, a, b and its ``measurements``: Ku1, omega1), computes the PID by the
+same jitted rule the block uses (``autotuner.tuning.tune``, so the numbers equal the block's
+for the same rule and tau_c) and predicts on the model
+
+    G(s) = K e^{-theta s} / (a s^2 + b s + 1),
+    C(s) = Kp (1 + 1/(Ti s) + Td s / (Td/N s + 1)),   N = 10 (the block's derivative filter),
+
+from the loop L = C G on a dense log grid: the maximum sensitivity Ms = max |1/(1 + L)|, the
+gain margin (1/|L| at the phase crossovers, the smallest) and the phase margin (180 deg + arg L
+at the gain crossovers, the smallest); and the IAE of a unit load step at the plant input,
+simulated with the block's discrete PID on the exactly discretised model.
+"""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from autotuner.jit import jit
+from autotuner.pid import pid_step
+from autotuner.records import PID_STATE, new_record
+from autotuner.settings import PidSettings
+from autotuner.tuning import RULE_NAMES, RULE_ZN, tune
+from plant_sim.kernel import plant_advance, plant_output
+from plant_sim.model import DiscretePlant, PlantError, discretize
+from plant_sim.quality import sopdt
+
+DERIV_FILTER = 10.0
+GRID_POINTS = 40001
+
+
+class RetuneError(ValueError):
+    """A result file or a retune request that cannot be used; the message is one line."""
+
+
+def load_result(path: str | Path) -> dict:
+    """The result dict of ``autotune run --json``, checked: a model to tune from is present."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise RetuneError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise RetuneError(f"{path}: {exc.strerror}") from None
+    try:
+        d = json.loads(text)
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise RetuneError(f"{path}: not a result JSON (not valid JSON)") from None
+    keys = ("status", "model", "measurements", "pid")
+    if not isinstance(d, dict) or not all(k in d for k in keys):
+        raise RetuneError(f"{path}: not a result JSON of 'autotune run --json'")
+    if d["status"] != "done":
+        e = d.get("error") or {}
+        name = e.get("name", "unknown") if isinstance(e, dict) else "unknown"
+        raise RetuneError(f"{path}: the test ended with status {d['status']} ({name}): no model")
+    m = d["model"]
+    if not isinstance(m, dict) or not all(_finite(m.get(k)) for k in ("K", "theta", "a", "b")):
+        raise RetuneError(f"{path}: the result has no complete model (K, theta, a, b)")
+    if not isinstance(d["measurements"], dict):
+        raise RetuneError(f"{path}: not a result JSON (measurements missing)")
+    return d
+
+
+def _finite(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def pid_from_result(d: dict, rule: str, tau_c: float) -> tuple[float, float, float]:
+    """(Kp, Ti, Td) by ``rule`` for the result's model, exactly as the block's tune phase."""
+    if rule not in RULE_NAMES:
+        raise RetuneError(f"unknown rule {rule!r}; choose one of {', '.join(RULE_NAMES)}")
+    if not (_finite(tau_c) and tau_c >= 0.0):
+        raise RetuneError(f"--tau-c must be a finite number >= 0, got {tau_c!r}")
+    m, meas = d["model"], d["measurements"]
+    code = RULE_NAMES.index(rule)
+    ku, w1 = meas.get("Ku1"), meas.get("omega1")
+    if code == RULE_ZN and not (_finite(ku) and _finite(w1) and w1 > 0.0):
+        raise RetuneError("rule zn needs the measurements Ku1 and omega1 > 0")
+    ku = float(ku) if _finite(ku) else math.nan
+    tu = 2.0 * math.pi / float(w1) if _finite(w1) and w1 != 0.0 else math.nan
+    kp, ti, td = tune(code, float(m["K"]), float(m["theta"]), float(m["a"]), float(m["b"]),
+                      float(tau_c), ku, tu)
+    if not (math.isfinite(kp) and math.isfinite(ti) and math.isfinite(td)):
+        raise RetuneError(f"rule {rule} gives no valid PID for this model")
+    return float(kp), float(ti), float(td)
+
+
+def frequency_grid(theta: float, a: float, b: float, points: int = GRID_POINTS) -> np.ndarray:
+    """Log-spaced frequencies [rad/s] from 1e-4 to 1e3 over the model's time scale."""
+    tau = theta + math.sqrt(a) + b
+    return np.logspace(-4.0, 3.0, points) / tau
+
+
+def loop_response(K, theta, a, b, kp, ti, td, w, n=DERIV_FILTER):
+    """(|L(jw)|, arg L(jw) [rad, continuous]) of L = C G for the ideal PID with filtered
+    derivative (Ti = 0: no integral) and the SOPDT model (a = 0: first order)."""
+    s = 1j * np.asarray(w, dtype=np.float64)
+    c = 1.0 + (1.0 / (ti * s) if ti > 0.0 else 0.0) + (td * s / (td / n * s + 1.0))
+    g = 1.0 / (a * s**2 + b * s + 1.0)
+    mag = abs(kp * K) * np.abs(c) * np.abs(g)
+    # arg C/Kp lies in (-pi/2, pi/2); arg of 1/(1 - a w^2 + j b w) in (-pi, 0): both continuous
+    phase = np.angle(c) - theta * np.imag(s) - np.arctan2(b * np.imag(s), 1.0 - a * np.imag(s) ** 2)
+    if kp * K < 0.0:
+        phase = phase + math.pi  # positive feedback
+    return mag, phase
+
+
+def margins(w, mag, phase) -> dict:
+    """Ms, gain margin (ratio), phase margin [deg] and the crossover frequencies of a loop
+    given by |L| and its continuous phase [rad] on an increasing grid w. Linear interpolation
+    in log w between grid points; no crossing gives an infinite margin."""
+    w = np.asarray(w, dtype=np.float64)
+    lw = np.log(w)
+    L = mag * np.exp(1j * phase)
+    ms = float(np.max(1.0 / np.abs(1.0 + L)))
+    gm, w_pc = math.inf, None
+    f = (phase + math.pi) / (2.0 * math.pi)  # integer where arg L = -180 deg (mod 360)
+    lm = np.log(mag)
+    for i in np.nonzero(np.floor(f[:-1]) != np.floor(f[1:]))[0]:
+        k = max(math.floor(f[i]), math.floor(f[i + 1]))
+        r = (k - f[i]) / (f[i + 1] - f[i])
+        lmag = lm[i] + r * (lm[i + 1] - lm[i])
+        if math.exp(-lmag) < gm:
+            gm, w_pc = math.exp(-lmag), float(math.exp(lw[i] + r * (lw[i + 1] - lw[i])))
+    pm, w_gc = math.inf, None
+    for i in np.nonzero(np.sign(lm[:-1]) != np.sign(lm[1:]))[0]:
+        r = -lm[i] / (lm[i + 1] - lm[i])
+        ph = phase[i] + r * (phase[i + 1] - phase[i])
+        p = math.degrees((ph + math.pi + math.pi) % (2.0 * math.pi) - math.pi)
+        if p < pm:
+            pm, w_gc = p, float(math.exp(lw[i] + r * (lw[i + 1] - lw[i])))
+    return {"Ms": ms, "gain_margin": gm, "phase_margin_deg": pm,
+            "phase_crossover": w_pc, "gain_crossover": w_gc}
+
+
+def pid_record(kp, ti, td, n=DERIV_FILTER):
+    """PID parameter record without output limits (a linear loop)."""
+    return PidSettings(kp=kp, ti=ti, td=td, deriv_filter=n, out_min=-1e300,
+                       out_max=1e300).to_record()
+
+
+@jit
+def _closed_loop(pp, ps, ad, b_early, b_late, c, d, delay_samples, has_fraction, x, ring, head,
+                 sp, load, h, y, u):
+    p = pp[0]
+    s = ps[0]
+    for k in range(sp.shape[0]):
+        pv = plant_output(c, d, delay_samples, has_fraction, x, ring, head)
+        cv = pid_step(p, s, sp[k], pv, h)
+        y[k] = pv
+        u[k] = cv
+        plant_advance(ad, b_early, b_late, delay_samples, x, ring, head, cv + load[k])
+
+
+def closed_loop(dplant: DiscretePlant, pp: np.ndarray, sp: np.ndarray, load: np.ndarray):
+    """(pv, cv) of the loop with the block's discrete PID on ``dplant`` from rest at 0 (deviation
+    variables): setpoint ``sp[k]`` and load ``load[k]`` added to the plant input, per scan."""
+    sp = np.ascontiguousarray(sp, dtype=np.float64)
+    load = np.ascontiguousarray(np.broadcast_to(load, sp.shape), dtype=np.float64)
+    ps = new_record(PID_STATE)
+    ps[0]["initialized"] = 1
+    ps[0]["pv_prev"] = 0.0
+    y, u = np.empty_like(sp), np.empty_like(sp)
+    _closed_loop(pp, ps, *dplant.kernel_args(dplant.new_state(0.0)), sp, load,
+                 dplant.sample_time, y, u)
+    return y, u
+
+
+def load_step_iae(K, theta, a, b, kp, ti, td, h, t_end=None, n=DERIV_FILTER) -> float:
+    """IAE = int |y| dt of a unit load step at the plant input at t = 0 (setpoint 0), on the
+    model discretised exactly at sample time h, over t_end (default 10 (theta + b + Ti))."""
+    if t_end is None:
+        t_end = 10.0 * (theta + b + ti)
+    steps = int(math.ceil(t_end / h))
+    dplant = discretize(sopdt(K, theta, a=a, b=b), h)
+    y, _ = closed_loop(dplant, pid_record(kp, ti, td, n), np.zeros(steps), 1.0)
+    return float(np.sum(np.abs(y)) * h)
+
+
+def robustness(K, theta, a, b, kp, ti, td, h, n=DERIV_FILTER) -> dict:
+    """Ms, margins and the load-step IAE of the PID on the model."""
+    w = frequency_grid(theta, a, b)
+    out = margins(w, *loop_response(K, theta, a, b, kp, ti, td, w, n))
+    out["iae_load_step"] = load_step_iae(K, theta, a, b, kp, ti, td, h, n=n)
+    return out
+
+
+def retune(d: dict, rule: str, tau_c: float | None = None, h: float | None = None) -> dict:
+    """The PID by ``rule`` for the result ``d`` and its predicted robustness on the model.
+
+    tau_c defaults to the one the run used (``pid.tau_c`` of the JSON, else 0: the rule's
+    default); h to the experiment's sample time (else (theta + b)/1000)."""
+    if tau_c is None:
+        tau_c = d["pid"].get("tau_c", 0.0) if isinstance(d["pid"], dict) else 0.0
+    kp, ti, td = pid_from_result(d, rule, tau_c)
+    m = d["model"]
+    K, theta, a, b = (float(m[k]) for k in ("K", "theta", "a", "b"))
+    if h is None:
+        h = (d.get("experiment") or {}).get("sample_time") or (theta + b) / 1000.0
+    try:
+        rob = robustness(K, theta, a, b, kp, ti, td, float(h))
+    except PlantError as exc:
+        raise RetuneError(f"the model cannot be simulated: {exc}") from None
+    return {"rule": rule, "tau_c": tau_c, "Kp": kp, "Ti": ti, "Td": td,
+            "deriv_filter": DERIV_FILTER, "sample_time": float(h),
+            "model": {"K": K, "theta": theta, "a": a, "b": b}, **rob}
+
+
+def _g(v, fmt=".6g") -> str:
+    return "inf" if v is None or not math.isfinite(v) else format(v, fmt)
+
+
+def format_retune(r: dict) -> str:
+    m = r["model"]
+    gm = r["gain_margin"]
+    gm_db = "inf" if not math.isfinite(gm) else f"{20 * math.log10(gm):.2f} dB"
+    tau = "default" if not r["tau_c"] else f"{r['tau_c']:g} s"
+    return "\n".join([
+        f"Model: {m['K']:.6g} e^-{m['theta']:.6g}s / ({m['a']:.6g} s^2 + {m['b']:.6g} s + 1)",
+        f"PID ({r['rule']}, tau_c {tau}, ideal form, derivative filter Td/{r['deriv_filter']:g}):",
+        f"  Kp {r['Kp']:.10g}   Ti {r['Ti']:.10g} s   Td {r['Td']:.10g} s",
+        "Predicted on the model:",
+        f"  Ms {r['Ms']:.4g}   gain margin {_g(gm, '.4g')} ({gm_db})"
+        f"   phase margin {_g(r['phase_margin_deg'], '.4g')} deg",
+        f"  gain crossover {_g(r['gain_crossover'], '.4g')} rad/s"
+        f"   phase crossover {_g(r['phase_crossover'], '.4g')} rad/s",
+        f"  IAE of a unit load step at the plant input {r['iae_load_step']:.5g}"
+        f" (h = {r['sample_time']:g} s)",
+    ])
