@@ -178,5 +178,7 @@ TUNER_STATE = np.dtype(
 
 
 def new_record(dtype: np.dtype) -> np.ndarray:
-    """A one-element record array of ``dtype``, zero-filled (the first-scan state)."""
-    return np.zeros(1, dtype=dtype)
+    """A one-element record array of ``dtype``, zero-filled (the first-scan state).
+
+    A recarray view, so ``rec[0].field`` also works with numba's JIT disabled."""
+    return np.zeros(1, dtype=dtype).view(np.recarray)

@@ -1,0 +1,104 @@
+"""Benchmarks of the scan loop and the CLI, measured in one run on this machine.
+
+    python tools/benchmark.py [--repeat 5]
+
+Prints: scans per second of the jitted simulation loop with the whole function block (paper
+plant 1, and the 6-state plant 4 with its lead); the same loop run as plain Python (the
+same code with numba's JIT disabled, in a subprocess, over the first scans of the test) and
+the ratio; the wall time of one whole plant-1 experiment after warm-up; `autotune run` wall
+time with a cold numba cache and a warm one, and its peak memory.
+"""
+
+import argparse
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "configs"
+REFERENCE_SCANS = 20_000
+
+_REFERENCE = """
+import sys, time
+from scan_cycle.config import load_config
+from scan_cycle.experiment import _setup
+from autotuner.function_block import FunctionBlock
+from scan_cycle.sim_loop import run_simulation
+import numpy as np
+cfg = load_config(sys.argv[1])
+n = int(sys.argv[2])
+dplant, max_scans, noise, u_init, sp, start_scan, post_scans, load_scan = _setup(cfg)
+fb = FunctionBlock(cfg.tuner, cfg.pid)
+fb.settle(u_init, sp)
+ps = dplant.new_state(u_init)
+pv, cv, ph = np.empty(n), np.empty(n), np.empty(n, dtype=np.int64)
+t0 = time.perf_counter()
+run_simulation(fb.state, fb.tuner_params, fb.pid_params, fb.pid_state, *dplant.kernel_args(ps),
+               noise, load_scan, 0.0, sp, u_init, start_scan, post_scans, pv, cv, ph)
+print(n / (time.perf_counter() - t0))
+"""
+
+
+def _experiment_rate(config: Path, repeat: int) -> tuple[float, float, int]:
+    """(scans per second, seconds per experiment, scans) of the jitted loop, best of repeat."""
+    from scan_cycle.config import load_config
+    from scan_cycle.experiment import run_experiment
+
+    cfg = load_config(config)
+    run_experiment(cfg, quality=False)  # compile / load the cache
+    best = float("inf")
+    scans = 0
+    for _ in range(repeat):
+        x = run_experiment(cfg, quality=False)
+        best = min(best, x.wall_time_s)
+        scans = x.scans
+    return scans / best, best, scans
+
+
+def _python_rate(config: Path) -> float:
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    out = subprocess.run([sys.executable, "-c", _REFERENCE, str(config), str(REFERENCE_SCANS)],
+                         env=env, cwd=ROOT, capture_output=True, text=True, check=True)
+    return float(out.stdout.strip())
+
+
+def _cli_time(cache_dir: str) -> tuple[float, float]:
+    """(wall seconds, peak resident MiB) of `autotune run` with the given numba cache."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir)
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "scan_cycle.cli", "run"], env=env, cwd=ROOT,
+                   capture_output=True, check=True)
+    wall = time.perf_counter() - t0
+    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+    return wall, peak
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=5)
+    args = ap.parse_args()
+    rate1, t1, n1 = _experiment_rate(CONFIGS / "plant1.toml", args.repeat)
+    rate4, _, n4 = _experiment_rate(CONFIGS / "plant4.toml", args.repeat)
+    py1 = _python_rate(CONFIGS / "plant1.toml")
+    with tempfile.TemporaryDirectory() as cold:
+        cold_wall, _ = _cli_time(cold)
+        warm_wall, peak = _cli_time(cold)
+    print("| quantity | value |")
+    print("|---|---|")
+    print(f"| jitted loop, plant 1 (whole block, {n1} scans) | {rate1 / 1e6:.2f} M scans/s |")
+    print(f"| jitted loop, plant 4 (6 states, {n4} scans) | {rate4 / 1e6:.2f} M scans/s |")
+    print(f"| plain Python, same loop, plant 1 (first {REFERENCE_SCANS} scans) | "
+          f"{py1 / 1e3:.1f} k scans/s |")
+    print(f"| ratio jitted / plain Python | {rate1 / py1:.0f} |")
+    print(f"| one whole plant-1 experiment after warm-up | {1e3 * t1:.1f} ms |")
+    print(f"| `autotune run`, cold numba cache | {cold_wall:.2f} s |")
+    print(f"| `autotune run`, warm numba cache | {warm_wall:.2f} s |")
+    print(f"| `autotune run`, peak memory | {peak:.0f} MiB |")
+
+
+if __name__ == "__main__":
+    main()
