@@ -10,6 +10,7 @@ from autotuner.settings import SettingsError
 from plant_sim.model import PlantError
 
 from .config import ConfigError, load_config
+from .plots import PlotError
 from .retune import RetuneError
 
 
@@ -20,6 +21,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("config", nargs="?", help="TOML config (see configs/)")
     run.add_argument("--json", metavar="PATH", help="write the result as JSON")
     run.add_argument("--trace", metavar="PATH", help="write the trace as CSV")
+    run.add_argument(
+        "--plot", metavar="DIR", help="write PNG figures to DIR (needs the plot extra)"
+    )
     run.add_argument(
         "--stepped",
         action="store_true",
@@ -57,6 +61,10 @@ def _run(args) -> int:
     from .report import summary, to_json_dict
 
     cfg = load_config(args.config)
+    if args.plot:
+        from .plots import pyplot
+
+        pyplot()  # fail before the experiment when matplotlib is missing
     x = run_experiment(cfg, stepped=args.stepped)
     print(summary(x))
     d = to_json_dict(x)
@@ -65,6 +73,11 @@ def _run(args) -> int:
             json.dump(d, f, indent=2)
     if args.trace:
         x.trace.to_csv(args.trace)
+    if args.plot:
+        from .plots import write_plots
+
+        for path in write_plots(x, args.plot):
+            print(f"wrote {path}")
     return 0 if d["status"] == "done" else 1
 
 
@@ -75,7 +88,7 @@ def main(argv=None) -> int:
             return _run(args)
         if args.command == "tune":
             return _tune(args)
-    except (ConfigError, SettingsError, PlantError, RetuneError) as exc:
+    except (ConfigError, SettingsError, PlantError, RetuneError, PlotError) as exc:
         print(f"autotune: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
