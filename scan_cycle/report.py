@@ -3,6 +3,7 @@
 from autotuner.result import Model
 
 from .experiment import ExperimentResult
+from .validation import summary_lines, validate
 
 
 def _model_dict(m: Model | None) -> dict | None:
@@ -42,6 +43,7 @@ def to_json_dict(x: ExperimentResult) -> dict:
             "delay": cfg.plant.delay,
         },
         "quality_index": x.quality,
+        "validation": validate(x),
         "phases": r.phases,
         "experiment": {
             "sample_time": h,
@@ -107,6 +109,7 @@ def summary(x: ExperimentResult) -> str:
         f"Tm {_f(c['Tm'])} s" + ("" if ci is None else f"  I {ci:.3g}")
     )
     lines.append(f"  true plant     {d['plant']['transfer_function']}")
+    lines += summary_lines(d["validation"])
     p = d["pid"]
     lines += [
         f"PID ({p['rule']}, {p['form']}):",
