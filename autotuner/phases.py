@@ -71,6 +71,8 @@ RESPONSE_EPS = 1e-9
 """Smallest pv change (relative to 1 + |y0|) that counts as a response in the pretest."""
 FIT_TOL = 0.01
 """Change of the fitted dead time, in scan periods, that ends the alternation."""
+AMPLITUDE_STEP = 0.02
+"""Relative dead-time step of the secant on the relay amplitude."""
 FILTER_SHARE = 0.5
 """Longest moving average, as a share of the pretest's response delay."""
 FILTER_TARGET = 0.002
@@ -491,6 +493,47 @@ def _dead_time_rule(st, tp, amplitude_model):
 
 
 @jit
+def _relay_amplitude(st, tp, theta, h):
+    """The model's ideal-relay cycle amplitude for dead time theta (a, b from the closed form
+    with the effective frequencies)."""
+    a, b = solve_ab(theta, st.omega1_eff, st.omega2_eff, st.filter_delay)
+    if not (a > 0.0 and b > 0.0):
+        return math.nan
+    _, amplitude = model_cycle(
+        st.K, theta, a, b, h, LOOP_RELAY, 0.0, tp.relay_amplitude, st.hysteresis,
+        st.filter_scans, st.period1_relay, tp,
+    )
+    return amplitude
+
+
+@jit
+def _amplitude_dead_time(st, tp, a, b, h):
+    """Dead time at which the model reproduces the measured ideal-relay amplitude: one
+    secant step from the current theta (the amplitude grows about 1 % per 0.1 s of theta).
+    It pins theta independently of the recorded pretest."""
+    theta = st.rtheta
+    step = max(AMPLITUDE_STEP * theta, 2.0 * h)
+    a0 = _relay_amplitude(st, tp, theta, h)
+    a1 = _relay_amplitude(st, tp, theta + step, h)
+    slope = (a1 - a0) / step
+    if not slope > 0.0:
+        return math.nan
+    move = (st.amplitude1 - a0) / slope
+    return theta + max(-0.5 * theta, min(0.5 * theta, move))
+
+
+@jit
+def _combined_dead_time(theta_record, theta_amplitude):
+    """Mean of the two independent estimates of a noisy process (either alone if the other
+    failed)."""
+    if theta_record > 0.0 and theta_amplitude > 0.0:
+        return 0.5 * (theta_record + theta_amplitude)
+    if theta_record > 0.0:
+        return theta_record
+    return theta_amplitude
+
+
+@jit
 def phase_refine(st, tp, pv, t, h):
     """One refinement iteration per scan: simulate the model in the experiment's loops (the
     first iteration also applies the dead-time rule) and shift the effective frequencies by
@@ -510,7 +553,10 @@ def phase_refine(st, tp, pv, t, h):
         if _dead_time_rule(st, tp, amplitude_model) == 1:
             return Phase.IDLE if st.error_id != ErrorId.NONE else Phase.REFINE
     if st.theta_source == THETA_STEP_FIT:
-        theta = _fit_record(st, tp, st.omega1_eff, st.omega2_eff, h)
+        theta = _combined_dead_time(
+            _fit_record(st, tp, st.omega1_eff, st.omega2_eff, h),
+            _amplitude_dead_time(st, tp, a, b, h),
+        )
         if theta > 0.0 and abs(theta - st.rtheta) > FIT_TOL * h:
             st.rtheta = theta
             return _refine_again(st, tp)
