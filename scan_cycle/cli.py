@@ -22,6 +22,10 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--json", metavar="PATH", help="write the result as JSON")
     run.add_argument("--trace", metavar="PATH", help="write the trace as CSV")
     run.add_argument(
+        "--report", metavar="PATH",
+        help="write a Markdown report with the figures next to it (needs the plot extra)",
+    )
+    run.add_argument(
         "--plot", metavar="DIR", help="write PNG figures to DIR (needs the plot extra)"
     )
     run.add_argument(
@@ -61,7 +65,7 @@ def _run(args) -> int:
     from .report import summary, to_json_dict
 
     cfg = load_config(args.config)
-    if args.plot:
+    if args.plot or args.report:
         from .plots import pyplot
 
         pyplot()  # fail before the experiment when matplotlib is missing
@@ -78,6 +82,10 @@ def _run(args) -> int:
 
         for path in write_plots(x, args.plot):
             print(f"wrote {path}")
+    if args.report:
+        from .markdown_report import write_report
+
+        print(f"wrote {write_report(x, args.report)}")
     return 0 if d["status"] == "done" else 1
 
 

@@ -1,0 +1,82 @@
+"""A Markdown report of one run: status, measurements, models with their index I, PID
+settings, the phase timeline and the figures (written next to the report)."""
+
+import os
+from pathlib import Path
+
+from .experiment import ExperimentResult
+from .report import summary, to_json_dict
+
+
+def _f(v, fmt=".6g") -> str:
+    return "n/a" if v is None else format(v, fmt)
+
+
+def _model_row(name: str, m: dict | None, index) -> str:
+    if m is None:
+        return f"| {name} | n/a | n/a | n/a | n/a | n/a | n/a | n/a |"
+    return (f"| {name} | {_f(m['K'])} | {_f(m['theta'])} | {_f(m['T1'])} | {_f(m['T2'])} | "
+            f"{_f(m['a'])} | {_f(m['b'])} | {_f(index, '.3g')} |")
+
+
+def write_report(x: ExperimentResult, path: str | Path, figure_dir: str | Path | None = None
+                 ) -> Path:
+    """Write the report to path; figures go to figure_dir (default: <report>_figures)."""
+    from .plots import write_plots
+
+    path = Path(path)
+    fig_dir = Path(figure_dir) if figure_dir else path.with_name(path.stem + "_figures")
+    figures = write_plots(x, fig_dir)
+    d = to_json_dict(x)
+    q = d["quality_index"]
+    m = d["measurements"]
+    lines = [
+        f"# Autotune report: {d['plant']['transfer_function']}",
+        "",
+        f"Status: **{d['status']}**"
+        + (f" (error {d['error']['code']} {d['error']['name']}: {d['error']['message']})"
+           if d["error"] else ""),
+        "",
+    ]
+    lines += [f"- warning {w['code']} {w['name']}: {w['message']}" for w in d["warnings"]]
+    lines += [
+        "",
+        "## Measurements",
+        "",
+        "| quantity | value |",
+        "|---|---|",
+    ]
+    for key in ("K", "dead_time", "limit_cycle_delay", "Ku1", "period1", "omega1", "Ku2",
+                "period2", "omega2", "noise_std"):
+        lines.append(f"| {key} | {_f(m.get(key))} |")
+    lines += [
+        "",
+        "## Models (K e^-theta s / (a s^2 + b s + 1); I of METHOD.md vs the simulated plant)",
+        "",
+        "| model | K | theta [s] | T1 [s] | T2 [s] | a | b | I |",
+        "|---|---|---|---|---|---|---|---|",
+        _model_row("closed form", d["model_closed_form"], q.get("model_closed_form")),
+        _model_row("refined", d["model_refined"], q.get("model_refined")),
+        "",
+        f"Model used for tuning: dead time from {d['theta_source']}.",
+        "",
+        "## PID",
+        "",
+        f"{d['pid']['rule']}, {d['pid']['form']}: Kp {_f(d['pid']['Kp'])}, "
+        f"Ti {_f(d['pid']['Ti'])} s, Td {_f(d['pid']['Td'])} s",
+        "",
+        "## Timeline",
+        "",
+        "| phase | start [s] | duration [s] |",
+        "|---|---|---|",
+    ]
+    lines += [f"| {p['phase']} | {p['start_s']:.2f} | {p['duration_s']:.2f} |"
+              for p in d["phases"]]
+    lines += ["", "## Figures", ""]
+    for fig in figures:
+        rel = os.path.relpath(fig, path.parent)
+        lines.append(f"![{fig.stem}]({rel})")
+        lines.append("")
+    lines += ["## Summary", "", "```", summary(x), "```", ""]
+    path.write_text("\n".join(lines), encoding="utf-8")
+    return path
