@@ -9,6 +9,8 @@ import sys
 from autotuner.settings import SettingsError
 from plant_sim.model import PlantError
 
+from .can_cli import BusError
+from .can_io import CanUnavailable
 from .config import ConfigError, load_config
 from .plots import PlotError
 from .retune import RetuneError
@@ -43,7 +45,47 @@ def _parser() -> argparse.ArgumentParser:
         help="closed-loop time constant [s] for simc/imc (default: the run's; 0 = theta)",
     )
     tune.add_argument("--json", metavar="PATH", help="write the settings and robustness as JSON")
+    from .can_cli import add_bus_arguments
+
+    bus = sub.add_parser("can", help="autotune over a CAN bus against a plant emulator (lockstep)")
+    add_bus_arguments(bus)
+    bus.add_argument("--json", metavar="PATH", help="write the result as JSON")
+    bus.add_argument("--trace", metavar="PATH", help="write the trace as CSV")
+    bus.add_argument("--log", metavar="PATH", help="record the bus (.asc or .blf)")
+    bus.add_argument("--emulate", action="store_true",
+                     help="run the plant emulator in this process (e.g. on a virtual bus)")
+    emu = sub.add_parser("plant-emulator", help="serve the configured plant on a CAN bus")
+    add_bus_arguments(emu)
     return p
+
+
+def _can(args) -> int:
+    from .can_cli import run_can
+    from .report import summary, to_json_dict
+
+    cfg = load_config(args.config)
+    x, io = run_can(cfg, args.interface, args.channel, args.log, args.emulate)
+    print(summary(x))
+    c = io.counters
+    print(f"Bus: {c.received} frames received, {c.sent} sent, {c.unknown_id} unknown ids, "
+          f"{c.bad_frame} bad frames, {c.alive_repeated} repeated and {c.alive_skipped} "
+          f"skipped alive counters, {c.stale_scans} stale scans")
+    d = to_json_dict(x)
+    d["bus"] = dict(c.__dict__)
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump(d, f, indent=2)
+    if args.trace:
+        x.trace.to_csv(args.trace)
+    return 0 if d["status"] == "done" else 1
+
+
+def _emulator(args) -> int:
+    from .can_cli import run_emulator
+
+    steps = run_emulator(load_config(args.config), args.interface, args.channel)
+    print(f"plant emulator: {steps} steps served")
+    return 0
 
 
 def _tune(args) -> int:
@@ -96,7 +138,12 @@ def main(argv=None) -> int:
             return _run(args)
         if args.command == "tune":
             return _tune(args)
-    except (ConfigError, SettingsError, PlantError, RetuneError, PlotError) as exc:
+        if args.command == "can":
+            return _can(args)
+        if args.command == "plant-emulator":
+            return _emulator(args)
+    except (ConfigError, SettingsError, PlantError, RetuneError, PlotError, BusError,
+            CanUnavailable) as exc:
         print(f"autotune: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:

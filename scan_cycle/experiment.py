@@ -11,7 +11,7 @@ from plant_sim.model import PlantError, PlantSpec, discretize, measurement_noise
 from plant_sim.quality import quality_index, sopdt
 
 from .config import Config
-from .process_io import SimulatedProcess
+from .process_io import ProcessIO, SimulatedProcess
 from .sim_loop import run_simulation
 from .stepped import run_stepped
 from .trace import Trace
@@ -68,13 +68,20 @@ def model_quality(plant: PlantSpec, r: TuneResult) -> dict:
     }
 
 
-def run_experiment(cfg: Config, stepped: bool = False, quality: bool = True) -> ExperimentResult:
-    """Run the autotune on the simulated plant: the jitted loop, or the stepped Python loop."""
+def run_experiment(cfg: Config, stepped: bool = False, quality: bool = True,
+                   process: ProcessIO | None = None) -> ExperimentResult:
+    """Run the autotune: on the simulated plant with the jitted loop or the stepped Python
+    loop, or, given ``process``, through that ProcessIO (e.g. a CAN bus) in the stepped loop.
+    The index I is computed against the configured plant."""
     dplant, max_scans, noise, u_init, sp, start_scan, post_scans, load_scan = _setup(cfg)
     fb = FunctionBlock(cfg.tuner, cfg.pid)
     fb.settle(u_init, sp)
     t0 = time.perf_counter()
-    if stepped:
+    if process is not None:
+        if hasattr(process, "block"):
+            process.block = fb
+        trace = run_stepped(fb, process, sp, u_init, start_scan, post_scans, max_scans)
+    elif stepped:
         process = SimulatedProcess(dplant, u_init, noise, load_scan, cfg.process.load_step)
         trace = run_stepped(fb, process, sp, u_init, start_scan, post_scans, max_scans)
     else:

@@ -1,0 +1,74 @@
+"""Plant emulator on a CAN bus: steps the configured plant, reads u frames, sends y frames.
+
+Lockstep clock: one plant step per received ControllerOutput frame (deterministic, fast, for
+tests); the emulator sends y[0] first and then y[k+1] after each u[k]. Fault injection:
+measurement noise, a frame drop rate, a frozen output after some steps, and a stop.
+"""
+
+import numpy as np
+
+from plant_sim.kernel import plant_advance, plant_output
+from plant_sim.model import DiscretePlant
+
+from .can_io import ALIVE_MODULO, load_dbc, require_can
+
+
+class PlantEmulator:
+    def __init__(self, bus, plant: DiscretePlant, u_init: float, noise=None, db=None,
+                 drop_rate: float = 0.0, freeze_after: int | None = None,
+                 stop_after: int | None = None, seed: int = 0):
+        self.can, _ = require_can()
+        self.bus = bus
+        self.plant = plant
+        self.state = plant.new_state(u_init)
+        self.noise = np.zeros(0) if noise is None else noise
+        self.db = db or load_dbc()
+        self._meas = self.db.get_message_by_name("PlantMeasurement")
+        self._out = self.db.get_message_by_name("ControllerOutput")
+        self.drop_rate = drop_rate
+        self.freeze_after = freeze_after
+        self.stop_after = stop_after
+        self.rng = np.random.default_rng(seed)
+        self.k = 0
+        self.alive = 0
+        self.frozen_y = None
+
+    def output(self) -> float:
+        p, s = self.plant, self.state
+        y = plant_output(p.c, p.d, p.delay_samples, p.has_fraction, s.x, s.ring, s.head)
+        if self.k < self.noise.shape[0]:
+            y += self.noise[self.k]
+        if self.freeze_after is not None and self.k >= self.freeze_after:
+            self.frozen_y = y if self.frozen_y is None else self.frozen_y
+            return self.frozen_y
+        return y
+
+    def send_y(self) -> None:
+        data = self._meas.encode({"Y": self.output(), "AliveCounter": self.alive})
+        self.alive = (self.alive + 1) % ALIVE_MODULO
+        if self.drop_rate > 0.0 and self.rng.random() < self.drop_rate:
+            return
+        self.bus.send(self.can.Message(arbitration_id=self._meas.frame_id, data=data,
+                                       is_fd=True, is_extended_id=False))
+
+    def step(self, u: float) -> None:
+        p, s = self.plant, self.state
+        plant_advance(p.ad, p.b_early, p.b_late, p.delay_samples, s.x, s.ring, s.head, u)
+        self.k += 1
+
+    def run_lockstep(self, max_steps: int, timeout_s: float = 2.0) -> int:
+        """Serve until max_steps plant steps, the stop fault, or no u frame for timeout_s.
+        Returns the steps made."""
+        self.send_y()
+        while self.k < max_steps:
+            if self.stop_after is not None and self.k >= self.stop_after:
+                break
+            msg = self.bus.recv(timeout_s)
+            if msg is None:
+                break
+            if msg.arbitration_id != self._out.frame_id:
+                continue
+            u = float(self._out.decode(msg.data)["U"])
+            self.step(u)
+            self.send_y()
+        return self.k

@@ -1,0 +1,113 @@
+"""The CAN path in-process over python-can's virtual interface: the plant emulator in a
+thread, the block through the CAN adapter, frames from configs/autotuner.dbc."""
+
+import threading
+import uuid
+
+import numpy as np
+import pytest
+
+can = pytest.importorskip("can")
+
+from autotuner.enums import ErrorId  # noqa: E402
+from plant_sim.model import discretize  # noqa: E402
+from scan_cycle.can_io import CanProcessIO, load_dbc  # noqa: E402
+from scan_cycle.config import load_config  # noqa: E402
+from scan_cycle.experiment import run_experiment  # noqa: E402
+from scan_cycle.plant_emulator import PlantEmulator  # noqa: E402
+
+pytestmark = [pytest.mark.can, pytest.mark.slow]
+
+
+def bus(channel):
+    return can.Bus(interface="virtual", channel=channel, fd=True)
+
+
+def over_the_bus(cfg, inject=None, **faults):
+    """A whole lockstep autotune over a fresh virtual channel; returns (result, adapter)."""
+    channel = f"autotune-{uuid.uuid4()}"
+    plant_bus, ctrl_bus = bus(channel), bus(channel)
+    emulator = PlantEmulator(plant_bus, discretize(cfg.plant, cfg.scan.sample_time),
+                             cfg.process.operating_point, **faults)
+    max_steps = int(round(cfg.scan.max_duration / cfg.scan.sample_time))
+    thread = threading.Thread(target=emulator.run_lockstep, args=(max_steps, 20.0), daemon=True)
+    thread.start()
+    if inject:
+        inject(plant_bus)
+    io = CanProcessIO(ctrl_bus, lockstep=True, timeout_s=1.0)
+    try:
+        x = run_experiment(cfg, process=io, quality=False)
+    finally:
+        thread.join(5.0)
+        plant_bus.shutdown()
+        ctrl_bus.shutdown()
+    return x, io
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return run_experiment(load_config(None), quality=False)
+
+
+def test_dbc_carries_exact_doubles():
+    db = load_dbc()
+    meas = db.get_message_by_name("PlantMeasurement")
+    value = 100.12345678901234
+    assert meas.is_fd and meas.decode(meas.encode({"Y": value, "AliveCounter": 3}))["Y"] == value
+
+
+def test_lockstep_over_the_virtual_bus_reproduces_the_simulation(reference):
+    x, io = over_the_bus(load_config(None))
+    assert x.result.status == "done"
+    ref, got = reference.result.model, x.result.model
+    for key in ("K", "theta", "T1", "T2", "a", "b"):
+        assert getattr(got, key) == pytest.approx(getattr(ref, key), rel=1e-9, abs=0.0), key
+    assert io.counters.stale_scans == 0 and io.counters.alive_skipped == 0
+    np.testing.assert_array_equal(x.trace.cv, reference.trace.cv)
+
+
+def test_unknown_ids_and_bad_frames_are_ignored_and_counted(reference):
+    def inject(b):
+        b.send(can.Message(arbitration_id=0x7FF, data=b"\x01\x02", is_fd=True))
+        b.send(can.Message(arbitration_id=0x200, data=b"\x00" * 8, is_fd=True))
+
+    x, io = over_the_bus(load_config(None), inject=inject)
+    assert io.counters.unknown_id == 1 and io.counters.bad_frame == 1
+    assert x.result.model.T1 == pytest.approx(reference.result.model.T1, rel=1e-9)
+
+
+def test_emulator_stop_is_a_stale_input_fault_with_u0_restored():
+    cfg = load_config(None)
+    x, io = over_the_bus(cfg, stop_after=20_000)
+    r = x.result
+    assert r.status == "error" and r.error["code"] == ErrorId.STALE_INPUT
+    assert x.trace.cv[-1] == pytest.approx(cfg.process.operating_point, abs=1e-9)
+    assert io.counters.stale_scans > cfg.tuner.stale_scans
+
+
+def test_cli_can_with_an_emulator_thread_logs_the_bus(tmp_path, reference):
+    import json
+
+    from scan_cycle.cli import main
+
+    log, result = tmp_path / "bus.asc", tmp_path / "r.json"
+    channel = f"cli-{uuid.uuid4()}"
+    rc = main(["can", "--interface", "virtual", "--channel", channel, "--emulate",
+               "--log", str(log), "--json", str(result)])
+    assert rc == 0
+    d = json.loads(result.read_text())
+    assert d["status"] == "done" and d["bus"]["stale_scans"] == 0
+    assert d["model"]["T1"] == pytest.approx(reference.result.model.T1, rel=1e-9)
+    db = load_dbc()
+    frames = list(can.LogReader(str(log)))
+    ids = {f.arbitration_id for f in frames}
+    assert {0x100, 0x200, 0x300} <= ids
+    status = [f for f in frames if f.arbitration_id == 0x300][-1]
+    assert db.decode_message(0x300, status.data)["T1"] == pytest.approx(d["model"]["T1"])
+
+
+def test_cli_refuses_an_interface_that_leaves_the_machine(capsys):
+    from scan_cycle.cli import main
+
+    assert main(["can", "--interface", "udp_multicast"]) == 2
+    assert "leaves this machine" in capsys.readouterr().err
