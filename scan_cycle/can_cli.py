@@ -76,8 +76,10 @@ def run_can(cfg: Config, interface: str, channel: str, log_path: str | None = No
     return x, io
 
 
-def run_emulator(cfg: Config, interface: str, channel: str, timeout_s: float = 20.0) -> int:
-    """Serve the configured plant in lockstep until the controller stops; returns steps."""
+def run_emulator(cfg: Config, interface: str, channel: str, timeout_s: float = 20.0,
+                 realtime: bool = False) -> int:
+    """Serve the configured plant until the controller stops (lockstep), or free-running at
+    the scan period for max_duration (real time); returns the steps made."""
     from plant_sim.model import discretize, measurement_noise
 
     from .plant_emulator import PlantEmulator
@@ -88,6 +90,49 @@ def run_emulator(cfg: Config, interface: str, channel: str, timeout_s: float = 2
         noise = measurement_noise(cfg.process.noise_std, cfg.process.seed, steps + 1)
         emulator = PlantEmulator(bus, discretize(cfg.plant, cfg.scan.sample_time),
                                  cfg.process.operating_point, noise=noise)
+        if realtime:
+            return emulator.run_realtime(cfg.scan.sample_time, steps).scans
         return emulator.run_lockstep(steps, timeout_s)
     finally:
         bus.shutdown()
+
+
+def run_realtime_session(cfg: Config, controller_bus, duration_s: float | None = None,
+                         start_s: float | None = None):
+    """The block at the scan period against the bus in real time (monotonic clock, absolute
+    deadlines) until the test has ended (or duration_s); returns (ExperimentResult, Timing,
+    adapter counters). The index I is against the configured plant."""
+    import numpy as np
+
+    from autotuner.function_block import FunctionBlock
+
+    from .experiment import ExperimentResult, model_quality
+    from .realtime import run_fixed_period
+    from .stepped import step_once
+    from .trace import Trace
+
+    h = cfg.scan.sample_time
+    u0 = cfg.process.operating_point
+    sp = cfg.plant.gain * u0
+    FunctionBlock(cfg.tuner, cfg.pid).scan(sp, sp)  # load the kernels before the clock runs
+    fb = FunctionBlock(cfg.tuner, cfg.pid)
+    fb.settle(u0, sp)
+    io = CanProcessIO(controller_bus, lockstep=False)
+    io.block = fb
+    start_scan = int(round((cfg.scan.start_time if start_s is None else start_s) / h))
+    n = int(round((cfg.scan.max_duration if duration_s is None else duration_s) / h))
+    pv, cv, ph = np.empty(n), np.empty(n), np.empty(n, dtype=np.int64)
+
+    def scan(k):
+        pv[k], cv[k] = step_once(fb, io, k, sp, u0, start_scan)
+        ph[k] = fb.phase
+
+    def ended():
+        return duration_s is None and io.counters.sent > start_scan + 1 and not fb.busy
+
+    timing = run_fixed_period(scan, h, n, stop=ended)
+    k = timing.scans
+    trace = Trace.from_arrays(h, np.full(k, sp), pv[:k], cv[:k], ph[:k])
+    result = fb.result()
+    x = ExperimentResult(cfg, result, trace, model_quality(cfg.plant, result), k * h)
+    return x, timing, io.counters

@@ -54,8 +54,12 @@ def _parser() -> argparse.ArgumentParser:
     bus.add_argument("--log", metavar="PATH", help="record the bus (.asc or .blf)")
     bus.add_argument("--emulate", action="store_true",
                      help="run the plant emulator in this process (e.g. on a virtual bus)")
+    bus.add_argument("--realtime", action="store_true",
+                     help="scan at the sample time on the monotonic clock (default: lockstep)")
     emu = sub.add_parser("plant-emulator", help="serve the configured plant on a CAN bus")
     add_bus_arguments(emu)
+    emu.add_argument("--realtime", action="store_true",
+                     help="free-running at the sample time (default: one step per u frame)")
     return p
 
 
@@ -64,14 +68,29 @@ def _can(args) -> int:
     from .report import summary, to_json_dict
 
     cfg = load_config(args.config)
-    x, io = run_can(cfg, args.interface, args.channel, args.log, args.emulate)
+    timing = None
+    if args.realtime:
+        from .can_cli import open_bus, run_realtime_session
+
+        bus = open_bus(args.interface, args.channel)
+        try:
+            x, timing, c = run_realtime_session(cfg, bus)
+        finally:
+            bus.shutdown()
+    else:
+        x, io = run_can(cfg, args.interface, args.channel, args.log, args.emulate)
+        c = io.counters
     print(summary(x))
-    c = io.counters
     print(f"Bus: {c.received} frames received, {c.sent} sent, {c.unknown_id} unknown ids, "
           f"{c.bad_frame} bad frames, {c.alive_repeated} repeated and {c.alive_skipped} "
           f"skipped alive counters, {c.stale_scans} stale scans")
     d = to_json_dict(x)
     d["bus"] = dict(c.__dict__)
+    if timing is not None:
+        d["timing"] = timing.to_dict()
+        print(f"Timing: lateness p50 {1e3 * timing.lateness_p50:.3f} ms, p99 "
+              f"{1e3 * timing.lateness_p99:.3f} ms, max {1e3 * timing.lateness_max:.3f} ms, "
+              f"{timing.overruns} overruns")
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
             json.dump(d, f, indent=2)
@@ -83,7 +102,8 @@ def _can(args) -> int:
 def _emulator(args) -> int:
     from .can_cli import run_emulator
 
-    steps = run_emulator(load_config(args.config), args.interface, args.channel)
+    steps = run_emulator(load_config(args.config), args.interface, args.channel,
+                         realtime=args.realtime)
     print(f"plant emulator: {steps} steps served")
     return 0
 

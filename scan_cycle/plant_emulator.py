@@ -1,7 +1,8 @@
 """Plant emulator on a CAN bus: steps the configured plant, reads u frames, sends y frames.
 
 Lockstep clock: one plant step per received ControllerOutput frame (deterministic, fast, for
-tests); the emulator sends y[0] first and then y[k+1] after each u[k]. Fault injection:
+tests); the emulator sends y[0] first and then y[k+1] after each u[k]. Real-time clock: free
+running at its own period on the newest u received. Fault injection:
 measurement noise, a frame drop rate, a frozen output after some steps, and a stop.
 """
 
@@ -55,6 +56,28 @@ class PlantEmulator:
         p, s = self.plant, self.state
         plant_advance(p.ad, p.b_early, p.b_late, p.delay_samples, s.x, s.ring, s.head, u)
         self.k += 1
+
+    def run_realtime(self, period: float, n_steps: int, stop=lambda: False):
+        """Free-running at its own period: each step takes the newest u received (u_init
+        until the first), steps the plant and sends y. Returns the loop's Timing."""
+        from .realtime import run_fixed_period
+
+        u = {"value": float(self.state.ring[self.state.head[0]])}
+        p, s = self.plant, self.state  # load the kernels before the clock runs
+        plant_advance(p.ad, p.b_early, p.b_late, p.delay_samples, s.x.copy(), s.ring.copy(),
+                      s.head.copy(), u["value"])
+
+        def tick(_k):
+            while True:
+                msg = self.bus.recv(0.0)
+                if msg is None:
+                    break
+                if msg.arbitration_id == self._out.frame_id:
+                    u["value"] = float(self._out.decode(msg.data)["U"])
+            self.step(u["value"])
+            self.send_y()
+
+        return run_fixed_period(tick, period, n_steps, stop=stop)
 
     def run_lockstep(self, max_steps: int, timeout_s: float = 2.0) -> int:
         """Serve until max_steps plant steps, the stop fault, or no u frame for timeout_s.

@@ -111,3 +111,28 @@ def test_cli_refuses_an_interface_that_leaves_the_machine(capsys):
 
     assert main(["can", "--interface", "udp_multicast"]) == 2
     assert "leaves this machine" in capsys.readouterr().err
+
+
+def test_realtime_session_against_a_free_running_emulator():
+    from autotuner.enums import Phase
+    from scan_cycle.can_cli import run_realtime_session
+
+    cfg = load_config(None)
+    channel = f"rt-{uuid.uuid4()}"
+    plant_bus, ctrl_bus = bus(channel), bus(channel)
+    emulator = PlantEmulator(plant_bus, discretize(cfg.plant, 0.01), cfg.process.operating_point)
+    done = threading.Event()
+    thread = threading.Thread(target=emulator.run_realtime, args=(0.01, 1000, done.is_set),
+                              daemon=True)
+    thread.start()
+    try:
+        x, timing, counters = run_realtime_session(cfg, ctrl_bus, duration_s=2.0, start_s=0.5)
+    finally:
+        done.set()
+        thread.join(5.0)
+        plant_bus.shutdown()
+        ctrl_bus.shutdown()
+    assert timing.scans == 200 == len(x.trace)
+    assert counters.sent == 200 and counters.received > 150
+    assert x.trace.phase[-1] == Phase.FREEZE  # the test started at 0.5 s and is freezing
+    assert np.all(np.isfinite(x.trace.cv))
