@@ -49,6 +49,14 @@ class _LoggedIO(CanProcessIO):
         self.logger.on_message_received(msg)
 
 
+def warm_up(cfg: Config) -> None:
+    """Compile (or load from the cache) the block's kernels before any peer waits on us."""
+    from autotuner.function_block import FunctionBlock
+
+    sp = cfg.plant.gain * cfg.process.operating_point
+    FunctionBlock(cfg.tuner, cfg.pid).scan(sp, sp)
+
+
 def run_can(cfg: Config, interface: str, channel: str, log_path: str | None = None,
             emulate: bool = False):
     """The autotune over the bus in lockstep with a plant emulator (another process, or with
@@ -57,6 +65,7 @@ def run_can(cfg: Config, interface: str, channel: str, log_path: str | None = No
     from .experiment import run_experiment
 
     can, _ = require_can()
+    warm_up(cfg)
     bus = open_bus(interface, channel)
     with contextlib.ExitStack() as stack:
         stack.callback(bus.shutdown)
@@ -77,7 +86,7 @@ def run_can(cfg: Config, interface: str, channel: str, log_path: str | None = No
 
 
 def run_emulator(cfg: Config, interface: str, channel: str, timeout_s: float = 20.0,
-                 realtime: bool = False) -> int:
+                 realtime: bool = False, **faults) -> int:
     """Serve the configured plant until the controller stops (lockstep), or free-running at
     the scan period for max_duration (real time); returns the steps made."""
     from plant_sim.model import discretize, measurement_noise
@@ -89,7 +98,7 @@ def run_emulator(cfg: Config, interface: str, channel: str, timeout_s: float = 2
         steps = int(round(cfg.scan.max_duration / cfg.scan.sample_time))
         noise = measurement_noise(cfg.process.noise_std, cfg.process.seed, steps + 1)
         emulator = PlantEmulator(bus, discretize(cfg.plant, cfg.scan.sample_time),
-                                 cfg.process.operating_point, noise=noise)
+                                 cfg.process.operating_point, noise=noise, **faults)
         if realtime:
             return emulator.run_realtime(cfg.scan.sample_time, steps).scans
         return emulator.run_lockstep(steps, timeout_s)
@@ -114,7 +123,7 @@ def run_realtime_session(cfg: Config, controller_bus, duration_s: float | None =
     h = cfg.scan.sample_time
     u0 = cfg.process.operating_point
     sp = cfg.plant.gain * u0
-    FunctionBlock(cfg.tuner, cfg.pid).scan(sp, sp)  # load the kernels before the clock runs
+    warm_up(cfg)
     fb = FunctionBlock(cfg.tuner, cfg.pid)
     fb.settle(u0, sp)
     io = CanProcessIO(controller_bus, lockstep=False)

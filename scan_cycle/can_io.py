@@ -6,9 +6,10 @@ The adapter takes an already built ``can.Bus`` (``interface="virtual"`` in tests
 (y, alive counter), TunerStatus (the identified model). No bytes are packed by hand.
 
 Counting, as a PLC bus coupler would: frames with unknown ids or that do not decode are
-ignored and counted; a repeated or skipped alive counter is counted; a scan without a fresh
-measurement is reported to the block as not fresh (``pv_fresh``), which holds the output and,
-too many in a row during a test, raises the stale-input fault.
+ignored and counted; a skipped alive counter is counted; a repeated one is counted and the
+frame is not fresh. A scan without a fresh measurement is reported to the block as not fresh
+(``pv_fresh``), which holds the output and, too many in a row during a test, raises the
+stale-input fault.
 """
 
 from dataclasses import dataclass
@@ -91,9 +92,10 @@ class CanProcessIO:
         alive = int(sig["AliveCounter"])
         if self._last_alive is not None:
             step = (alive - self._last_alive) % ALIVE_MODULO
-            if step == 0:
+            if step == 0:  # the sender did not update: not a fresh measurement
                 self.counters.alive_repeated += 1
-            elif step > 1:
+                return False
+            if step > 1:
                 self.counters.alive_skipped += 1
         self._last_alive = alive
         self._y = float(sig["Y"])

@@ -60,6 +60,11 @@ def _parser() -> argparse.ArgumentParser:
     add_bus_arguments(emu)
     emu.add_argument("--realtime", action="store_true",
                      help="free-running at the sample time (default: one step per u frame)")
+    emu.add_argument("--drop-rate", type=float, default=0.0, help="share of y frames dropped")
+    emu.add_argument("--latency", type=float, default=0.0, metavar="S",
+                     help="extra delay before each y frame [s]")
+    emu.add_argument("--freeze-after", type=int, metavar="STEPS", help="y frozen after STEPS")
+    emu.add_argument("--stop-after", type=int, metavar="STEPS", help="stop after STEPS")
     return p
 
 
@@ -102,8 +107,12 @@ def _can(args) -> int:
 def _emulator(args) -> int:
     from .can_cli import run_emulator
 
+    if not 0.0 <= args.drop_rate < 1.0 or args.latency < 0.0:
+        raise ConfigError("--drop-rate must be in [0, 1) and --latency >= 0")
     steps = run_emulator(load_config(args.config), args.interface, args.channel,
-                         realtime=args.realtime)
+                         realtime=args.realtime, drop_rate=args.drop_rate,
+                         latency_s=args.latency, freeze_after=args.freeze_after,
+                         stop_after=args.stop_after)
     print(f"plant emulator: {steps} steps served")
     return 0
 

@@ -2,9 +2,11 @@
 
 Lockstep clock: one plant step per received ControllerOutput frame (deterministic, fast, for
 tests); the emulator sends y[0] first and then y[k+1] after each u[k]. Real-time clock: free
-running at its own period on the newest u received. Fault injection:
-measurement noise, a frame drop rate, a frozen output after some steps, and a stop.
+running at its own period on the newest u received. Faults: noise (config), a frame drop
+rate, extra latency before each y frame, a frozen output, a stuck alive counter, a stop.
 """
+
+import time
 
 import numpy as np
 
@@ -17,7 +19,8 @@ from .can_io import ALIVE_MODULO, load_dbc, require_can
 class PlantEmulator:
     def __init__(self, bus, plant: DiscretePlant, u_init: float, noise=None, db=None,
                  drop_rate: float = 0.0, freeze_after: int | None = None,
-                 stop_after: int | None = None, seed: int = 0):
+                 stop_after: int | None = None, latency_s: float = 0.0,
+                 stuck_counter_after: int | None = None, seed: int = 0):
         self.can, _ = require_can()
         self.bus = bus
         self.plant = plant
@@ -29,6 +32,8 @@ class PlantEmulator:
         self.drop_rate = drop_rate
         self.freeze_after = freeze_after
         self.stop_after = stop_after
+        self.latency_s = latency_s
+        self.stuck_counter_after = stuck_counter_after
         self.rng = np.random.default_rng(seed)
         self.k = 0
         self.alive = 0
@@ -46,7 +51,10 @@ class PlantEmulator:
 
     def send_y(self) -> None:
         data = self._meas.encode({"Y": self.output(), "AliveCounter": self.alive})
-        self.alive = (self.alive + 1) % ALIVE_MODULO
+        if self.stuck_counter_after is None or self.k < self.stuck_counter_after:
+            self.alive = (self.alive + 1) % ALIVE_MODULO
+        if self.latency_s > 0.0:
+            time.sleep(self.latency_s)
         if self.drop_rate > 0.0 and self.rng.random() < self.drop_rate:
             return
         self.bus.send(self.can.Message(arbitration_id=self._meas.frame_id, data=data,

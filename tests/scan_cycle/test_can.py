@@ -11,6 +11,7 @@ can = pytest.importorskip("can")
 
 from autotuner.enums import ErrorId  # noqa: E402
 from plant_sim.model import discretize  # noqa: E402
+from scan_cycle.can_cli import warm_up  # noqa: E402
 from scan_cycle.can_io import CanProcessIO, load_dbc  # noqa: E402
 from scan_cycle.config import load_config  # noqa: E402
 from scan_cycle.experiment import run_experiment  # noqa: E402
@@ -23,8 +24,9 @@ def bus(channel):
     return can.Bus(interface="virtual", channel=channel, fd=True)
 
 
-def over_the_bus(cfg, inject=None, **faults):
+def over_the_bus(cfg, inject=None, timeout_s=1.0, **faults):
     """A whole lockstep autotune over a fresh virtual channel; returns (result, adapter)."""
+    warm_up(cfg)  # a cold numba cache must not look like a silent bus
     channel = f"autotune-{uuid.uuid4()}"
     plant_bus, ctrl_bus = bus(channel), bus(channel)
     emulator = PlantEmulator(plant_bus, discretize(cfg.plant, cfg.scan.sample_time),
@@ -34,7 +36,7 @@ def over_the_bus(cfg, inject=None, **faults):
     thread.start()
     if inject:
         inject(plant_bus)
-    io = CanProcessIO(ctrl_bus, lockstep=True, timeout_s=1.0)
+    io = CanProcessIO(ctrl_bus, lockstep=True, timeout_s=timeout_s)
     try:
         x = run_experiment(cfg, process=io, quality=False)
     finally:
@@ -136,3 +138,20 @@ def test_realtime_session_against_a_free_running_emulator():
     assert counters.sent == 200 and counters.received > 150
     assert x.trace.phase[-1] == Phase.FREEZE  # the test started at 0.5 s and is freezing
     assert np.all(np.isfinite(x.trace.cv))
+
+
+def test_stuck_alive_counter_is_a_stale_input_fault():
+    cfg = load_config(None)
+    x, io = over_the_bus(cfg, stuck_counter_after=15_000)
+    assert x.result.error["code"] == ErrorId.STALE_INPUT
+    assert io.counters.alive_repeated > cfg.tuner.stale_scans
+    assert x.trace.cv[-1] == pytest.approx(cfg.process.operating_point, abs=1e-9)
+
+
+def test_dropped_frames_are_skipped_counters_and_held_scans():
+    cfg = load_config(None)
+    x, io = over_the_bus(cfg, timeout_s=0.05, drop_rate=0.001, seed=3)
+    # every dropped frame is a skipped counter and a held (stale) scan
+    assert io.counters.stale_scans >= io.counters.alive_skipped > 10
+    assert x.result.status == "done"
+    assert x.result.model.T1 == pytest.approx(10.0, rel=0.01)
