@@ -56,6 +56,7 @@ def _parser() -> argparse.ArgumentParser:
                      help="run the plant emulator in this process (e.g. on a virtual bus)")
     bus.add_argument("--realtime", action="store_true",
                      help="scan at the sample time on the monotonic clock (default: lockstep)")
+    bus.add_argument("--plot", metavar="DIR", help="write PNG figures to DIR (plot extra)")
     emu = sub.add_parser("plant-emulator", help="serve the configured plant on a CAN bus")
     add_bus_arguments(emu)
     emu.add_argument("--realtime", action="store_true",
@@ -73,6 +74,10 @@ def _can(args) -> int:
     from .report import summary, to_json_dict
 
     cfg = load_config(args.config)
+    if args.plot:
+        from .plots import pyplot
+
+        pyplot()  # fail before the test when matplotlib is missing
     timing = None
     if args.realtime:
         from .can_cli import open_bus, run_realtime_session
@@ -101,6 +106,11 @@ def _can(args) -> int:
             json.dump(d, f, indent=2)
     if args.trace:
         x.trace.to_csv(args.trace)
+    if args.plot:
+        from .plots import write_plots
+
+        for path in write_plots(x, args.plot):
+            print(f"wrote {path}")
     return 0 if d["status"] == "done" else 1
 
 

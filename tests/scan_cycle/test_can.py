@@ -95,8 +95,10 @@ def test_cli_can_with_an_emulator_thread_logs_the_bus(tmp_path, reference):
     log, result = tmp_path / "bus.asc", tmp_path / "r.json"
     channel = f"cli-{uuid.uuid4()}"
     rc = main(["can", "--interface", "virtual", "--channel", channel, "--emulate",
-               "--log", str(log), "--json", str(result)])
+               "--log", str(log), "--json", str(result), "--plot", str(tmp_path / "fig")])
     assert rc == 0
+    for name in ("trace.png", "step_responses.png", "nyquist.png", "closed_loop.png"):
+        assert (tmp_path / "fig" / name).stat().st_size > 10_000
     d = json.loads(result.read_text())
     assert d["status"] == "done" and d["bus"]["stale_scans"] == 0
     assert d["model"]["T1"] == pytest.approx(reference.result.model.T1, rel=1e-9)
