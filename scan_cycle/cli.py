@@ -74,10 +74,7 @@ def _can(args) -> int:
     from .report import summary, to_json_dict
 
     cfg = load_config(args.config)
-    if args.plot:
-        from .plots import pyplot
-
-        pyplot()  # fail before the test when matplotlib is missing
+    _require_plotting(args)
     timing = None
     if args.realtime:
         from .can_cli import open_bus, run_realtime_session
@@ -101,6 +98,20 @@ def _can(args) -> int:
         print(f"Timing: lateness p50 {1e3 * timing.lateness_p50:.3f} ms, p99 "
               f"{1e3 * timing.lateness_p99:.3f} ms, max {1e3 * timing.lateness_max:.3f} ms, "
               f"{timing.overruns} overruns")
+    _write_outputs(args, x, d)
+    return 0 if d["status"] == "done" else 1
+
+
+def _require_plotting(args) -> None:
+    """Fail before the test when figures are asked for and matplotlib is missing."""
+    if getattr(args, "plot", None) or getattr(args, "report", None):
+        from .plots import pyplot
+
+        pyplot()
+
+
+def _write_outputs(args, x, d: dict) -> None:
+    """The files a run or can command was asked for: JSON, trace CSV, figures, report."""
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
             json.dump(d, f, indent=2)
@@ -111,7 +122,10 @@ def _can(args) -> int:
 
         for path in write_plots(x, args.plot):
             print(f"wrote {path}")
-    return 0 if d["status"] == "done" else 1
+    if getattr(args, "report", None):
+        from .markdown_report import write_report
+
+        print(f"wrote {write_report(x, args.report)}")
 
 
 def _emulator(args) -> int:
@@ -146,27 +160,11 @@ def _run(args) -> int:
     from .report import summary, to_json_dict
 
     cfg = load_config(args.config)
-    if args.plot or args.report:
-        from .plots import pyplot
-
-        pyplot()  # fail before the experiment when matplotlib is missing
+    _require_plotting(args)
     x = run_experiment(cfg, stepped=args.stepped)
     print(summary(x))
     d = to_json_dict(x)
-    if args.json:
-        with open(args.json, "w", encoding="utf-8") as f:
-            json.dump(d, f, indent=2)
-    if args.trace:
-        x.trace.to_csv(args.trace)
-    if args.plot:
-        from .plots import write_plots
-
-        for path in write_plots(x, args.plot):
-            print(f"wrote {path}")
-    if args.report:
-        from .markdown_report import write_report
-
-        print(f"wrote {write_report(x, args.report)}")
+    _write_outputs(args, x, d)
     return 0 if d["status"] == "done" else 1
 
 
