@@ -21,3 +21,16 @@ def _source_hash() -> str:
 
 
 os.environ.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".numba_cache" / _source_hash()))
+
+
+def pytest_collection_modifyitems(config, items):
+    """vcan-marked tests need a SocketCAN vcan0; without one they are skipped here and run
+    in a VM by tools/vcan_vm.py (which .ci/run calls)."""
+    import pytest
+
+    if Path("/sys/class/net/vcan0").exists():
+        return
+    skip = pytest.mark.skip(reason="no vcan0 here: run python tools/vcan_vm.py")
+    for item in items:
+        if "vcan" in item.keywords:
+            item.add_marker(skip)

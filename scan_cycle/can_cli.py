@@ -1,6 +1,7 @@
 """`autotune can` and `autotune plant-emulator`: the block and the plant on a CAN bus."""
 
 import contextlib
+import sys
 import threading
 
 from .can_io import CanProcessIO, require_can
@@ -74,6 +75,9 @@ def run_can(cfg: Config, interface: str, channel: str, log_path: str | None = No
                                       daemon=True)
             thread.start()
             stack.callback(thread.join, 30.0)
+        if not emulate:
+            print(f"autotune: waiting for the plant on {interface} {channel}", file=sys.stderr,
+                  flush=True)
         if log_path:
             logger = can.Logger(log_path)
             stack.callback(logger.stop)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 DBC_PATH = Path(__file__).resolve().parents[1] / "configs" / "autotuner.dbc"
 ALIVE_MODULO = 256
-FIRST_FRAME_S = 10.0  # lockstep: how long the first scan waits for the plant
+FIRST_FRAME_S = 60.0  # lockstep: how long the first scan waits for the plant to come up
 
 
 class CanUnavailable(RuntimeError):

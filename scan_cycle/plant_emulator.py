@@ -1,9 +1,11 @@
 """Plant emulator on a CAN bus: steps the configured plant, reads u frames, sends y frames.
 
 Lockstep clock: one plant step per received ControllerOutput frame (deterministic, fast, for
-tests); the emulator sends y[0] first and then y[k+1] after each u[k]. Real-time clock: free
-running at its own period on the newest u received. Faults: noise (config), a frame drop
-rate, extra latency before each y frame, a frozen output, a stuck alive counter, a stop.
+tests); the emulator sends y[0] first and then y[k+1] after each u[k], until the controller's
+TunerStatus frame. Start the controller first: y[0] goes to whoever is on the bus.
+Real-time clock: free running at its own period on the newest u received. Faults: noise
+(config), a frame drop rate, extra latency before each y frame, a frozen output, a stuck
+alive counter, a stop.
 """
 
 import time
@@ -29,6 +31,7 @@ class PlantEmulator:
         self.db = db or load_dbc()
         self._meas = self.db.get_message_by_name("PlantMeasurement")
         self._out = self.db.get_message_by_name("ControllerOutput")
+        self._status = self.db.get_message_by_name("TunerStatus")
         self.drop_rate = drop_rate
         self.freeze_after = freeze_after
         self.stop_after = stop_after
@@ -88,14 +91,14 @@ class PlantEmulator:
         return run_fixed_period(tick, period, n_steps, stop=stop)
 
     def run_lockstep(self, max_steps: int, timeout_s: float = 2.0) -> int:
-        """Serve until max_steps plant steps, the stop fault, or no u frame for timeout_s.
-        Returns the steps made."""
+        """Serve until max_steps plant steps, the controller's TunerStatus frame (the test
+        has ended), the stop fault, or no u frame for timeout_s. Returns the steps made."""
         self.send_y()
         while self.k < max_steps:
             if self.stop_after is not None and self.k >= self.stop_after:
                 break
             msg = self.bus.recv(timeout_s)
-            if msg is None:
+            if msg is None or msg.arbitration_id == self._status.frame_id:
                 break
             if msg.arbitration_id != self._out.frame_id:
                 continue
