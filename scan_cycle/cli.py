@@ -66,6 +66,12 @@ def _parser() -> argparse.ArgumentParser:
                      help="extra delay before each y frame [s]")
     emu.add_argument("--freeze-after", type=int, metavar="STEPS", help="y frozen after STEPS")
     emu.add_argument("--stop-after", type=int, metavar="STEPS", help="stop after STEPS")
+    sweep = sub.add_parser("sweep", help="many simulated experiments in parallel, one table")
+    sweep.add_argument("spec", help="sweep spec TOML: plants, grid, noise levels, seeds")
+    sweep.add_argument("--workers", type=int, metavar="N", help="processes (default: all cores)")
+    sweep.add_argument("--csv", metavar="PATH", help="write one row per experiment as CSV")
+    sweep.add_argument("--json", metavar="PATH", help="write the rows and the summary as JSON")
+    sweep.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     return p
 
 
@@ -179,6 +185,10 @@ def main(argv=None) -> int:
             return _can(args)
         if args.command == "plant-emulator":
             return _emulator(args)
+        if args.command == "sweep":
+            from .sweep import sweep_command
+
+            return sweep_command(args)
     except (ConfigError, SettingsError, PlantError, RetuneError, PlotError, BusError,
             CanUnavailable) as exc:
         print(f"autotune: error: {exc}", file=sys.stderr)

@@ -1,0 +1,379 @@
+"""Batch sweeps: many whole simulated experiments in parallel, one row each, and a summary.
+
+    autotune sweep SPEC [--workers N] [--csv PATH] [--json PATH] [--no-progress]
+
+The spec (scan_cycle.sweep_spec) names the plants, a grid of perturbations, noise levels and
+seeds. Each experiment is ``run_experiment(cfg, quality=False)``; the index I of the model used
+for tuning is computed here against the true plant's step response, sampled once per plant
+and reused (the same numbers as plant_sim.quality.quality_index). Errors of K, theta, T1, T2
+are relative to the true SOPDT parameters, where the plant is SOPDT; for other plants they are
+empty. An experiment that ends in an error id is a row with that error name.
+
+Workers are processes (``fork`` where the platform has it: the children inherit the kernels
+the parent loaded by running the first experiment; else ``spawn``, and they load the numba
+cache the parent wrote). Tasks go out in contiguous chunks, plant by plant.
+"""
+
+import csv
+import inspect
+import json
+import math
+import multiprocessing
+import os
+import sys
+import time
+from collections import Counter, OrderedDict
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import scipy.integrate
+
+from plant_sim.model import PlantError
+from plant_sim.quality import lag_sum, quality_index, sampled_step_response, sopdt
+
+from .config import ConfigError
+from .experiment import run_experiment
+from .sweep_spec import SweepSpec, Task, Variant, load_sweep_spec
+
+COLUMNS = (
+    "index", "plant", "gain_scale", "tc_scale", "delay_scale", "noise_std", "seed",
+    "status", "error", "warnings", "form",
+    "K", "theta", "T1", "T2", "a", "b",
+    "K_true", "theta_true", "T1_true", "T2_true",
+    "K_err", "theta_err", "T1_err", "T2_err", "I",
+    "Kp", "Ti", "Td", "scans", "kernel_s",
+)
+ERROR_KEYS = ("K_err", "theta_err", "T1_err", "T2_err")  # relative: model / true - 1
+STAT_KEYS = ERROR_KEYS + ("I",)
+INDEX_POINTS = inspect.signature(quality_index).parameters["points"].default
+_CACHE_PLANTS = 4  # true step responses kept per process (1.6 MB each)
+NAN = math.nan
+
+
+# --- one experiment (runs in the workers) ---------------------------------------------------
+
+_VARIANTS: tuple[Variant, ...] = ()
+_INDEX = True
+_RESPONSES: OrderedDict = OrderedDict()
+
+
+def _init(variants: tuple[Variant, ...], index: bool) -> None:
+    global _VARIANTS, _INDEX
+    _VARIANTS, _INDEX = variants, index
+    _RESPONSES.clear()
+
+
+def _true_response(i: int) -> tuple[float, float, np.ndarray]:
+    """(S, Tend, the true plant's sampled unit-step response) of variant i, cached."""
+    hit = _RESPONSES.get(i)
+    if hit is None:
+        plant = _VARIANTS[i].config.plant
+        s = lag_sum(plant)
+        hit = (s, 10.0 * s, sampled_step_response(plant, 10.0 * s, INDEX_POINTS))
+        _RESPONSES[i] = hit
+        if len(_RESPONSES) > _CACHE_PLANTS:
+            _RESPONSES.popitem(last=False)
+    else:
+        _RESPONSES.move_to_end(i)
+    return hit
+
+
+def model_index(i: int, K, theta, a, b) -> float:
+    """Index I of K e^{-theta s}/(a s^2 + b s + 1) against variant i's plant (NaN if none);
+    equal to quality_index(plant, sopdt(K, theta, a=a, b=b))."""
+    if None in (K, theta, a, b):
+        return NAN
+    s, t_end, y_plant = _true_response(i)
+    try:
+        y_model = sampled_step_response(sopdt(K, theta, a=a, b=b), t_end, INDEX_POINTS)
+    except PlantError:
+        return NAN
+    dx = t_end / (INDEX_POINTS - 1)
+    return float(scipy.integrate.trapezoid(np.abs(y_plant - y_model), dx=dx) / s)
+
+
+def _f(v) -> float:
+    return NAN if v is None else float(v)
+
+
+def run_task(index: int, task: Task) -> dict:
+    """Run one experiment of the sweep and return its row (never raises for a bad run)."""
+    v = _VARIANTS[task.variant]
+    cfg = replace(v.config, process=replace(v.config.process, noise_std=task.noise_std,
+                                            seed=task.seed))
+    row = dict.fromkeys(COLUMNS, NAN)
+    row.update(index=index, plant=v.plant, gain_scale=v.gain_scale, tc_scale=v.tc_scale,
+               delay_scale=v.delay_scale, noise_std=task.noise_std, seed=task.seed,
+               status="error", error="", warnings="", form="", scans=0)
+    t = v.sopdt
+    if t is not None:
+        row.update(K_true=t.K, theta_true=t.theta, T1_true=t.T1, T2_true=t.T2)
+    try:
+        x = run_experiment(cfg, quality=False)
+    except PlantError as exc:
+        row["error"] = f"plant_invalid: {exc}"
+        return row
+    except Exception as exc:  # a crash is one bad row, not a lost sweep
+        row["error"] = f"exception: {type(exc).__name__}: {exc}"
+        return row
+    r = x.result
+    row.update(scans=x.scans, kernel_s=x.wall_time_s,
+               warnings="+".join(w["name"] for w in r.warnings))
+    if r.status == "busy":
+        row["error"] = "simulation_too_short"
+    elif r.error is not None:
+        row["error"] = r.error["name"]
+    else:
+        row["status"] = "done"
+    if row["status"] != "done" or r.model is None:
+        return row
+    m = r.model
+    row.update(form=m.form, K=_f(m.K), theta=_f(m.theta), T1=_f(m.T1), T2=_f(m.T2),
+               a=_f(m.a), b=_f(m.b), Kp=_f(r.pid["Kp"]), Ti=_f(r.pid["Ti"]),
+               Td=_f(r.pid["Td"]))
+    if t is not None:
+        for key, true in (("K", t.K), ("theta", t.theta), ("T1", t.T1), ("T2", t.T2)):
+            if true != 0.0:
+                row[f"{key}_err"] = row[key] / true - 1.0
+    if _INDEX:
+        row["I"] = model_index(task.variant, m.K, m.theta, m.a, m.b)
+    return row
+
+
+def _run_chunk(chunk: list[tuple[int, Task]]) -> list[dict]:
+    return [run_task(i, t) for i, t in chunk]
+
+
+# --- the sweep --------------------------------------------------------------------------------
+
+
+class Progress:
+    """A progress bar on a stream: redrawn in place on a terminal (at most 10 times a second),
+    otherwise one line per 10 % done."""
+
+    def __init__(self, total: int, stream=None, enabled: bool = True):
+        self.total, self.done = total, 0
+        self.stream = sys.stderr if stream is None else stream
+        self.enabled = enabled and total > 0
+        self.tty = self.enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.t0 = time.perf_counter()
+        self._last_draw = -1.0
+        self._last_decile = 0
+
+    def update(self, n: int) -> None:
+        self.done += n
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        if self.tty:
+            if now - self._last_draw >= 0.1 or self.done == self.total:
+                self._last_draw = now
+                self.stream.write("\r" + self.line(now - self.t0))
+                if self.done == self.total:
+                    self.stream.write("\n")
+                self.stream.flush()
+        else:
+            decile = 10 * self.done // self.total
+            if decile > self._last_decile:
+                self._last_decile = decile
+                self.stream.write(self.line(now - self.t0) + "\n")
+                self.stream.flush()
+
+    def line(self, elapsed: float) -> str:
+        frac = self.done / self.total
+        bar = "#" * int(30 * frac)
+        eta = elapsed / frac - elapsed if frac > 0 else math.nan
+        return (f"sweep [{bar:<30}] {self.done}/{self.total} {100 * frac:3.0f}% "
+                f"{elapsed:.1f} s, {eta:.0f} s left")
+
+
+@dataclass
+class SweepResult:
+    source: str
+    rows: list[dict]
+    summary: dict
+    workers: int
+    wall_time_s: float
+
+
+def default_workers() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def _start_method() -> str:
+    return "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+
+
+def run_sweep(spec: SweepSpec, workers: int | None = None, progress: bool = True,
+              stream=None, start_method: str | None = None) -> SweepResult:
+    """Run every experiment of spec on ``workers`` processes (default: all cores; 1 runs in
+    this process) and return the rows in task order with their summary."""
+    tasks = spec.tasks()
+    workers = default_workers() if workers is None else workers
+    if workers < 1:
+        raise ConfigError(f"--workers must be at least 1, got {workers}")
+    bar = Progress(len(tasks), stream, progress)
+    t0 = time.perf_counter()
+    _init(spec.variants, spec.index)
+    # The first experiment runs here: it loads (or compiles) the kernels before any worker
+    # starts, so forked workers inherit them and spawned ones find them in the cache.
+    rows = [run_task(0, tasks[0])]
+    bar.update(1)
+    rest = list(enumerate(tasks))[1:]
+    workers = min(workers, max(len(rest), 1))
+    if workers == 1:
+        for i, t in rest:
+            rows.append(run_task(i, t))
+            bar.update(1)
+    elif rest:
+        size = max(1, min(32, len(rest) // (16 * workers)))
+        chunks = [rest[k : k + size] for k in range(0, len(rest), size)]
+        rows.extend([None] * len(rest))
+        ctx = multiprocessing.get_context(start_method or _start_method())
+        with ctx.Pool(workers, initializer=_init, initargs=(spec.variants, spec.index)) as pool:
+            for chunk_rows in pool.imap_unordered(_run_chunk, chunks):
+                for row in chunk_rows:
+                    rows[row["index"]] = row
+                bar.update(len(chunk_rows))
+    wall = time.perf_counter() - t0
+    return SweepResult(spec.source, rows, summarize(rows), workers, wall)
+
+
+# --- summary and outputs ---------------------------------------------------------------------
+
+
+def _stats(values) -> dict:
+    a = np.asarray([v for v in values if math.isfinite(v)], dtype=float)
+    if a.size == 0:
+        return {"n": 0, "median": None, "p95": None}
+    return {"n": int(a.size), "median": float(np.median(a)), "p95": float(np.percentile(a, 95))}
+
+
+def _error_name(row: dict) -> str:
+    return row["error"].split(":", 1)[0]
+
+
+def _summary_of(rows: list[dict]) -> dict:
+    done = [r for r in rows if r["status"] == "done"]
+    stats = {k: _stats(abs(r[k]) for r in done) for k in ERROR_KEYS}
+    stats["I"] = _stats(r["I"] for r in done)
+    return {
+        "experiments": len(rows),
+        "done": len(done),
+        "errors": dict(sorted(Counter(_error_name(r) for r in rows if r["status"] != "done")
+                              .items(), key=lambda kv: (-kv[1], kv[0]))),
+        "warnings": dict(sorted(Counter(w for r in rows for w in r["warnings"].split("+") if w)
+                                .items(), key=lambda kv: (-kv[1], kv[0]))),
+        "stats": stats,
+    }
+
+
+def _group_label(row: dict) -> str:
+    scales = [f"{name} x{row[k]:g}" for name, k in
+              (("gain", "gain_scale"), ("tc", "tc_scale"), ("delay", "delay_scale"))
+              if row[k] != 1.0]
+    return " ".join([row["plant"], *scales, f"noise {row['noise_std']:g}"])
+
+
+def summarize(rows: list[dict]) -> dict:
+    """Counts of done runs, errors and warnings by name, and the median and 95th percentile
+    of |K, theta, T1, T2 errors| (relative) and of I over the done runs: for all rows and per
+    group (plant, grid scales, noise level)."""
+    groups: dict[str, list] = {}
+    for r in rows:
+        groups.setdefault(_group_label(r), []).append(r)
+    out = _summary_of(rows)
+    out["groups"] = [{"group": g, **_summary_of(rs)} for g, rs in groups.items()]
+    return out
+
+
+def _cell(s: dict, fmt: str, scale: float = 1.0) -> str:
+    if s["n"] == 0:
+        return "-"
+    return f"{scale * s['median']:{fmt}}/{scale * s['p95']:{fmt}}"
+
+
+def format_summary(res: SweepResult) -> str:
+    s = res.summary
+    n = s["experiments"]
+    per = 1e3 * res.wall_time_s / n if n else math.nan
+    lines = [
+        f"Sweep {res.source}: {n} experiments on {res.workers} worker(s) in "
+        f"{res.wall_time_s:.1f} s ({per:.2f} ms per experiment)",
+        f"Done: {s['done']}, errors: {n - s['done']}"
+        + ("" if not s["errors"] else " (" + ", ".join(
+            f"{k} {v}" for k, v in s["errors"].items()) + ")"),
+    ]
+    if s["warnings"]:
+        lines.append("Warnings: " + ", ".join(f"{k} {v}" for k, v in s["warnings"].items()))
+    lines.append("Median/p95 of |relative error| in % (K, theta, T1, T2; SOPDT plants) and of I:")
+    head = ("group", "runs", "done", "K %", "theta %", "T1 %", "T2 %", "I")
+    table = [head]
+    groups = s["groups"] if len(s["groups"]) > 1 else []
+    for g in [*groups, {"group": "all", **s}]:
+        st = g["stats"]
+        table.append((g["group"], str(g["experiments"]), str(g["done"]),
+                      *(_cell(st[k], ".2f", 100.0) for k in ERROR_KEYS),
+                      _cell(st["I"], ".2g")))
+    widths = [max(len(r[i]) for r in table) for i in range(len(head))]
+    for r in table:
+        lines.append("  " + "  ".join(c.ljust(w) if i == 0 else c.rjust(w)
+                                      for i, (c, w) in enumerate(zip(r, widths, strict=True))))
+    return "\n".join(lines)
+
+
+def _plain(v):
+    return None if isinstance(v, float) and not math.isfinite(v) else v
+
+
+def write_csv(rows: list[dict], path: str | Path) -> None:
+    """One row per experiment, COLUMNS as the header; missing numbers are empty cells."""
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(COLUMNS)
+        for r in rows:
+            w.writerow(["" if _plain(r[c]) is None else
+                        (repr(r[c]) if isinstance(r[c], float) else r[c]) for c in COLUMNS])
+
+
+def to_json_dict(res: SweepResult) -> dict:
+    return {
+        "spec": res.source,
+        "workers": res.workers,
+        "wall_time_s": res.wall_time_s,
+        "columns": list(COLUMNS),
+        "summary": res.summary,
+        "rows": [{c: _plain(r[c]) for c in COLUMNS} for r in res.rows],
+    }
+
+
+def write_json(res: SweepResult, path: str | Path) -> None:
+    with open(path, "w", encoding="utf-8") as f:
+        json.dump(to_json_dict(res), f, indent=1)
+
+
+def _check_writable(path: str | None, option: str) -> None:
+    if path is not None and not Path(path).resolve().parent.is_dir():
+        raise ConfigError(f"{option} {path}: the folder does not exist")
+
+
+def sweep_command(args) -> int:
+    """``autotune sweep``: run the spec, print the summary, write the tables asked for."""
+    spec = load_sweep_spec(args.spec)
+    _check_writable(args.csv, "--csv")
+    _check_writable(args.json, "--json")
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError(f"--workers must be at least 1, got {args.workers}")
+    res = run_sweep(spec, args.workers, progress=not args.no_progress)
+    print(format_summary(res))
+    if args.csv:
+        write_csv(res.rows, args.csv)
+        print(f"wrote {args.csv}")
+    if args.json:
+        write_json(res, args.json)
+        print(f"wrote {args.json}")
+    return 0
