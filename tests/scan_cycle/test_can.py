@@ -3,6 +3,7 @@ thread, the block through the CAN adapter, frames from configs/autotuner.dbc."""
 
 import threading
 import uuid
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,6 +19,10 @@ from scan_cycle.experiment import run_experiment  # noqa: E402
 from scan_cycle.plant_emulator import PlantEmulator  # noqa: E402
 
 pytestmark = [pytest.mark.can, pytest.mark.slow]
+
+# Plant 1 at a 0.2 s scan (5,500 scans, not 104,000) where the test is about the bus, not
+# the h = 0.01 s reproduction.
+SLOW_SCAN = Path(__file__).resolve().parents[2] / "configs" / "plant1_slow_scan.toml"
 
 
 def bus(channel):
@@ -51,6 +56,11 @@ def reference():
     return run_experiment(load_config(None), quality=False)
 
 
+@pytest.fixture(scope="module")
+def slow_scan_reference():
+    return run_experiment(load_config(SLOW_SCAN), quality=False)
+
+
 def test_dbc_carries_exact_doubles():
     db = load_dbc()
     meas = db.get_message_by_name("PlantMeasurement")
@@ -68,14 +78,14 @@ def test_lockstep_over_the_virtual_bus_reproduces_the_simulation(reference):
     np.testing.assert_array_equal(x.trace.cv, reference.trace.cv)
 
 
-def test_unknown_ids_and_bad_frames_are_ignored_and_counted(reference):
+def test_unknown_ids_and_bad_frames_are_ignored_and_counted(slow_scan_reference):
     def inject(b):
         b.send(can.Message(arbitration_id=0x7FF, data=b"\x01\x02", is_fd=True))
         b.send(can.Message(arbitration_id=0x200, data=b"\x00" * 8, is_fd=True))
 
-    x, io = over_the_bus(load_config(None), inject=inject)
+    x, io = over_the_bus(load_config(SLOW_SCAN), inject=inject)
     assert io.counters.unknown_id == 1 and io.counters.bad_frame == 1
-    assert x.result.model.T1 == pytest.approx(reference.result.model.T1, rel=1e-9)
+    assert x.result.model.T1 == pytest.approx(slow_scan_reference.result.model.T1, rel=1e-9)
 
 
 def test_emulator_stop_is_a_stale_input_fault_with_u0_restored():
@@ -87,21 +97,22 @@ def test_emulator_stop_is_a_stale_input_fault_with_u0_restored():
     assert io.counters.stale_scans > cfg.tuner.stale_scans
 
 
-def test_cli_can_with_an_emulator_thread_logs_the_bus(tmp_path, reference):
+def test_cli_can_with_an_emulator_thread_logs_the_bus(tmp_path, slow_scan_reference):
     import json
 
     from scan_cycle.cli import main
 
     log, result = tmp_path / "bus.asc", tmp_path / "r.json"
     channel = f"cli-{uuid.uuid4()}"
-    rc = main(["can", "--interface", "virtual", "--channel", channel, "--emulate",
+    rc = main(["can", str(SLOW_SCAN), "--interface", "virtual", "--channel", channel,
+               "--emulate",
                "--log", str(log), "--json", str(result), "--plot", str(tmp_path / "fig")])
     assert rc == 0
     for name in ("trace.png", "step_responses.png", "nyquist.png", "closed_loop.png"):
         assert (tmp_path / "fig" / name).stat().st_size > 10_000
     d = json.loads(result.read_text())
     assert d["status"] == "done" and d["bus"]["stale_scans"] == 0
-    assert d["model"]["T1"] == pytest.approx(reference.result.model.T1, rel=1e-9)
+    assert d["model"]["T1"] == pytest.approx(slow_scan_reference.result.model.T1, rel=1e-9)
     db = load_dbc()
     frames = list(can.LogReader(str(log)))
     ids = {f.arbitration_id for f in frames}
