@@ -15,6 +15,7 @@ cache the parent wrote). Tasks go out in contiguous chunks, plant by plant.
 """
 
 import csv
+import ctypes
 import inspect
 import json
 import math
@@ -47,6 +48,7 @@ COLUMNS = (
 ERROR_KEYS = ("K_err", "theta_err", "T1_err", "T2_err")  # relative: model / true - 1
 STAT_KEYS = ERROR_KEYS + ("I",)
 INDEX_POINTS = inspect.signature(quality_index).parameters["points"].default
+CHUNK = 8  # experiments per task sent to a worker, at most
 _CACHE_PLANTS = 4  # true step responses kept per process (1.6 MB each)
 NAN = math.nan
 
@@ -58,10 +60,53 @@ _INDEX = True
 _RESPONSES: OrderedDict = OrderedDict()
 
 
-def _init(variants: tuple[Variant, ...], index: bool) -> None:
+def _blas_thread_controls() -> list:
+    """(get, set) of the thread count of every OpenBLAS loaded in this process (numpy and
+    scipy each bring one); empty where /proc/self/maps does not exist."""
+    try:
+        maps = Path("/proc/self/maps").read_text()
+    except OSError:
+        return []
+    paths = sorted({line.split(maxsplit=5)[-1] for line in maps.splitlines()
+                    if "openblas" in line.lower() and ".so" in line})
+    out = []
+    for path in paths:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for name in ("openblas", "scipy_openblas"):
+            for suffix in ("", "64_"):
+                get = getattr(lib, f"{name}_get_num_threads{suffix}", None)
+                set_ = getattr(lib, f"{name}_set_num_threads{suffix}", None)
+                if get is not None and set_ is not None:
+                    out.append((get, set_))
+    return out
+
+
+def set_blas_threads(n: int | None) -> list:
+    """Set the OpenBLAS thread count (None: leave it); returns what restore_blas_threads
+    needs. One worker per core: BLAS threads in the small matrix calls of every experiment
+    (discretisation, steady state) only spin against the other workers."""
+    if n is None:
+        return []
+    saved = []
+    for get, set_ in _blas_thread_controls():
+        saved.append((set_, get()))
+        set_(n)
+    return saved
+
+
+def restore_blas_threads(saved: list) -> None:
+    for set_, n in saved:
+        set_(n)
+
+
+def _init(variants: tuple[Variant, ...], index: bool, blas_threads: int | None = None) -> None:
     global _VARIANTS, _INDEX
     _VARIANTS, _INDEX = variants, index
     _RESPONSES.clear()
+    set_blas_threads(blas_threads)
 
 
 def _true_response(i: int) -> tuple[float, float, np.ndarray]:
@@ -219,26 +264,31 @@ def run_sweep(spec: SweepSpec, workers: int | None = None, progress: bool = True
     bar = Progress(len(tasks), stream, progress)
     t0 = time.perf_counter()
     _init(spec.variants, spec.index)
-    # The first experiment runs here: it loads (or compiles) the kernels before any worker
-    # starts, so forked workers inherit them and spawned ones find them in the cache.
-    rows = [run_task(0, tasks[0])]
-    bar.update(1)
-    rest = list(enumerate(tasks))[1:]
-    workers = min(workers, max(len(rest), 1))
-    if workers == 1:
-        for i, t in rest:
-            rows.append(run_task(i, t))
-            bar.update(1)
-    elif rest:
-        size = max(1, min(32, len(rest) // (16 * workers)))
-        chunks = [rest[k : k + size] for k in range(0, len(rest), size)]
-        rows.extend([None] * len(rest))
-        ctx = multiprocessing.get_context(start_method or _start_method())
-        with ctx.Pool(workers, initializer=_init, initargs=(spec.variants, spec.index)) as pool:
-            for chunk_rows in pool.imap_unordered(_run_chunk, chunks):
-                for row in chunk_rows:
-                    rows[row["index"]] = row
-                bar.update(len(chunk_rows))
+    saved = set_blas_threads(1)
+    try:
+        # The first experiment runs here: it loads (or compiles) the kernels before any
+        # worker starts, so forked workers inherit them and spawned ones find them cached.
+        rows = [run_task(0, tasks[0])]
+        bar.update(1)
+        rest = list(enumerate(tasks))[1:]
+        workers = min(workers, max(len(rest), 1))
+        if workers == 1:
+            for i, t in rest:
+                rows.append(run_task(i, t))
+                bar.update(1)
+        elif rest:
+            size = max(1, min(CHUNK, len(rest) // (8 * workers)))
+            chunks = [rest[k : k + size] for k in range(0, len(rest), size)]
+            rows.extend([None] * len(rest))
+            ctx = multiprocessing.get_context(start_method or _start_method())
+            with ctx.Pool(workers, initializer=_init,
+                          initargs=(spec.variants, spec.index, 1)) as pool:
+                for chunk_rows in pool.imap_unordered(_run_chunk, chunks):
+                    for row in chunk_rows:
+                        rows[row["index"]] = row
+                    bar.update(len(chunk_rows))
+    finally:
+        restore_blas_threads(saved)
     wall = time.perf_counter() - t0
     return SweepResult(spec.source, rows, summarize(rows), workers, wall)
 

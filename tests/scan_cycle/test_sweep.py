@@ -340,3 +340,15 @@ def test_stats_helper_percentile_matches_numpy():
     s = sweep._stats(v)
     assert s == {"n": 4, "median": float(np.median([0.3, 0.1, 0.7, 0.2])),
                  "p95": float(np.percentile([0.3, 0.1, 0.7, 0.2], 95))}
+
+
+def test_blas_threads_set_and_restored():
+    controls = sweep._blas_thread_controls()
+    if not controls:
+        pytest.skip("no OpenBLAS found in /proc/self/maps")
+    before = [get() for get, _ in controls]
+    saved = sweep.set_blas_threads(1)
+    assert [get() for get, _ in controls] == [1] * len(controls)
+    sweep.restore_blas_threads(saved)
+    assert [get() for get, _ in controls] == before
+    assert sweep.set_blas_threads(None) == []
