@@ -4,9 +4,10 @@
 
 The guest is Debian's stock kernel (``linux-image-amd64``, which ships ``vcan.ko`` and
 ``can-raw.ko``) booted by qemu's ``microvm`` machine under software emulation. It sees this
-machine's root filesystem read-only over 9p, so it runs the host's Python, virtual
-environment and can-utils; its /tmp is a RAM disk. A small initramfs (static busybox and the
-kernel modules) loads 9p and CAN, mounts the host root and hands over to
+machine's root filesystem read-only over 9p under a RAM overlay (writes stay in the guest),
+so it runs the host's Python, virtual environment and can-utils. A small initramfs (static
+busybox and the kernel modules) loads 9p, overlayfs and CAN, mounts the host root and hands
+over to
 ``tools/vcan_vm_guest.sh``, which creates ``vcan0`` and runs ``pytest -m vcan``. The guest's
 exit code comes back through a writable 9p share; the VM has no network device at all.
 
@@ -38,6 +39,7 @@ MODULES = [
     "drivers/virtio/virtio_mmio.ko", "fs/netfs/netfs.ko", "fs/fscache/fscache.ko",
     "net/9p/9pnet.ko", "net/9p/9pnet_virtio.ko", "fs/9p/9p.ko", "net/can/can.ko",
     "net/can/can-raw.ko", "drivers/net/can/dev/can-dev.ko", "drivers/net/can/vcan.ko",
+    "fs/overlayfs/overlay.ko",
 ]
 GUEST_SCRIPT = ROOT / "tools" / "vcan_vm_guest.sh"
 WARM_CONFIG = ROOT / "configs" / "plant1_slow_scan.toml"  # the vcan tests' plant
@@ -46,17 +48,17 @@ P9 = "trans=virtio,version=9p2000.L,msize=262144"
 INIT = """#!/bin/busybox sh
 /bin/busybox --install -s /bin
 mount -t proc proc /proc
-mount -t sysfs sys /sys
-mount -t devtmpfs dev /dev
 for m in {modules}; do insmod /modules/$m || echo "vcan-vm: insmod $m failed"; done
-mount -t 9p -o ro,cache=loose,{p9} hostroot /newroot || {{ echo "vcan-vm: no root"; poweroff -f; }}
-mount -t tmpfs -o size=1500m tmp /newroot/tmp
-mkdir -p /newroot/tmp/out
-mount -t 9p -o {p9} out /newroot/tmp/out
+mount -t 9p -o ro,cache=loose,{p9} hostroot /lower || {{ echo "vcan-vm: no root"; poweroff -f; }}
+mount -t tmpfs -o size=2g rw /rw
+mkdir -p /rw/upper /rw/work
+mount -t overlay -o lowerdir=/lower,upperdir=/rw/upper,workdir=/rw/work root /newroot
+mkdir -p /newroot/vcan-out
+mount -t 9p -o {p9} out /newroot/vcan-out
 mount -t proc proc /newroot/proc
 mount -t sysfs sys /newroot/sys
 mount -t devtmpfs dev /newroot/dev
-exec switch_root /newroot /bin/sh /tmp/out/job.sh
+exec switch_root /newroot /bin/sh /vcan-out/job.sh
 """
 
 
@@ -137,7 +139,7 @@ def build_initramfs(modules: Path, path: Path) -> None:
     """An initramfs with static busybox, the 9p and CAN modules and INIT as /init."""
     names = [Path(m).name for m in MODULES]
     init = INIT.format(modules=" ".join(names), p9=P9)
-    parts = [_cpio_entry(d, 0o40755) for d in ("bin", "proc", "sys", "dev", "newroot",
+    parts = [_cpio_entry(d, 0o40755) for d in ("bin", "proc", "lower", "rw", "newroot",
                                                 "modules")]
     parts.append(_cpio_entry("bin/busybox", 0o100755, Path("/bin/busybox").read_bytes()))
     parts.append(_cpio_entry("init", 0o100755, init.encode()))
