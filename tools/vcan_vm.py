@@ -7,12 +7,11 @@ The guest is Debian's stock kernel (``linux-image-amd64``, which ships ``vcan.ko
 machine's root filesystem read-only over 9p under a RAM overlay (writes stay in the guest),
 so it runs the host's Python, virtual environment and can-utils. A small initramfs (static
 busybox and the kernel modules) loads 9p, overlayfs and CAN, mounts the host root and hands
-over to
-``tools/vcan_vm_guest.sh``, which creates ``vcan0`` and runs ``pytest -m vcan``. The guest's
-exit code comes back through a writable 9p share; the VM has no network device at all.
+over to ``tools/vcan_vm_guest.sh``, which creates ``vcan0`` and runs ``pytest -m vcan``. The
+guest's exit code comes back through a writable 9p share; the VM has no network device.
 
 Python runs many times slower under emulation, so numba kernels are compiled here first
-(for a generic x86-64 CPU, so the guest can load them) and copied into the guest.
+(for a generic x86-64 CPU, so the guest can load them from the cache in ``.vm/``).
 
 ``--install`` installs the Debian packages it needs (qemu-system-x86, busybox-static,
 can-utils) with apt-get. Exit code: the guest's pytest exit code, or 3 when the VM could
