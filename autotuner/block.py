@@ -21,13 +21,13 @@ import math
 import numpy as np
 
 from .enums import N_PHASES, ErrorId, Mode, ModelForm, Phase, WarningBit
-from .jit import jit
+from .jit import inline, jit
 from .phases import run_phase
 from .pid import clip, pid_step, pid_track
 from .tuning import RULE_NAMES
 
 
-@jit
+@inline
 def _params_valid(tp, pp):
     ok = tp.sample_time > 0.0 and tp.relay_amplitude > 0.0 and tp.relay_hysteresis >= 0.0
     ok = ok and tp.steady_window >= 0.0 and tp.steady_tol > 0.0 and tp.freeze_time >= 0.0
@@ -42,7 +42,7 @@ def _params_valid(tp, pp):
     return ok and pp.out_max > pp.out_min and math.isfinite(pp.out_max + pp.out_min)
 
 
-@jit
+@inline
 def _clear_results(st):
     nan = np.nan
     st.K = st.K_pretest = st.dead_time = st.limit_cycle_delay = nan
@@ -109,7 +109,7 @@ def _start_test(st, tp, pp, ps, mode_request, sp):
     st.phase_start[Phase.FREEZE] = 0.0
 
 
-@jit
+@inline
 def _end_test(st, pp, ps, pv, sp, h, u):
     """Common exit: output to u, PID seeded for a bumpless start."""
     t = st.tune_scans * h
@@ -147,7 +147,7 @@ def _finish(st, tp, pp, ps, pv, sp, h):
     _end_test(st, pp, ps, pv, sp, h, st.u0 + st.u_bias)
 
 
-@jit
+@inline
 def _tuning_scan(st, tp, pp, ps, pv, sp, h):
     st.tune_scans += 1
     st.phase_scans += 1
@@ -169,7 +169,7 @@ def _tuning_scan(st, tp, pp, ps, pv, sp, h):
     pid_track(pp, ps, sp, pv, h, st.cv)
 
 
-@jit
+@inline
 def _supervise(st, tp, pv, sp, mode_request, abort_edge, pv_fresh):
     """Fault checks of a tuning scan, in priority order: an error id, -1 for a stale scan
     that is held (no phase progress), or 0 when the scan may run."""
@@ -190,7 +190,7 @@ def _supervise(st, tp, pv, sp, mode_request, abort_edge, pv_fresh):
     return 0
 
 
-@jit
+@inline
 def _pv_band(st, tp):
     """Allowed |pv - y0| [pv units]: the parameter, else 4 |K B| (plus noise) once K is known."""
     if tp.pv_band > 0.0:
@@ -200,7 +200,7 @@ def _pv_band(st, tp):
     return math.inf
 
 
-@jit
+@inline
 def scan_step(
     state, tuner_params, pid_params, pid_state, pv, sp, mode_request, start, abort, manual_value,
     pv_fresh=True,

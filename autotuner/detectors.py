@@ -12,7 +12,7 @@ same code measures the process and the simulated model.
 
 import numpy as np
 
-from .jit import jit
+from .jit import inline, jit
 
 # steady-state memory slots
 SS_SUM = 0  # sum of y in the current window
@@ -74,13 +74,13 @@ LC_DELAY = 4  # last measured delay [s], NaN before the first
 LC_SLOTS = 5
 
 
-@jit
+@inline
 def steady_reset(m):
     for i in range(m.shape[0]):
         m[i] = 0.0
 
 
-@jit
+@inline
 def steady_update(m, y, window, y_start, tol, noise):
     """Feed one sample; returns 1 when y is steady. ``window`` in samples (>= 1); ``noise`` is
     the standard deviation of y's noise (0 when noise-free): changes between window means
@@ -122,14 +122,14 @@ def steady_update(m, y, window, y_start, tol, noise):
     return 0
 
 
-@jit
+@inline
 def cycle_reset(m):
     for i in range(m.shape[0]):
         m[i] = 0.0
     m[CY_T_UP] = -1.0
 
 
-@jit
+@inline
 def _start_cycle(m, h):
     """New cycle: clear the harmonic sums, phasor at 1, rotation by the last period."""
     m[CY_H_RE] = m[CY_H_IM] = m[CY_E_RE] = m[CY_E_IM] = m[CY_SUM] = m[CY_COUNT] = 0.0
@@ -141,7 +141,7 @@ def _start_cycle(m, h):
         m[CY_ROT_IM] = -np.sin(step)
 
 
-@jit
+@inline
 def _harmonic_amplitude(m, period_scans):
     """First-harmonic amplitude of the finished cycle (mean removed), normalised by the
     cycle's own length in scans (not its whole-sample count); 0 without a period."""
@@ -154,7 +154,7 @@ def _harmonic_amplitude(m, period_scans):
     return 2.0 * np.sqrt(re * re + im * im) / period_scans
 
 
-@jit
+@inline
 def _half_stats(m, base, start, k):
     """Mean and variance of k history entries from index start."""
     mean = 0.0
@@ -168,7 +168,7 @@ def _half_stats(m, base, start, k):
     return mean, var / max(k - 1, 1)
 
 
-@jit
+@inline
 def _settled(m, k, h, period_tol, amplitude_tol, noise, cross_noise):
     """Means of the newest k cycles against the k before: agree within the tolerances,
     widened by the noise (the predicted crossing jitter, or with noise the spread the cycles
@@ -196,6 +196,32 @@ def _settled(m, k, h, period_tol, amplitude_tol, noise, cross_noise):
 
 
 @jit
+def _accept_crossing(m, h, min_cycles, period_tol, amplitude_tol, noise, cross_noise):
+    """An accepted upward crossing (once per cycle): close the running cycle (period,
+    first-harmonic amplitude, history, convergence) and start the next; returns 1 when a
+    full cycle ended. ``m`` is a plain array view (``m[:]``), so one compiled kernel serves
+    the block's record field and the refinement's local array."""
+    ended = 0
+    tc = m[CY_T_ZERO]
+    if m[CY_T_UP] >= 0.0:
+        for i in range(CY_HISTORY - 1, 0, -1):
+            m[CY_P_HIST + i] = m[CY_P_HIST + i - 1]
+            m[CY_A_HIST + i] = m[CY_A_HIST + i - 1]
+        m[CY_A_LAST] = _harmonic_amplitude(m, (tc - m[CY_T_UP]) / h)
+        m[CY_P_LAST] = tc - m[CY_T_UP]
+        m[CY_P_HIST] = m[CY_P_LAST]
+        m[CY_A_HIST] = m[CY_A_LAST]
+        m[CY_N] += 1.0
+        ended = 1
+        k = CLEAN_HALF if noise == 0.0 else NOISY_HALF
+        if m[CY_N] >= max(min_cycles, 2 * k + 1):
+            m[CY_CONVERGED] = _settled(m, k, h, period_tol, amplitude_tol, noise, cross_noise)
+    m[CY_T_UP] = tc
+    _start_cycle(m, h)
+    return ended
+
+
+@inline
 def cycle_update(
     m, s, s_cross, t, h, eps, min_cycles, period_tol, amplitude_tol, noise, cross_noise
 ):
@@ -210,7 +236,8 @@ def cycle_update(
     widen by what it explains and more cycles are averaged.
     Converged when the mean of the newest k cycles agrees with the k before (k = CLEAN_HALF
     noise-free, NOISY_HALF with noise) after at least min_cycles; the results are their
-    means."""
+    means. (One exit only: an inlined kernel with several returns keeps numba's reference
+    counting of its array argument inside the caller's loop.)"""
     ended = 0
     if m[CY_STARTED] == 0.0:
         m[CY_STARTED] = 1.0
@@ -218,48 +245,33 @@ def cycle_update(
         m[CY_SIDE] = 1.0 if s_cross > eps else (-1.0 if s_cross < -eps else 0.0)
         m[CY_T_ZERO] = t
         _start_cycle(m, h)
-        return 0
-    prev = m[CY_PREV]
-    if prev <= 0.0 < s_cross:
-        m[CY_T_ZERO] = t - h * s_cross / (s_cross - prev)
-    if s_cross > eps and m[CY_SIDE] < 0.0:
-        tc = m[CY_T_ZERO]
-        if m[CY_T_UP] >= 0.0:
-            for i in range(CY_HISTORY - 1, 0, -1):
-                m[CY_P_HIST + i] = m[CY_P_HIST + i - 1]
-                m[CY_A_HIST + i] = m[CY_A_HIST + i - 1]
-            m[CY_A_LAST] = _harmonic_amplitude(m, (tc - m[CY_T_UP]) / h)
-            m[CY_P_LAST] = tc - m[CY_T_UP]
-            m[CY_P_HIST] = m[CY_P_LAST]
-            m[CY_A_HIST] = m[CY_A_LAST]
-            m[CY_N] += 1.0
-            ended = 1
-            k = CLEAN_HALF if noise == 0.0 else NOISY_HALF
-            if m[CY_N] >= max(min_cycles, 2 * k + 1):
-                m[CY_CONVERGED] = _settled(
-                    m, k, h, period_tol, amplitude_tol, noise, cross_noise
-                )
-        m[CY_T_UP] = tc
-        _start_cycle(m, h)
-    # harmonic sums of the running cycle
-    pr, pi = m[CY_PH_RE], m[CY_PH_IM]
-    m[CY_H_RE] += s * pr
-    m[CY_H_IM] += s * pi
-    m[CY_E_RE] += pr
-    m[CY_E_IM] += pi
-    m[CY_SUM] += s
-    m[CY_COUNT] += 1.0
-    m[CY_PH_RE] = pr * m[CY_ROT_RE] - pi * m[CY_ROT_IM]
-    m[CY_PH_IM] = pr * m[CY_ROT_IM] + pi * m[CY_ROT_RE]
-    if s_cross > eps:
-        m[CY_SIDE] = 1.0
-    elif s_cross < -eps:
-        m[CY_SIDE] = -1.0
-    m[CY_PREV] = s_cross
+    else:
+        prev = m[CY_PREV]
+        if prev <= 0.0 < s_cross:
+            m[CY_T_ZERO] = t - h * s_cross / (s_cross - prev)
+        if s_cross > eps and m[CY_SIDE] < 0.0:
+            ended = _accept_crossing(
+                m[:], h, min_cycles, period_tol, amplitude_tol, noise, cross_noise
+            )
+        # harmonic sums of the running cycle
+        pr, pi = m[CY_PH_RE], m[CY_PH_IM]
+        m[CY_H_RE] += s * pr
+        m[CY_H_IM] += s * pi
+        m[CY_E_RE] += pr
+        m[CY_E_IM] += pi
+        m[CY_SUM] += s
+        m[CY_COUNT] += 1.0
+        m[CY_PH_RE] = pr * m[CY_ROT_RE] - pi * m[CY_ROT_IM]
+        m[CY_PH_IM] = pr * m[CY_ROT_IM] + pi * m[CY_ROT_RE]
+        if s_cross > eps:
+            m[CY_SIDE] = 1.0
+        elif s_cross < -eps:
+            m[CY_SIDE] = -1.0
+        m[CY_PREV] = s_cross
     return ended
 
 
-@jit
+@inline
 def lc_delay_reset(m, y):
     for i in range(m.shape[0]):
         m[i] = 0.0
@@ -267,7 +279,7 @@ def lc_delay_reset(m, y):
     m[LC_DELAY] = np.nan
 
 
-@jit
+@inline
 def lc_delay_update(m, y, switched, k, h):
     """Feed the output y of scan k; ``switched`` is true on the scan the relay switched.
 
@@ -283,26 +295,28 @@ def lc_delay_update(m, y, switched, k, h):
     m[LC_Y_PREV] = y
 
 
-@jit
+@inline
 def moving_average_reset(m):
     for i in range(m.shape[0]):
         m[i] = 0.0
 
 
-@jit
+@inline
 def moving_average(m, ring, x, n):
-    """Mean of the last n samples (n <= ring size; fewer while filling). Delay (n-1)/2 scans."""
-    if n <= 1:
-        return x
-    head = int(m[MA_HEAD])
-    filled = int(m[MA_FILLED])
-    if filled == n:
-        m[MA_SUM] -= ring[head]
-    else:
-        filled += 1
-        m[MA_FILLED] = filled
-    ring[head] = x
-    m[MA_SUM] += x
-    head += 1
-    m[MA_HEAD] = 0.0 if head == n else head
-    return m[MA_SUM] / filled
+    """Mean of the last n samples (n <= ring size; fewer while filling). Delay (n-1)/2 scans.
+    (One exit: see cycle_update.)"""
+    mean = x
+    if n > 1:
+        head = int(m[MA_HEAD])
+        filled = int(m[MA_FILLED])
+        if filled == n:
+            m[MA_SUM] -= ring[head]
+        else:
+            filled += 1
+            m[MA_FILLED] = filled
+        ring[head] = x
+        m[MA_SUM] += x
+        head += 1
+        m[MA_HEAD] = 0.0 if head == n else head
+        mean = m[MA_SUM] / filled
+    return mean

@@ -7,7 +7,7 @@ Frequencies are in rad/s, times in s. Every kernel is jitted, never raises, and 
 
 import math
 
-from autotuner.jit import jit
+from autotuner.jit import inline, jit
 
 THETA_PRETEST = 0
 """Dead time taken from the gain pretest (falling edge of the relay to the response)."""
@@ -52,7 +52,7 @@ def solve_ab(theta, w1, w2, lag1=0.0):
     return a, b
 
 
-@jit
+@inline
 def time_constants(a, b):
     """(T1, T2) [s], T1 >= T2, roots of a s^2 + b s + 1; (nan, nan) if underdamped or a, b <= 0."""
     if not (math.isfinite(a) and math.isfinite(b)) or a <= 0.0 or b <= 0.0:
@@ -64,7 +64,7 @@ def time_constants(a, b):
     return t1, a / t1
 
 
-@jit
+@inline
 def damped_form(a, b):
     """(T [s], xi [-]) with a s^2 + b s + 1 = T^2 s^2 + 2 xi T s + 1; nan if a or b <= 0."""
     if not (math.isfinite(a) and math.isfinite(b)) or a <= 0.0 or b <= 0.0:
@@ -73,7 +73,7 @@ def damped_form(a, b):
     return t, b / (2.0 * t)
 
 
-@jit
+@inline
 def critically_damped(K, Ku1, w1):
     """(Tm [s], theta_c [s]) of K exp(-theta_c s)/(Tm s + 1)^2 through the point (Ku1, w1).
 
@@ -87,7 +87,7 @@ def critically_damped(K, Ku1, w1):
     return r / w1, (math.pi - 2.0 * math.atan(r)) / w1
 
 
-@jit
+@inline
 def ultimate_gain(B, A):
     """Describing-function gain 4B/(pi A) of an ideal relay of amplitude B; A = half peak-to-peak
     output amplitude (pv units). nan if A is not finite and positive."""

@@ -43,8 +43,8 @@ from .identify import (
     time_constants,
     ultimate_gain,
 )
-from .jit import jit
-from .refine import LOOP_RELAY, LOOP_SATURATION, LOOP_SATURATION_INTEGRAL, model_cycle
+from .jit import inline, jit
+from .refine import Loop, model_cycle
 from .relay import ideal_relay, saturation_relay
 from .step_fit import fit_pretest, record_reset, record_sample
 from .tuning import tune
@@ -79,19 +79,19 @@ FILTER_TARGET = 0.002
 """Noise left after the moving average, as a fraction of the pretest step |K B|."""
 
 
-@jit
+@inline
 def _fail(st, error_id):
     st.error_id = error_id
     return Phase.IDLE
 
 
-@jit
+@inline
 def _error_signal(st, pv):
     """Control error around the operating point, signed so that positive asks for +B."""
     return st.plant_sign * (st.y0 - pv)
 
 
-@jit
+@inline
 def _record(st, pv):
     record_sample(st.record, st.record_info, pv)
     st.record_scans += 1
@@ -124,7 +124,7 @@ def phase_freeze(st, tp, pv, t, h):
     return Phase.GAIN_PRETEST
 
 
-@jit
+@inline
 def _filter_length(st, tp):
     """Moving-average length for the noisy signals: enough samples to bring the noise to
     FILTER_TARGET of |K B|, at most FILTER_SHARE of the pretest response delay."""
@@ -136,7 +136,7 @@ def _filter_length(st, tp):
     return max(1, int(n))
 
 
-@jit
+@inline
 def _pretest_timeout(st, tp, window_s):
     """Time the pretest may take [s]: a multiple of the response delay, of the window and of
     the settling time constant seen so far, at most pretest_timeout."""
@@ -192,23 +192,23 @@ def phase_gain_pretest(st, tp, pv, t, h):
     return Phase.DEAD_TIME
 
 
-@jit
+@inline
 def _filter_n(st):
     return max(1, st.filter_scans)
 
 
-@jit
+@inline
 def _filtered(st, x):
     return moving_average(st.ma, st.ma_ring, x, _filter_n(st))
 
 
-@jit
+@inline
 def _filter_delay(st, h):
     """Delay of the moving average [s]."""
     return 0.5 * (_filter_n(st) - 1) * h
 
 
-@jit
+@inline
 def _filtered_noise(st):
     """Noise left on a moving-averaged signal."""
     return st.noise_std / math.sqrt(_filter_n(st))
@@ -247,16 +247,17 @@ def phase_dead_time(st, tp, pv, t, h):
 
 
 @jit
-def _cycle(st, tp, s, e, s_cross, t, h, eps, cross_noise, limit, first_experiment):
+def _cycle(st, tp, s, e, s_cross, t, h, eps, cross_noise, limit):
     """One scan of a cycle phase: the cycle detector on s and the faults of the phase.
 
     e is the control error; ``limit`` the phase's time budget [s]. Returns an error id or 0.
-    In the first experiment pv noise enters the loop, so the detector averages more cycles and
-    allows for their spread; the integrated error of the second is smooth (only its small
-    crossing jitter widens the tolerances).
+    In the first experiment (relay1, sat_relay1) pv noise enters the loop, so the detector
+    averages more cycles and allows for their spread; the integrated error of the second is
+    smooth (only its small crossing jitter widens the tolerances).
     In the first experiment a cycle whose mean relay output is off zero (a load step biases
     the duty cycle) re-centres the relay on u0 + bias and repeats the phase."""
     c = st.cycle
+    first_experiment = st.phase <= Phase.SAT_RELAY1
     noise = st.noise_std if first_experiment else 0.0
     ended = cycle_update(
         c, s, s_cross, t, h, eps, tp.min_cycles, tp.period_tol, tp.amplitude_tol, noise,
@@ -289,7 +290,7 @@ def _cycle(st, tp, s, e, s_cross, t, h, eps, cross_noise, limit, first_experimen
     return 0
 
 
-@jit
+@inline
 def _start_cycles(st):
     cycle_reset(st.cycle)
     st.relay_sum = 0.0
@@ -307,7 +308,7 @@ def phase_relay1(st, tp, pv, t, h):
     switched = previous != 0.0 and st.relay_out != previous
     lc_delay_update(st.lc, -st.plant_sign * s_f, switched, st.tune_scans, h)
     limit = tp.cycle_timeout_factor * st.pretest_duration
-    fault = _cycle(st, tp, s, s, s_f, t, h, st.hysteresis, _filtered_noise(st), limit, True)
+    fault = _cycle(st, tp, s, s, s_f, t, h, st.hysteresis, _filtered_noise(st), limit)
     if fault != 0:
         return _fail(st, fault)
     if st.cycle[CY_CONVERGED] == 1.0:
@@ -330,7 +331,7 @@ def phase_sat_relay1(st, tp, pv, t, h):
     s_f = _filtered(st, s)
     st.relay_out = saturation_relay(s_f, st.slope1, tp.relay_amplitude)
     limit = CYCLE_BUDGET * (tp.max_cycles + 2) * st.period1_relay
-    fault = _cycle(st, tp, s, s, s_f, t, h, st.hysteresis, _filtered_noise(st), limit, True)
+    fault = _cycle(st, tp, s, s, s_f, t, h, st.hysteresis, _filtered_noise(st), limit)
     if fault != 0:
         return _fail(st, fault)
     if st.cycle[CY_CONVERGED] == 1.0:
@@ -342,13 +343,13 @@ def phase_sat_relay1(st, tp, pv, t, h):
     return Phase.SAT_RELAY1
 
 
-@jit
+@inline
 def _integrated_error(st, pv, h):
     st.integrator += _error_signal(st, pv) * h
     return st.integrator
 
 
-@jit
+@inline
 def _integral_noise(st, h):
     """Noise of the integrated error over a cycle: sigma * sqrt(h * P1)."""
     return st.noise_std * math.sqrt(h * st.period1_relay)
@@ -363,7 +364,7 @@ def phase_relay2(st, tp, pv, t, h):
     st.relay_out = ideal_relay(z, st.relay_out, tp.relay_amplitude, eps)
     limit = CYCLE_BUDGET * (tp.max_cycles + 2) * SECOND_PERIOD_RATIO * st.period1_relay
     fault = _cycle(st, tp, z, _error_signal(st, pv), z, t, h, eps, _integral_noise(st, h),
-                   limit, False)
+                   limit)
     if fault != 0:
         return _fail(st, fault)
     if st.cycle[CY_CONVERGED] == 1.0:
@@ -384,7 +385,7 @@ def phase_sat_relay2(st, tp, pv, t, h):
     limit = CYCLE_BUDGET * (tp.max_cycles + 2) * st.period2_relay
     eps = 3.0 * _integral_noise(st, h)
     fault = _cycle(st, tp, z, _error_signal(st, pv), z, t, h, eps, _integral_noise(st, h),
-                   limit, False)
+                   limit)
     if fault != 0:
         return _fail(st, fault)
     if st.cycle[CY_CONVERGED] == 1.0:
@@ -395,7 +396,7 @@ def phase_sat_relay2(st, tp, pv, t, h):
     return Phase.SAT_RELAY2
 
 
-@jit
+@inline
 def model_form(a, b):
     """Overdamped, critically damped or underdamped, from the discriminant b^2 - 4a."""
     disc = b * b - 4.0 * a
@@ -404,7 +405,7 @@ def model_form(a, b):
     return ModelForm.OVERDAMPED if disc > 0.0 else ModelForm.UNDERDAMPED
 
 
-@jit
+@inline
 def _fit_record(st, tp, w1, w2, h):
     """Fit K and theta to the recorded pretest (a and b from the closed form with w1, w2);
     returns theta (NaN on failure) and updates K."""
@@ -420,7 +421,7 @@ def _fit_record(st, tp, w1, w2, h):
     return theta
 
 
-@jit
+@inline
 def _closed_form(st, theta):
     """The closed-form model for dead time theta; 0 if a or b is not positive."""
     st.theta = theta
@@ -454,17 +455,17 @@ def phase_compute(st, tp, pv, t, h):
     return Phase.REFINE if tp.refine == 1 else Phase.TUNE
 
 
-@jit
+@inline
 def _refine_again(st, tp):
     return Phase.TUNE if st.refine_iter >= tp.refine_max_iter else Phase.REFINE
 
 
-@jit
+@inline
 def _relative_gap(measured, model):
     return abs(measured / model - 1.0) if model > 0.0 else math.inf
 
 
-@jit
+@inline
 def _dead_time_rule(st, tp, amplitude_model):
     """Limit-cycle-delay rule, judged once on the first model; 1 when theta changed.
 
@@ -492,7 +493,7 @@ def _dead_time_rule(st, tp, amplitude_model):
     return 1
 
 
-@jit
+@inline
 def _relay_amplitude(st, tp, theta, h):
     """The model's ideal-relay cycle amplitude for dead time theta (a, b from the closed form
     with the effective frequencies)."""
@@ -500,13 +501,13 @@ def _relay_amplitude(st, tp, theta, h):
     if not (a > 0.0 and b > 0.0):
         return math.nan
     _, amplitude = model_cycle(
-        st.K, theta, a, b, h, LOOP_RELAY, 0.0, tp.relay_amplitude, st.hysteresis,
-        st.filter_scans, st.period1_relay, tp,
+        st.K, theta, a, b, h, Loop.RELAY, 0.0, tp.relay_amplitude, st.hysteresis,
+        st.filter_scans, st.period1_relay, tp, st,
     )
     return amplitude
 
 
-@jit
+@inline
 def _amplitude_dead_time(st, tp, a, b, h):
     """Dead time at which the model reproduces the measured ideal-relay amplitude: one
     secant step from the current theta (the amplitude grows about 1 % per 0.1 s of theta).
@@ -522,7 +523,7 @@ def _amplitude_dead_time(st, tp, a, b, h):
     return theta + max(-0.5 * theta, min(0.5 * theta, move))
 
 
-@jit
+@inline
 def _combined_dead_time(theta_record, theta_amplitude):
     """Mean of the two independent estimates of a noisy process (either alone if the other
     failed)."""
@@ -546,8 +547,8 @@ def phase_refine(st, tp, pv, t, h):
     B = tp.relay_amplitude
     if st.refine_iter == 1:
         _, amplitude_model = model_cycle(
-            st.K, st.rtheta, a, b, h, LOOP_RELAY, 0.0, B, st.hysteresis, st.filter_scans,
-            st.period1_relay, tp,
+            st.K, st.rtheta, a, b, h, Loop.RELAY, 0.0, B, st.hysteresis, st.filter_scans,
+            st.period1_relay, tp, st,
         )
         st.amplitude1_model = amplitude_model
         if _dead_time_rule(st, tp, amplitude_model) == 1:
@@ -561,11 +562,12 @@ def phase_refine(st, tp, pv, t, h):
             st.rtheta = theta
             return _refine_again(st, tp)
     p1, _ = model_cycle(
-        st.K, st.rtheta, a, b, h, LOOP_SATURATION, st.slope1, B, 0.0, st.filter_scans,
-        st.period1, tp,
+        st.K, st.rtheta, a, b, h, Loop.SATURATION, st.slope1, B, 0.0, st.filter_scans,
+        st.period1, tp, st,
     )
     p2, _ = model_cycle(
-        st.K, st.rtheta, a, b, h, LOOP_SATURATION_INTEGRAL, st.slope2, B, 0.0, 1, st.period2, tp
+        st.K, st.rtheta, a, b, h, Loop.SATURATION_INTEGRAL, st.slope2, B, 0.0, st.filter_scans,
+        st.period2, tp, st,
     )
     if not (p1 > 0.0 and p2 > 0.0):
         return Phase.TUNE
@@ -598,7 +600,7 @@ def phase_tune(st, tp, pv, t, h):
     return Phase.IDLE
 
 
-@jit
+@inline
 def run_phase(st, tp, pv, t, h):
     """Flat dispatcher: the current phase's function, returning the next phase."""
     ph = st.phase

@@ -10,10 +10,10 @@ Kp in output units per pv unit, Ti, Td, Tt in seconds; Ti = 0 disables the integ
 
 import math
 
-from .jit import jit
+from .jit import inline
 
 
-@jit
+@inline
 def clip(u, lo, hi):
     """u limited to [lo, hi]; NaN becomes lo (a safe, finite output)."""
     if not (u >= lo):
@@ -23,7 +23,7 @@ def clip(u, lo, hi):
     return u
 
 
-@jit
+@inline
 def _tracking_time(p):
     if p.tt > 0.0:
         return p.tt
@@ -34,7 +34,7 @@ def _tracking_time(p):
     return 1.0
 
 
-@jit
+@inline
 def _derivative(p, s, pv, h):
     """Filtered derivative term for this scan (does not store it)."""
     if p.td <= 0.0:
@@ -43,7 +43,7 @@ def _derivative(p, s, pv, h):
     return (tf * s.dterm - p.kp * p.td * (pv - s.pv_prev)) / (tf + h)
 
 
-@jit
+@inline
 def pid_step(params, state, sp, pv, h):
     """One automatic scan; returns the limited output. ``params``/``state`` are record views."""
     if state.initialized == 0:
@@ -63,7 +63,7 @@ def pid_step(params, state, sp, pv, h):
     return u
 
 
-@jit
+@inline
 def pid_track(params, state, sp, pv, h, u):
     """A scan in which someone else owns the output ``u``: seed the integral for a bumpless
     return to automatic (the next automatic scan starts from ``u``). A non-finite pv or sp

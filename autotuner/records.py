@@ -173,6 +173,10 @@ TUNER_STATE = np.dtype(
         ("new_kp", "f8"),
         ("new_ti", "f8"),
         ("new_td", "f8"),
+        # detector memories of the refinement's simulated loop (autotuner.refine.model_cycle)
+        ("model_cycle", "f8", (CYCLE_SLOTS,)),
+        ("model_ma", "f8", (MA_SLOTS,)),
+        ("model_ma_ring", "f8", (MA_MAX,)),
     ]
 )
 

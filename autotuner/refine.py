@@ -12,32 +12,36 @@ hold (the phases then apply the paper's limit-cycle-delay rule and theta_c cap).
 """
 
 import math
+from typing import NamedTuple
 
 import numpy as np
-
-from plant_sim.kernel import plant_advance, plant_output
 
 from .detectors import (
     CY_AMPLITUDE,
     CY_CONVERGED,
     CY_N,
     CY_PERIOD,
-    CYCLE_SLOTS,
-    MA_MAX,
-    MA_SLOTS,
     cycle_reset,
     cycle_update,
     moving_average,
+    moving_average_reset,
 )
-from .jit import jit
+from .jit import inline, jit
 from .relay import ideal_relay, saturation_relay
 
-LOOP_RELAY = 0  # ideal relay on the error (first experiment, relay part)
-LOOP_SATURATION = 1  # saturation relay on the error
-LOOP_SATURATION_INTEGRAL = 2  # saturation relay on the integrated error (second experiment)
+
+class _Loop(NamedTuple):
+    RELAY: int = 0  # ideal relay on the error (first experiment, relay part)
+    SATURATION: int = 1  # saturation relay on the error
+    SATURATION_INTEGRAL: int = 2  # saturation relay on the integrated error (second experiment)
 
 
-@jit
+Loop = _Loop()
+"""The experiment's loops; constants of a NamedTuple are plain int64 in jitted code, so one
+compiled model_cycle serves all three (a literal int would compile one per value)."""
+
+
+@inline
 def _expm2(a, b, t, out):
     """out = e^{A t} for A = [[0, 1], [-1/a, -b/a]] (Putzer's formula, any damping)."""
     mu = -0.5 * b / a
@@ -60,7 +64,7 @@ def _expm2(a, b, t, out):
     out[1, 1] = g * (c + (-b / a - mu) * s)
 
 
-@jit
+@inline
 def _input_weight(a, b, e, out):
     """out = int_0^t e^{As} ds B = A^-1 (e^{At} - I) B with B = [0, 1/a]; e = e^{At}."""
     v0 = e[0, 1] / a
@@ -99,37 +103,52 @@ def discretize_sopdt(K, theta, a, b, h, ad, b_early, b_late, c):
 
 @jit
 def model_cycle(
-    K, theta, a, b, h, loop, slope, amplitude, hysteresis, filter_scans, expected_period, tp
+    K, theta, a, b, h, loop, slope, amplitude, hysteresis, filter_scans, expected_period, tp,
+    work,
 ):
     """(period [s], amplitude) of the model in one of the experiment's loops (amplitude: first
     harmonic of the relay's input signal).
 
     The loop starts from rest; the saturation loops first run one ideal-relay cycle to reach
-    the oscillation. The relays act on the moving average of ``filter_scans`` samples (the
-    ideal one with the given hysteresis), as in the experiment; the detectors are the
+    the oscillation. The relays of the first experiment's loops act on the moving average of
+    ``filter_scans`` samples (the ideal one with the given hysteresis), as in the experiment
+    (the integrated error of the second is not averaged); the detectors are the
     experiment's, with its tolerances. NaN where the loop does not converge within the cycle
-    budget."""
+    budget. ``work``: the block state record, whose model_* fields hold the detectors' memory
+    (record fields carry no reference count, which arrays inlined into the loop would)."""
     ad = np.empty((2, 2))
     b_early = np.empty(2)
     b_late = np.empty(2)
     c = np.empty(2)
-    d, frac = discretize_sopdt(K, theta, a, b, h, ad, b_early, b_late, c)
-    x = np.zeros(2)
-    ring = np.zeros(d + 2)
-    head = np.zeros(1, dtype=np.int64)
-    cyc = np.zeros(CYCLE_SLOTS)
+    d, _ = discretize_sopdt(K, theta, a, b, h, ad, b_early, b_late, c)
+    # the two states and the weights as scalars: plant_sim's kernel for n = 2 (same operations,
+    # same order), without its loops over n
+    a00, a01, a10, a11 = ad[0, 0], ad[0, 1], ad[1, 0], ad[1, 1]
+    be0, be1, bl0, bl1 = b_early[0], b_early[1], b_late[0], b_late[1]
+    c0 = c[0]
+    x0 = 0.0
+    x1 = 0.0
+    ring = np.zeros(d + 2)  # past inputs, newest at head (plant_sim.model's ring layout)
+    size = d + 2
+    head = 0
+    cyc = work.model_cycle
     cycle_reset(cyc)
-    ma = np.zeros(MA_SLOTS)
-    ma_ring = np.zeros(MA_MAX)
+    ma = work.model_ma
+    moving_average_reset(ma)
+    ma_ring = work.model_ma_ring
     sign = 1.0 if K > 0.0 else -1.0
+    if loop == Loop.SATURATION_INTEGRAL:
+        filter_scans = 1
     z = 0.0
     relay = 0.0
     saturating = False
+    period = np.nan
+    cycle_amplitude = np.nan
     max_scans = int((tp.max_cycles + 3) * 2.0 * expected_period / h)
     for k in range(max_scans):
-        y = plant_output(c, 0.0, d, frac, x, ring, head)
+        y = c0 * x0  # c = [K, 0], no feedthrough
         s = -sign * y
-        if loop == LOOP_SATURATION_INTEGRAL:
+        if loop == Loop.SATURATION_INTEGRAL:
             z += s * h
             s = z
         s_f = moving_average(ma, ma_ring, s, filter_scans)
@@ -141,12 +160,29 @@ def model_cycle(
             cyc, s, s_f, k * h, h, hysteresis, tp.min_cycles, tp.period_tol, tp.amplitude_tol,
             0.0, 0.0,
         )
-        if loop != LOOP_RELAY and not saturating and cyc[CY_N] >= 1.0:
+        if loop != Loop.RELAY and not saturating and cyc[CY_N] >= 1.0:
             saturating = True
             cycle_reset(cyc)
         elif cyc[CY_CONVERGED] == 1.0:
-            return cyc[CY_PERIOD], cyc[CY_AMPLITUDE]
+            period = cyc[CY_PERIOD]
+            cycle_amplitude = cyc[CY_AMPLITUDE]
+            break
         elif cyc[CY_N] >= tp.max_cycles:
             break
-        plant_advance(ad, b_early, b_late, d, x, ring, head, relay)
-    return np.nan, np.nan
+        # plant_advance: push u[k], x[k+1] = ad x[k] + b_early u[k-d-1] + b_late u[k-d]
+        head += 1
+        if head == size:
+            head = 0
+        ring[head] = relay
+        i_late = head - d
+        if i_late < 0:
+            i_late += size
+        i_early = i_late - 1
+        if i_early < 0:
+            i_early += size
+        u_late = ring[i_late]
+        u_early = ring[i_early]
+        x0_next = be0 * u_early + bl0 * u_late + a00 * x0 + a01 * x1
+        x1 = be1 * u_early + bl1 * u_late + a10 * x0 + a11 * x1
+        x0 = x0_next
+    return period, cycle_amplitude

@@ -1,9 +1,9 @@
 """Relay elements, acting on a signal s whose positive side asks for a positive output."""
 
-from .jit import jit
+from .jit import inline
 
 
-@jit
+@inline
 def ideal_relay(s, previous, amplitude, hysteresis):
     """+-amplitude with a hysteresis band [-hysteresis, hysteresis] around zero.
 
@@ -17,7 +17,7 @@ def ideal_relay(s, previous, amplitude, hysteresis):
     return previous
 
 
-@jit
+@inline
 def saturation_relay(s, slope, amplitude):
     """Linear with ``slope`` (output units per signal unit), clipped at +-amplitude."""
     v = slope * s

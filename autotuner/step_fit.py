@@ -16,7 +16,7 @@ rad/s.
 import math
 
 from .identify import solve_ab
-from .jit import jit
+from .jit import inline, jit
 
 GRID = 64
 GOLDEN_STEPS = 40
@@ -29,7 +29,7 @@ REC_N = 3
 REC_SLOTS = 4
 
 
-@jit
+@inline
 def unit_step(tau, a, b):
     """Unit step response of 1/(a s^2 + b s + 1) at tau [s] (0 for tau <= 0), any damping."""
     if tau <= 0.0:
@@ -51,7 +51,7 @@ def unit_step(tau, a, b):
     return 1.0 - (1.0 + tau / T) * math.exp(-tau / T)
 
 
-@jit
+@inline
 def record_reset(info):
     info[REC_COUNT] = 0.0
     info[REC_DECIM] = 1.0
@@ -59,7 +59,7 @@ def record_reset(info):
     info[REC_N] = 0.0
 
 
-@jit
+@inline
 def record_sample(buf, info, pv):
     """Append pv to the record as block means of REC_DECIM scans; a full buffer merges
     neighbouring blocks and doubles the block length."""

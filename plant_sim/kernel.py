@@ -1,26 +1,27 @@
 """Jitted plant step kernels (allocation-free); ring layout and scan order in plant_sim.model.
 
 ``ad`` must be upper Hessenberg (``discretize`` gives upper quasi-triangular), so ``x`` can be
-updated in place with one saved scalar. Cost measured here (2 cores, Xeon): about 15 ns (n = 2)
-to 45 ns (n = 5) per output+advance pair when inlined; LLVM inlines ``plant_output`` but not
-``plant_advance``, and a non-inlined call in a jitted loop adds numba's reference counting of
-the caller's array arguments (roughly 20-30 ns per iteration).
+updated in place with one saved scalar. Both kernels are inlined into the loops that call them
+(no call, no reference counting of the arrays per scan). Keep them free of branches around
+the arrays' uses (one exit, no ``if n == 2`` fast path): numba then keeps its reference
+counting of the inlined arguments inside the caller's loop, which costs more than the loops
+over n (measured: 27 ns per step for n = 2 as written, 166 ns with such a branch).
 """
 
 import numpy as np
 
-from autotuner.jit import jit
+from autotuner.jit import inline, jit
 from plant_sim.model import DiscretePlant
 
 
-@jit
+@inline
 def plant_output(c, d, delay_samples, has_fraction, x, ring, head):
     """y[k] = c x[k] + D u(kh - theta), read before u[k] is pushed."""
     y = 0.0
     for i in range(x.shape[0]):
         y += c[i] * x[i]
     # u[k-1-j] is at head - j: j = d for u[k-d-1] (f > 0), j = d - 1 for u[k-d] (f == 0).
-    # Branch-free so that LLVM inlines it; j = -1 only occurs with D == 0 (see model).
+    # j = -1 only occurs with D == 0 (see model).
     size = ring.shape[0]
     idx = head[0] - delay_samples + (0 if has_fraction else 1)
     if idx < 0:
@@ -30,7 +31,7 @@ def plant_output(c, d, delay_samples, has_fraction, x, ring, head):
     return y + d * ring[idx]
 
 
-@jit
+@inline
 def plant_advance(ad, b_early, b_late, delay_samples, x, ring, head, u):
     """Push u[k] into the ring and step x[k] -> x[k+1] in place."""
     size = ring.shape[0]

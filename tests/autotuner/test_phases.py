@@ -52,7 +52,7 @@ from autotuner.phases import (
     run_phase,
 )
 from autotuner.records import RECORD_BLOCKS, TUNER_STATE, new_record
-from autotuner.refine import LOOP_RELAY, LOOP_SATURATION, LOOP_SATURATION_INTEGRAL, model_cycle
+from autotuner.refine import Loop, model_cycle
 from autotuner.relay import ideal_relay, saturation_relay
 from autotuner.settings import TunerSettings
 from autotuner.step_fit import (
@@ -1153,14 +1153,15 @@ def test_fit_pretest_of_a_short_record_gives_nan():
 def _measure_model(K, theta, a, b, tp, ku2, period1_guess, period2_guess):
     """The experiment's measurements of the SOPDT model itself (self-consistent)."""
     tpr = tp[0]
-    p1r, a1 = model_cycle(K, theta, a, b, H, LOOP_RELAY, 0.0, B, tpr["relay_hysteresis"], 1,
-                          period1_guess, tpr)
+    work = new_record(TUNER_STATE)[0]
+    p1r, a1 = model_cycle(K, theta, a, b, H, Loop.RELAY, 0.0, B, tpr["relay_hysteresis"], 1,
+                          period1_guess, tpr, work)
     ku1 = 4.0 * B / (math.pi * a1)
     slope1 = tpr["sat_slope_factor"] * ku1
-    p1, _ = model_cycle(K, theta, a, b, H, LOOP_SATURATION, slope1, B, 0.0, 1, p1r, tpr)
+    p1, _ = model_cycle(K, theta, a, b, H, Loop.SATURATION, slope1, B, 0.0, 1, p1r, tpr, work)
     slope2 = tpr["sat_slope_factor"] * ku2
-    p2, _ = model_cycle(K, theta, a, b, H, LOOP_SATURATION_INTEGRAL, slope2, B, 0.0, 1,
-                        period2_guess, tpr)
+    p2, _ = model_cycle(K, theta, a, b, H, Loop.SATURATION_INTEGRAL, slope2, B, 0.0, 1,
+                        period2_guess, tpr, work)
     return dict(
         K=K, K_pretest=K, dead_time=theta, amplitude1=a1, Ku1=ku1, period1_relay=p1r,
         slope1=slope1, period1=p1, omega1=2.0 * math.pi / p1, slope2=slope2, period2=p2,
