@@ -200,6 +200,37 @@ def _pv_band(st, tp):
     return math.inf
 
 
+@jit
+def _first_scan(st, pp, ps, pv, sp, mode_request, manual_value, h):
+    """First-scan initialisation: start from manual_value (bumpless into auto)."""
+    st.initialized = 1
+    st.mode = Mode.AUTO if mode_request == Mode.AUTO else Mode.MANUAL
+    st.cv = clip(manual_value, pp.out_min, pp.out_max)
+    st.phase = Phase.IDLE
+    pid_track(pp, ps, sp, pv, h, st.cv)
+
+
+@jit
+def _control_scan(st, tp, pp, ps, pv, sp, mode_request, start_edge, manual_value, pv_fresh, h):
+    """A scan outside a test: start one on the rising edge, else the PID in automatic or the
+    manual value."""
+    started = False
+    if start_edge:
+        _start_test(st, tp, pp, ps, mode_request, sp)
+        if st.mode == Mode.TUNING:
+            st.cv = clip(st.u0, pp.out_min, pp.out_max)
+            started = True
+    if not started:
+        st.mode = Mode.AUTO if mode_request == Mode.AUTO else Mode.MANUAL
+        if st.mode == Mode.AUTO:
+            if pv_fresh and math.isfinite(pv) and math.isfinite(sp):
+                st.cv = pid_step(pp, ps, sp, pv, h)
+        else:
+            st.cv = clip(manual_value, pp.out_min, pp.out_max)
+            if math.isfinite(pv) and math.isfinite(sp):
+                pid_track(pp, ps, sp, pv, h, st.cv)
+
+
 @inline
 def scan_step(
     state, tuner_params, pid_params, pid_state, pv, sp, mode_request, start, abort, manual_value,
@@ -208,7 +239,9 @@ def scan_step(
     """One scan of the function block; returns the output cv (always finite, within limits).
 
     ``pv_fresh`` false marks a scan without a new measurement (bus timeout): the output is
-    held, and too many in a row during a test raise the stale-input fault."""
+    held, and too many in a row during a test raise the stale-input fault. Inlined into the
+    simulation loop: only the tuning scan's own path is copied there, the rare paths (first
+    scan, outside a test, abort, finish) are compiled once as kernels of their own."""
     st = state[0]
     tp = tuner_params[0]
     pp = pid_params[0]
@@ -218,30 +251,14 @@ def scan_step(
     abort_edge = abort and st.prev_abort == 0
     st.prev_start = 1 if start else 0
     st.prev_abort = 1 if abort else 0
-    if st.initialized == 0:  # first scan: start from manual_value (bumpless into auto)
-        st.initialized = 1
-        st.mode = Mode.AUTO if mode_request == Mode.AUTO else Mode.MANUAL
-        st.cv = clip(manual_value, pp.out_min, pp.out_max)
-        st.phase = Phase.IDLE
-        pid_track(pp, ps, sp, pv, h, st.cv)
+    if st.initialized == 0:
+        _first_scan(st, pp, ps, pv, sp, mode_request, manual_value, h)
     if st.mode == Mode.TUNING:
         fault = _supervise(st, tp, pv, sp, mode_request, abort_edge, pv_fresh)
         if fault > 0:
             _abort(st, pp, ps, pv, sp, h, fault)
         elif fault == 0:
             _tuning_scan(st, tp, pp, ps, pv, sp, h)
-        return st.cv
-    if start_edge:
-        _start_test(st, tp, pp, ps, mode_request, sp)
-        if st.mode == Mode.TUNING:
-            st.cv = clip(st.u0, pp.out_min, pp.out_max)
-            return st.cv
-    st.mode = Mode.AUTO if mode_request == Mode.AUTO else Mode.MANUAL
-    if st.mode == Mode.AUTO:
-        if pv_fresh and math.isfinite(pv) and math.isfinite(sp):
-            st.cv = pid_step(pp, ps, sp, pv, h)
     else:
-        st.cv = clip(manual_value, pp.out_min, pp.out_max)
-        if math.isfinite(pv) and math.isfinite(sp):
-            pid_track(pp, ps, sp, pv, h, st.cv)
+        _control_scan(st, tp, pp, ps, pv, sp, mode_request, start_edge, manual_value, pv_fresh, h)
     return st.cv

@@ -65,15 +65,6 @@ def time_constants(a, b):
 
 
 @inline
-def damped_form(a, b):
-    """(T [s], xi [-]) with a s^2 + b s + 1 = T^2 s^2 + 2 xi T s + 1; nan if a or b <= 0."""
-    if not (math.isfinite(a) and math.isfinite(b)) or a <= 0.0 or b <= 0.0:
-        return math.nan, math.nan
-    t = math.sqrt(a)
-    return t, b / (2.0 * t)
-
-
-@inline
 def critically_damped(K, Ku1, w1):
     """(Tm [s], theta_c [s]) of K exp(-theta_c s)/(Tm s + 1)^2 through the point (Ku1, w1).
 

@@ -360,11 +360,11 @@ def phase_relay2(st, tp, pv, t, h):
     """Ideal relay on the integrated error (loop phase -90 deg lower): Ku2 of G/s. With noise
     the relay and the crossings get a hysteresis of 3 times the integrated noise."""
     z = _integrated_error(st, pv, h)
-    eps = 3.0 * _integral_noise(st, h)
+    noise = _integral_noise(st, h)
+    eps = 3.0 * noise
     st.relay_out = ideal_relay(z, st.relay_out, tp.relay_amplitude, eps)
     limit = CYCLE_BUDGET * (tp.max_cycles + 2) * SECOND_PERIOD_RATIO * st.period1_relay
-    fault = _cycle(st, tp, z, _error_signal(st, pv), z, t, h, eps, _integral_noise(st, h),
-                   limit)
+    fault = _cycle(st, tp, z, _error_signal(st, pv), z, t, h, eps, noise, limit)
     if fault != 0:
         return _fail(st, fault)
     if st.cycle[CY_CONVERGED] == 1.0:
@@ -383,9 +383,9 @@ def phase_sat_relay2(st, tp, pv, t, h):
     z = _integrated_error(st, pv, h)
     st.relay_out = saturation_relay(z, st.slope2, tp.relay_amplitude)
     limit = CYCLE_BUDGET * (tp.max_cycles + 2) * st.period2_relay
-    eps = 3.0 * _integral_noise(st, h)
-    fault = _cycle(st, tp, z, _error_signal(st, pv), z, t, h, eps, _integral_noise(st, h),
-                   limit)
+    noise = _integral_noise(st, h)
+    eps = 3.0 * noise
+    fault = _cycle(st, tp, z, _error_signal(st, pv), z, t, h, eps, noise, limit)
     if fault != 0:
         return _fail(st, fault)
     if st.cycle[CY_CONVERGED] == 1.0:

@@ -15,7 +15,6 @@ from .enums import (
     ModelForm,
     Phase,
 )
-from .identify import damped_form
 
 THETA_SOURCES = ("pretest", "limit_cycle", "critical_cap", "step_fit")
 
@@ -24,6 +23,16 @@ def _num(x) -> float | None:
     """A float, or None for NaN (JSON has no NaN)."""
     x = float(x)
     return x if math.isfinite(x) else None
+
+
+def damped_form(a, b):
+    """(T [s], xi [-]) with a s^2 + b s + 1 = T^2 s^2 + 2 xi T s + 1; nan if a or b <= 0.
+
+    Plain Python: reading a result compiles or loads no kernel."""
+    if not (math.isfinite(a) and math.isfinite(b)) or a <= 0.0 or b <= 0.0:
+        return math.nan, math.nan
+    t = math.sqrt(a)
+    return t, b / (2.0 * t)
 
 
 @dataclass(frozen=True)
@@ -42,7 +51,7 @@ class Model:
 
     @classmethod
     def from_ab(cls, K, theta, a, b, form) -> "Model":
-        T, xi = damped_form(a, b) if a > 0 and b > 0 else (math.nan, math.nan)
+        T, xi = damped_form(a, b)
         t1, t2 = math.nan, math.nan
         if form in (ModelForm.OVERDAMPED, ModelForm.CRITICAL):
             disc = max(b * b - 4.0 * a, 0.0)

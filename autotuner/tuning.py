@@ -20,7 +20,7 @@ RULE_AMIGO = 3
 RULE_NAMES = ("simc", "zn", "imc", "amigo")
 
 
-@inline
+@jit
 def simc_pid(K, theta, a, b, tau_c):
     """SIMC (Skogestad 2003) PID (Kp, Ti [s], Td [s]) for K exp(-theta s)/(a s^2 + b s + 1).
 
@@ -50,7 +50,7 @@ def simc_pid(K, theta, a, b, tau_c):
     return kc * (1.0 + t2 / tau_i), tau_i + t2, tau_i * t2 / (tau_i + t2)
 
 
-@inline
+@jit
 def ziegler_nichols_pid(Ku, Tu):
     """Classic Ziegler-Nichols PID from the ultimate gain Ku and period Tu [s]:
     Kp = 0.6 Ku, Ti = Tu/2, Td = Tu/8. nan if Ku == 0 or Tu <= 0."""
@@ -59,7 +59,7 @@ def ziegler_nichols_pid(Ku, Tu):
     return 0.6 * Ku, 0.5 * Tu, 0.125 * Tu
 
 
-@inline
+@jit
 def imc_pid(K, theta, a, b, lam):
     """IMC-PID for K exp(-theta s)/(a s^2 + b s + 1) (Lee, Park, Lee and Brosilow 1998,
     "PID controller tuning for desired closed-loop responses for SI/SO systems", AIChE J.
@@ -107,7 +107,7 @@ def fopdt_half_rule(theta, a, b):
     return t1 + 0.5 * t2, theta + 0.5 * t2
 
 
-@inline
+@jit
 def amigo_pid(K, theta, a, b):
     """AMIGO PID (Astrom and Hagglund, "Advanced PID Control", ISA 2006, section 7.6; also
     "Revisiting the Ziegler-Nichols step response method", J. Process Control 14 (2004)

@@ -8,11 +8,11 @@ from scipy.optimize import brentq
 
 from autotuner.identify import (
     critically_damped,
-    damped_form,
     solve_ab,
     time_constants,
     ultimate_gain,
 )
+from autotuner.result import damped_form
 
 # name: (K, theta, lag time constants, lead time constants), each factor (T s + 1)
 PLANTS = {
