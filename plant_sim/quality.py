@@ -1,7 +1,6 @@
 """Exact continuous step responses and the model quality index I of METHOD.md."""
 
 import numpy as np
-import scipy.integrate
 import scipy.linalg
 
 from plant_sim.kernel import simulate
@@ -60,7 +59,8 @@ def quality_index(plant: PlantSpec, model: PlantSpec, points: int = 200001) -> f
     err = np.abs(
         sampled_step_response(plant, t_end, points) - sampled_step_response(model, t_end, points)
     )
-    return float(scipy.integrate.trapezoid(err, dx=t_end / (points - 1)) / s)
+    # numpy's trapezoid (the same sum as scipy.integrate's, without importing scipy.integrate)
+    return float(np.trapezoid(err, dx=t_end / (points - 1)) / s)
 
 
 def sopdt(K, theta, T1=None, T2=None, a=None, b=None) -> PlantSpec:
