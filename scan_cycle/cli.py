@@ -6,14 +6,27 @@ import json
 import math
 import sys
 
-from autotuner.settings import SettingsError
-from plant_sim.model import PlantError
-
-from .can_cli import BusError
-from .can_io import CanUnavailable
 from .config import ConfigError, load_config
-from .plots import PlotError
-from .retune import RetuneError
+
+# The exceptions that are a user's mistake (one line, exit code 2), by module. A command
+# imports only what it uses, so only the modules already loaded are checked.
+USER_ERRORS = {
+    "scan_cycle.config": "ConfigError",
+    "autotuner.settings": "SettingsError",
+    "plant_sim.model": "PlantError",
+    "scan_cycle.retune": "RetuneError",
+    "scan_cycle.plots": "PlotError",
+    "scan_cycle.can_cli": "BusError",
+    "scan_cycle.can_io": "CanUnavailable",
+}
+
+
+def _is_user_error(exc: Exception) -> bool:
+    return any(
+        isinstance(exc, getattr(sys.modules[module], name))
+        for module, name in USER_ERRORS.items()
+        if module in sys.modules
+    )
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -189,12 +202,13 @@ def main(argv=None) -> int:
             from .sweep import sweep_command
 
             return sweep_command(args)
-    except (ConfigError, SettingsError, PlantError, RetuneError, PlotError, BusError,
-            CanUnavailable) as exc:
-        print(f"autotune: error: {exc}", file=sys.stderr)
-        return 2
     except OSError as exc:
         print(f"autotune: error: {exc.filename}: {exc.strerror}", file=sys.stderr)
+        return 2
+    except Exception as exc:
+        if not _is_user_error(exc):
+            raise
+        print(f"autotune: error: {exc}", file=sys.stderr)
         return 2
     return 2
 
