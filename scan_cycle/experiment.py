@@ -23,7 +23,7 @@ class ExperimentResult:
     result: TuneResult
     trace: Trace
     quality: dict  # index I (METHOD.md) of each model against the simulated plant
-    wall_time_s: float
+    wall_time_s: float  # the scan loop and its trace [s] (setup and the index I not included)
 
     @property
     def scans(self) -> int:
@@ -76,6 +76,7 @@ def run_experiment(cfg: Config, stepped: bool = False, quality: bool = True,
     dplant, max_scans, noise, u_init, sp, start_scan, post_scans, load_scan = _setup(cfg)
     fb = FunctionBlock(cfg.tuner, cfg.pid)
     fb.settle(u_init, sp)
+    ps = dplant.new_state(u_init)  # setup, like the discretisation: not in the wall time
     t0 = time.perf_counter()
     if process is not None:
         if hasattr(process, "block"):
@@ -85,7 +86,6 @@ def run_experiment(cfg: Config, stepped: bool = False, quality: bool = True,
         process = SimulatedProcess(dplant, u_init, noise, load_scan, cfg.process.load_step)
         trace = run_stepped(fb, process, sp, u_init, start_scan, post_scans, max_scans)
     else:
-        ps = dplant.new_state(u_init)
         pv_t = np.empty(max_scans)
         cv_t = np.empty(max_scans)
         ph_t = np.empty(max_scans, dtype=np.int64)

@@ -7,6 +7,12 @@ plant 1, and the 6-state plant 4 with its lead); the same loop run as plain Pyth
 same code with numba's JIT disabled, in a subprocess, over the first scans of the test) and
 the ratio; the wall time of one whole plant-1 experiment after warm-up; `autotune run` wall
 time with a cold numba cache and a warm one, and its peak memory.
+
+The loop figures are single-threaded: this process runs with one OpenBLAS thread, because
+the worker threads that the setup's small matrix calls (expm in the discretisation) wake
+keep spinning for milliseconds and take the second core from the loop (measured on 2 cores:
+the same plant-1 loop 6.5 ms with one thread, 10.9 ms with them spinning). `autotune run`
+is timed as a user runs it (the BLAS default), and once more with one OpenBLAS thread.
 """
 
 import argparse
@@ -17,6 +23,9 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+_USER_BLAS_THREADS = os.environ.get("OPENBLAS_NUM_THREADS")
+os.environ["OPENBLAS_NUM_THREADS"] = "1"  # before numpy and scipy load OpenBLAS (see above)
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
@@ -66,9 +75,15 @@ def _python_rate(config: Path) -> float:
     return float(out.stdout.strip())
 
 
-def _cli_time(cache_dir: str) -> tuple[float, float]:
-    """(wall seconds, peak resident MiB) of `autotune run` with the given numba cache."""
+def _cli_time(cache_dir: str, one_blas_thread: bool = False) -> tuple[float, float]:
+    """(wall seconds, peak resident MiB) of `autotune run` with the given numba cache, with
+    the user's OpenBLAS threads or one."""
     env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir)
+    env.pop("OPENBLAS_NUM_THREADS")
+    if one_blas_thread:
+        env["OPENBLAS_NUM_THREADS"] = "1"
+    elif _USER_BLAS_THREADS is not None:
+        env["OPENBLAS_NUM_THREADS"] = _USER_BLAS_THREADS
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-m", "scan_cycle.cli", "run"], env=env, cwd=ROOT,
                    capture_output=True, check=True)
@@ -87,6 +102,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as cold:
         cold_wall, _ = _cli_time(cold)
         warm_wall, peak = _cli_time(cold)
+        warm_one, _ = _cli_time(cold, one_blas_thread=True)
     print("| quantity | value |")
     print("|---|---|")
     print(f"| jitted loop, plant 1 (whole block, {n1} scans) | {rate1 / 1e6:.2f} M scans/s |")
@@ -97,6 +113,7 @@ def main() -> None:
     print(f"| one whole plant-1 experiment after warm-up | {1e3 * t1:.1f} ms |")
     print(f"| `autotune run`, cold numba cache | {cold_wall:.2f} s |")
     print(f"| `autotune run`, warm numba cache | {warm_wall:.2f} s |")
+    print(f"| `autotune run`, warm numba cache, one OpenBLAS thread | {warm_one:.2f} s |")
     print(f"| `autotune run`, peak memory | {peak:.0f} MiB |")
 
 
