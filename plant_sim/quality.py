@@ -56,11 +56,18 @@ def quality_index(plant: PlantSpec, model: PlantSpec, points: int = 200001) -> f
     Tend = 10 S; trapezoid rule on `points` equally spaced times."""
     s = lag_sum(plant)
     t_end = 10.0 * s
-    err = np.abs(
-        sampled_step_response(plant, t_end, points) - sampled_step_response(model, t_end, points)
+    return index_of_responses(
+        sampled_step_response(plant, t_end, points), sampled_step_response(model, t_end, points),
+        t_end, s,
     )
+
+
+def index_of_responses(y_plant: np.ndarray, y_model: np.ndarray, t_end: float,
+                       s: float) -> float:
+    """I from two step responses sampled equally on [0, t_end] and the plant's lag sum s."""
+    err = np.abs(y_plant - y_model)
     # numpy's trapezoid (the same sum as scipy.integrate's, without importing scipy.integrate)
-    return float(np.trapezoid(err, dx=t_end / (points - 1)) / s)
+    return float(np.trapezoid(err, dx=t_end / (y_plant.shape[0] - 1)) / s)
 
 
 def sopdt(K, theta, T1=None, T2=None, a=None, b=None) -> PlantSpec:

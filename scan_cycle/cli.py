@@ -106,11 +106,11 @@ def _can(args) -> int:
     else:
         x, io = run_can(cfg, args.interface, args.channel, args.log, args.emulate)
         c = io.counters
-    print(summary(x))
+    d = to_json_dict(x)
+    print(summary(x, d))
     print(f"Bus: {c.received} frames received, {c.sent} sent, {c.unknown_id} unknown ids, "
           f"{c.bad_frame} bad frames, {c.alive_repeated} repeated and {c.alive_skipped} "
           f"skipped alive counters, {c.stale_scans} stale scans")
-    d = to_json_dict(x)
     d["bus"] = dict(c.__dict__)
     if timing is not None:
         d["timing"] = timing.to_dict()
@@ -175,14 +175,17 @@ def _tune(args) -> int:
 
 
 def _run(args) -> int:
+    from threadpoolctl import threadpool_limits
+
     from .experiment import run_experiment
     from .report import summary, to_json_dict
 
     cfg = load_config(args.config)
     _require_plotting(args)
-    x = run_experiment(cfg, stepped=args.stepped)
-    print(summary(x))
+    with threadpool_limits(1, user_api="blas"):  # small matrices: BLAS threads only spin
+        x = run_experiment(cfg, stepped=args.stepped)
     d = to_json_dict(x)
+    print(summary(x, d))
     _write_outputs(args, x, d)
     return 0 if d["status"] == "done" else 1
 

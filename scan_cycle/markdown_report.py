@@ -77,6 +77,6 @@ def write_report(x: ExperimentResult, path: str | Path, figure_dir: str | Path |
         rel = os.path.relpath(fig, path.parent)
         lines.append(f"![{fig.stem}]({rel})")
         lines.append("")
-    lines += ["## Summary", "", "```", summary(x), "```", ""]
+    lines += ["## Summary", "", "```", summary(x, d), "```", ""]
     path.write_text("\n".join(lines), encoding="utf-8")
     return path

@@ -72,9 +72,9 @@ def _model_line(name: str, m: Model | None, index: float | None) -> str:
     )
 
 
-def summary(x: ExperimentResult) -> str:
-    """A readable multi-line summary of the experiment."""
-    d = to_json_dict(x)
+def summary(x: ExperimentResult, d: dict | None = None) -> str:
+    """A readable multi-line summary of the experiment (d: its to_json_dict, if made)."""
+    d = to_json_dict(x) if d is None else d
     m = d["measurements"]
     q = x.quality
     lines = [f"Autotune on {d['plant']['transfer_function']}  ({d['experiment']['config']})"]

@@ -15,7 +15,6 @@ cache the parent wrote). Tasks go out in contiguous chunks, plant by plant.
 """
 
 import csv
-import ctypes
 import inspect
 import json
 import math
@@ -28,10 +27,16 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-import scipy.integrate
+from threadpoolctl import threadpool_limits
 
 from plant_sim.model import PlantError
-from plant_sim.quality import lag_sum, quality_index, sampled_step_response, sopdt
+from plant_sim.quality import (
+    index_of_responses,
+    lag_sum,
+    quality_index,
+    sampled_step_response,
+    sopdt,
+)
 
 from .config import ConfigError
 from .experiment import run_experiment
@@ -60,53 +65,12 @@ _INDEX = True
 _RESPONSES: OrderedDict = OrderedDict()
 
 
-def _blas_thread_controls() -> list:
-    """(get, set) of the thread count of every OpenBLAS loaded in this process (numpy and
-    scipy each bring one); empty where /proc/self/maps does not exist."""
-    try:
-        maps = Path("/proc/self/maps").read_text()
-    except OSError:
-        return []
-    paths = sorted({line.split(maxsplit=5)[-1] for line in maps.splitlines()
-                    if "openblas" in line.lower() and ".so" in line})
-    out = []
-    for path in paths:
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for name in ("openblas", "scipy_openblas"):
-            for suffix in ("", "64_"):
-                get = getattr(lib, f"{name}_get_num_threads{suffix}", None)
-                set_ = getattr(lib, f"{name}_set_num_threads{suffix}", None)
-                if get is not None and set_ is not None:
-                    out.append((get, set_))
-    return out
-
-
-def set_blas_threads(n: int | None) -> list:
-    """Set the OpenBLAS thread count (None: leave it); returns what restore_blas_threads
-    needs. One worker per core: BLAS threads in the small matrix calls of every experiment
-    (discretisation, steady state) only spin against the other workers."""
-    if n is None:
-        return []
-    saved = []
-    for get, set_ in _blas_thread_controls():
-        saved.append((set_, get()))
-        set_(n)
-    return saved
-
-
-def restore_blas_threads(saved: list) -> None:
-    for set_, n in saved:
-        set_(n)
-
-
 def _init(variants: tuple[Variant, ...], index: bool, blas_threads: int | None = None) -> None:
     global _VARIANTS, _INDEX
     _VARIANTS, _INDEX = variants, index
     _RESPONSES.clear()
-    set_blas_threads(blas_threads)
+    if blas_threads is not None:
+        threadpool_limits(blas_threads, user_api="blas")
 
 
 def _true_response(i: int) -> tuple[float, float, np.ndarray]:
@@ -134,8 +98,7 @@ def model_index(i: int, K, theta, a, b) -> float:
         y_model = sampled_step_response(sopdt(K, theta, a=a, b=b), t_end, INDEX_POINTS)
     except PlantError:
         return NAN
-    dx = t_end / (INDEX_POINTS - 1)
-    return float(scipy.integrate.trapezoid(np.abs(y_plant - y_model), dx=dx) / s)
+    return index_of_responses(y_plant, y_model, t_end, s)
 
 
 def _f(v) -> float:
@@ -264,8 +227,9 @@ def run_sweep(spec: SweepSpec, workers: int | None = None, progress: bool = True
     bar = Progress(len(tasks), stream, progress)
     t0 = time.perf_counter()
     _init(spec.variants, spec.index)
-    saved = set_blas_threads(1)
-    try:
+    # One BLAS thread: its workers in each experiment's small matrix calls (discretisation,
+    # steady state) only spin against the other processes.
+    with threadpool_limits(1, user_api="blas"):
         # The first experiment runs here: it loads (or compiles) the kernels before any
         # worker starts, so forked workers inherit them and spawned ones find them cached.
         rows = [run_task(0, tasks[0])]
@@ -287,8 +251,6 @@ def run_sweep(spec: SweepSpec, workers: int | None = None, progress: bool = True
                     for row in chunk_rows:
                         rows[row["index"]] = row
                     bar.update(len(chunk_rows))
-    finally:
-        restore_blas_threads(saved)
     wall = time.perf_counter() - t0
     return SweepResult(spec.source, rows, summarize(rows), workers, wall)
 

@@ -342,13 +342,10 @@ def test_stats_helper_percentile_matches_numpy():
                  "p95": float(np.percentile([0.3, 0.1, 0.7, 0.2], 95))}
 
 
-def test_blas_threads_set_and_restored():
-    controls = sweep._blas_thread_controls()
-    if not controls:
-        pytest.skip("no OpenBLAS found in /proc/self/maps")
-    before = [get() for get, _ in controls]
-    saved = sweep.set_blas_threads(1)
-    assert [get() for get, _ in controls] == [1] * len(controls)
-    sweep.restore_blas_threads(saved)
-    assert [get() for get, _ in controls] == before
-    assert sweep.set_blas_threads(None) == []
+def test_worker_init_limits_blas_to_the_given_threads():
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    with threadpool_limits(user_api="blas"):  # restores the counts afterwards
+        sweep._init((), False, 1)
+        counts = [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
+    assert counts and all(n == 1 for n in counts)
