@@ -46,7 +46,7 @@ from .identify import (
 from .jit import inline, jit
 from .refine import Loop, model_cycle
 from .relay import ideal_relay, saturation_relay
-from .step_fit import fit_pretest, record_reset, record_sample
+from .step_fit import record_reset, record_sample, refit_pretest
 from .tuning import tune
 
 DISTURBANCE_EXCURSION = 3.0
@@ -408,12 +408,14 @@ def model_form(a, b):
 @inline
 def _fit_record(st, tp, w1, w2, h):
     """Fit K and theta to the recorded pretest (a and b from the closed form with w1, w2);
-    returns theta (NaN on failure) and updates K."""
+    returns theta (NaN on failure) and updates K. After a first fit, the fit starts from its
+    theta (w1, w2 change little between refinement iterations)."""
     theta_max = (st.record_scans - st.edge_scan) * h
-    theta, _, gain = fit_pretest(
+    theta, _, gain = refit_pretest(
         st.record, st.record_info, h, st.step_scan, st.edge_scan, w1, w2, st.filter_delay,
-        theta_max,
+        theta_max, st.record_theta,
     )
+    st.record_theta = theta
     K = gain / (st.step_sign * tp.relay_amplitude)
     if not (theta > 0.0 and K * st.plant_sign > 0.0):
         return math.nan
@@ -443,6 +445,7 @@ def phase_compute(st, tp, pv, t, h):
     st.theta_c -= st.filter_delay  # the first loop's filter delay is not the plant's
     st.theta_source = THETA_PRETEST
     theta = st.dead_time
+    st.record_theta = math.nan  # no fit yet: the first is a full search
     if st.noise_std > 0.0:  # the timer is late with noise: fit the recorded pretest
         theta = _fit_record(st, tp, st.omega1, st.omega2, h)
         st.theta_source = THETA_STEP_FIT

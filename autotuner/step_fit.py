@@ -15,11 +15,18 @@ rad/s.
 
 import math
 
+import numpy as np
+
 from .identify import solve_ab
 from .jit import inline, jit
 
 GRID = 64
 GOLDEN_STEPS = 40
+REFIT_SPAN = 0.125
+"""Half-width of the refit's bracket around the last theta, in full-search grid steps."""
+REFIT_STEPS = 35
+"""Golden-section steps of the refit: its final bracket is (2 REFIT_SPAN) (0.618^35) grid
+steps, about the full search's 2 (0.618^40)."""
 
 # recorder memory slots
 REC_COUNT = 0  # blocks stored
@@ -81,26 +88,95 @@ def record_sample(buf, info, pv):
     info[REC_COUNT] = n
 
 
+@inline
+def _step_weights(a, b, dt, phi, gam):
+    """phi = e^{A dt}, gam = A^-1 (e^{A dt} - I) [0, 1/a] for A = [[0, 1], [-1/a, -b/a]]: the
+    exact one-sample update of the unit step response [S, S'] of 1/(a s^2 + b s + 1) on a
+    uniform grid of spacing dt (any damping)."""
+    mu = -0.5 * b / a
+    q = mu * mu - 1.0 / a
+    if q > 0.0:
+        r = math.sqrt(q)
+        c = math.cosh(r * dt)
+        s = math.sinh(r * dt) / r
+    elif q < 0.0:
+        r = math.sqrt(-q)
+        c = math.cos(r * dt)
+        s = math.sin(r * dt) / r
+    else:
+        c = 1.0
+        s = dt
+    g = math.exp(mu * dt)
+    phi[0] = g * (c - mu * s)
+    phi[1] = g * s
+    phi[2] = g * (-s / a)
+    phi[3] = g * (c + (-b / a - mu) * s)
+    v0 = phi[1] / a
+    v1 = (phi[3] - 1.0) / a
+    gam[0] = -b * v0 - a * v1
+    gam[1] = v0
+
+
+@inline
+def _first_sample(tau0, dt, n):
+    """Index of the first grid point tau0 + i dt > 0 (n if none)."""
+    if tau0 > 0.0:
+        return 0
+    i = int(math.floor(-tau0 / dt)) + 1
+    while i > 0 and tau0 + (i - 1) * dt > 0.0:
+        i -= 1
+    while i < n and not tau0 + i * dt > 0.0:
+        i += 1
+    return min(i, n)
+
+
 @jit
 def _fit_at(theta, buf, info, h, step_scan, edge_scan, w1, w2, lag1):
-    """(residual sum of squares, y0, G) of the linear fit at theta; inf without a model."""
+    """(residual sum of squares, y0, G) of the linear fit at theta; inf without a model.
+
+    The block centres are a uniform grid, so the two step responses are advanced sample to
+    sample by the exact 2x2 update (started at each step's first sample from the closed-form
+    response), not evaluated in closed form at every sample."""
     a, b = solve_ab(theta, w1, w2, lag1)
     if not (a > 0.0 and b > 0.0):
         return math.inf, math.nan, math.nan
     n = int(info[REC_COUNT])
     decim = info[REC_DECIM]
+    dt = decim * h
+    k0 = 0.5 * decim - 0.5  # centre of the first block, scans from the record start
+    tau_step = (k0 - step_scan) * h - theta
+    tau_edge = (k0 - edge_scan) * h - theta
+    i_step = _first_sample(tau_step, dt, n)
+    i_edge = _first_sample(tau_edge, dt, n)
+    phi = np.empty(4)
+    gam = np.empty(2)
+    _step_weights(a, b, dt, phi, gam)
+    p00, p01, p10, p11 = phi[0], phi[1], phi[2], phi[3]
+    g0, g1 = gam[0], gam[1]
+    # the responses at their first samples (state [S, S'] of the unit step at tau > 0)
+    s0 = s1 = e0 = e1 = 0.0
+    if i_step < n:
+        _step_weights(a, b, tau_step + i_step * dt, phi, gam)
+        s0, s1 = gam[0], gam[1]
+    if i_edge < n:
+        _step_weights(a, b, tau_edge + i_edge * dt, phi, gam)
+        e0, e1 = gam[0], gam[1]
     offset = buf[0]  # sums about the first sample: no cancellation for a large pv
     sx = sxx = sy = sxy = syy = 0.0
     for i in range(n):
-        k = (i + 0.5) * decim - 0.5  # block centre, scans from the record start
-        x = unit_step((k - step_scan) * h - theta, a, b)
-        x -= unit_step((k - edge_scan) * h - theta, a, b)
         y = buf[i] - offset
+        sy += y
+        syy += y * y
+        if i < i_step:
+            continue
+        x = s0
+        s0, s1 = p00 * s0 + p01 * s1 + g0, p10 * s0 + p11 * s1 + g1
+        if i >= i_edge:
+            x -= e0
+            e0, e1 = p00 * e0 + p01 * e1 + g0, p10 * e0 + p11 * e1 + g1
         sx += x
         sxx += x * x
-        sy += y
         sxy += x * y
-        syy += y * y
     det = n * sxx - sx * sx
     if det <= 0.0:
         return math.inf, math.nan, math.nan
@@ -108,6 +184,30 @@ def _fit_at(theta, buf, info, h, step_scan, edge_scan, w1, w2, lag1):
     y0 = (sy - g * sx) / n
     sse = syy - y0 * sy - g * sxy
     return sse, y0 + offset, g
+
+
+@inline
+def _golden(lo, hi, steps, buf, info, h, step_scan, edge_scan, w1, w2, lag1):
+    """(lo, hi) bracketing the residual's minimum after ``steps`` golden-section steps."""
+    g = 0.5 * (math.sqrt(5.0) - 1.0)
+    x1 = hi - g * (hi - lo)
+    x2 = lo + g * (hi - lo)
+    f1, _, _ = _fit_at(x1, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
+    f2, _, _ = _fit_at(x2, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
+    for _ in range(steps):
+        if f1 < f2:
+            hi = x2
+            x2 = x1
+            f2 = f1
+            x1 = hi - g * (hi - lo)
+            f1, _, _ = _fit_at(x1, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
+        else:
+            lo = x1
+            x1 = x2
+            f1 = f2
+            x2 = lo + g * (hi - lo)
+            f2, _, _ = _fit_at(x2, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
+    return lo, hi
 
 
 @jit
@@ -128,24 +228,29 @@ def fit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lag1, theta_max):
         return math.nan, math.nan, math.nan
     lo = max(0.0, best - step)
     hi = min(theta_max, best + step)
-    g = 0.5 * (math.sqrt(5.0) - 1.0)
-    x1 = hi - g * (hi - lo)
-    x2 = lo + g * (hi - lo)
-    f1, _, _ = _fit_at(x1, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
-    f2, _, _ = _fit_at(x2, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
-    for _ in range(GOLDEN_STEPS):
-        if f1 < f2:
-            hi = x2
-            x2 = x1
-            f2 = f1
-            x1 = hi - g * (hi - lo)
-            f1, _, _ = _fit_at(x1, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
-        else:
-            lo = x1
-            x1 = x2
-            f1 = f2
-            x2 = lo + g * (hi - lo)
-            f2, _, _ = _fit_at(x2, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
+    lo, hi = _golden(lo, hi, GOLDEN_STEPS, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
+    theta = 0.5 * (lo + hi)
+    _, y0, gain = _fit_at(theta, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
+    return theta, y0, gain
+
+
+@jit
+def refit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lag1, theta_max, theta_last):
+    """fit_pretest again after a small change of w1, w2: the minimum moves little, so the
+    golden section searches theta_last +- REFIT_SPAN only, to the same final bracket width
+    as the full search. The full search when the minimum is not inside that bracket (or
+    there is no last theta)."""
+    if info[REC_COUNT] < 16 or not theta_max > 0.0:
+        return math.nan, math.nan, math.nan
+    span = REFIT_SPAN * theta_max / GRID
+    lo = theta_last - span
+    hi = theta_last + span
+    if not (lo > 0.0 and hi < theta_max):
+        return fit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lag1, theta_max)
+    lo, hi = _golden(lo, hi, REFIT_STEPS, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
+    width = hi - lo
+    if lo - (theta_last - span) < 2.0 * width or (theta_last + span) - hi < 2.0 * width:
+        return fit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lag1, theta_max)
     theta = 0.5 * (lo + hi)
     _, y0, gain = _fit_at(theta, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
     return theta, y0, gain

@@ -62,6 +62,7 @@ from autotuner.step_fit import (
     fit_pretest,
     record_reset,
     record_sample,
+    refit_pretest,
     unit_step,
 )
 from autotuner.tuning import RULE_SIMC, RULE_ZN, tune
@@ -1140,6 +1141,21 @@ def test_fit_pretest_on_a_noisy_record(seed):
     assert theta == pytest.approx(P1_THETA, abs=0.05)
     assert gain == pytest.approx(P1_K * B, rel=0.01)
     assert y0 == pytest.approx(0.0, abs=3e-4)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_refit_pretest_from_the_last_theta_finds_the_full_search_minimum(seed):
+    # the refinement's refit searches a narrow bracket around the last theta; started near
+    # the minimum, or far from it, or without a last theta, it gives the full search's fit
+    s = _fit_record_of_plant_1(0.0, noise=white(FIT_N, 1e-3, seed))
+    theta_max = (s["record_scans"] - s["edge_scan"]) * FIT_H
+    full = _fit(s)
+    for guess in (full[0] + 0.01, full[0] - 0.02, full[0] + 1.0, 0.05, math.nan):
+        refit = refit_pretest(s["record"], s["record_info"], FIT_H, s["step_scan"],
+                              s["edge_scan"], P1_W1, P1_W2, 0.0, theta_max, guess)
+        assert refit[0] == pytest.approx(full[0], abs=1e-4)
+        assert refit[1] == pytest.approx(full[1], abs=1e-6)
+        assert refit[2] == pytest.approx(full[2], rel=1e-5)
 
 
 def test_fit_pretest_of_a_short_record_gives_nan():
