@@ -71,6 +71,12 @@ RESPONSE_EPS = 1e-9
 """Smallest pv change (relative to 1 + |y0|) that counts as a response in the pretest."""
 FIT_TOL = 0.01
 """Change of the fitted dead time, in scan periods, that ends the alternation."""
+JITTER_RATIO = 0.5
+"""A dead-time step at least this share of the step before it does not converge: the
+amplitude-matched estimate jitters (the model cycle is sampled at the scan period), and
+steps of that size end the alternation from then on ..."""
+JITTER_MAX = 1.0
+"""... up to this many scan periods (larger ones are halved)."""
 AMPLITUDE_STEP = 0.02
 """Relative dead-time step of the secant on the relay amplitude."""
 FILTER_SHARE = 0.5
@@ -455,6 +461,8 @@ def phase_compute(st, tp, pv, t, h):
     st.omega2_eff = st.omega2
     st.refine_iter = 0
     st.refined = 0
+    st.theta_move = math.inf
+    st.theta_tol = FIT_TOL * h
     return Phase.REFINE if tp.refine == 1 else Phase.TUNE
 
 
@@ -561,9 +569,19 @@ def phase_refine(st, tp, pv, t, h):
             _fit_record(st, tp, st.omega1_eff, st.omega2_eff, h),
             _amplitude_dead_time(st, tp, a, b, h),
         )
-        if theta > 0.0 and abs(theta - st.rtheta) > FIT_TOL * h:
-            st.rtheta = theta
-            return _refine_again(st, tp)
+        move = abs(theta - st.rtheta)
+        if theta > 0.0 and move > st.theta_tol:
+            stalled = move >= JITTER_RATIO * st.theta_move
+            if stalled and move <= JITTER_MAX * h:
+                st.theta_tol = move  # jitter, not convergence: keep theta, go on
+            else:
+                if stalled:  # overshooting steps: halve them (settles a 2-cycle)
+                    theta = 0.5 * (st.rtheta + theta)
+                    move *= 0.5
+                st.rtheta = theta
+                st.theta_move = move
+                return _refine_again(st, tp)
+        st.theta_move = math.inf  # the frequencies move, and the dead time with them
     p1, _ = model_cycle(
         st.K, st.rtheta, a, b, h, Loop.SATURATION, st.slope1, B, 0.0, st.filter_scans,
         st.period1, tp, st,

@@ -122,6 +122,8 @@ TUNER_STATE = np.dtype(
         ("step_scan", "i8"),  # record scan of the rising relay step
         ("edge_scan", "i8"),  # record scan of the falling relay edge
         ("record_theta", "f8"),  # dead time of the last record fit [s] (NaN: none)
+        ("theta_move", "f8"),  # last dead-time step of the refinement [s] (inf: none)
+        ("theta_tol", "f8"),  # dead-time step that ends its alternation [s]
         ("hold_scans", "i8"),  # the dead-time phase holds u0 until this scan
         ("edge_y", "f8"),  # pv at the falling relay edge
         ("edge_final", "f8"),  # value pv was still settling towards at the edge

@@ -589,3 +589,26 @@ def test_abort_mid_limit_cycle_restores_u0_and_settings():
     assert cv == s["u0"] == pytest.approx(1.0, abs=1e-9)
     assert blk.pid() == (0.5, 10.0, 0.0)
     assert math.isfinite(s["K"]) and math.isfinite(s["dead_time"])  # measured so far
+
+
+@pytest.mark.parametrize("seed", [5, 9])
+def test_noisy_refinement_converges_when_the_amplitude_dead_time_jitters(seed):
+    # plant 1 with noise 1 % of |K B|: the amplitude-matched dead time of these seeds cycles
+    # by about 1e-3 s (the model cycle is sampled at the scan period). The alternation used
+    # to repeat that cycle until refine_max_iter, never updating the frequencies, so the
+    # refinement failed; the jitter now ends the alternation and the model converges.
+    from scan_cycle.config import parse_config
+    from scan_cycle.experiment import run_experiment
+
+    cfg = parse_config(
+        "[plant]\nnum = [2.0]\nden = [20.0, 12.0, 1.0]\ndelay = 3.0\n"
+        f"noise_std = 0.002\nseed = {seed}\n[autotune]\nrelay_amplitude = 0.1\n"
+    )
+    r = run_experiment(cfg, quality=False).result
+    assert r.status == "done"
+    assert r.model_refined is not None
+    assert r.refine_iterations < cfg.tuner.refine_max_iter
+    m = r.model_refined
+    assert m.theta == pytest.approx(3.0, abs=0.05)
+    assert m.T1 == pytest.approx(10.0, rel=0.05)
+    assert m.T2 == pytest.approx(2.0, rel=0.05)
