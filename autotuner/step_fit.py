@@ -27,6 +27,10 @@ REFIT_SPAN = 0.125
 REFIT_STEPS = 35
 """Golden-section steps of the refit: its final bracket is (2 REFIT_SPAN) (0.618^35) grid
 steps, about the full search's 2 (0.618^40)."""
+REFIT_PARABOLAS = 3
+"""Parabolic steps of the refit ..."""
+REFIT_SHRINK = 16.0
+"""... each this many times narrower than the one before."""
 
 # recorder memory slots
 REC_COUNT = 0  # blocks stored
@@ -234,11 +238,25 @@ def fit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lag1, theta_max):
     return theta, y0, gain
 
 
+@inline
+def _parabola(x0, d, buf, info, h, step_scan, edge_scan, w1, w2, lag1):
+    """Vertex of the parabola through the residual at x0 - d, x0, x0 + d; NaN unless the
+    residual at x0 is below both (the minimum bracketed)."""
+    fm, _, _ = _fit_at(x0 - d, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
+    f0, _, _ = _fit_at(x0, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
+    fp, _, _ = _fit_at(x0 + d, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
+    if not (f0 < fm and f0 < fp):
+        return math.nan
+    return x0 + 0.5 * d * (fm - fp) / (fm - 2.0 * f0 + fp)
+
+
 @jit
 def refit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lag1, theta_max, theta_last):
-    """fit_pretest again after a small change of w1, w2: the minimum moves little, so the
-    golden section searches theta_last +- REFIT_SPAN only, to the same final bracket width
-    as the full search. The full search when the minimum is not inside that bracket (or
+    """fit_pretest again after a small change of w1, w2: the minimum moves little from
+    theta_last, where the residual is smooth and nearly quadratic in theta, so a few
+    parabolic steps of shrinking width (REFIT_SPAN grid steps of the full search, then
+    REFIT_SHRINK times less each) find it. A golden section on theta_last +- REFIT_SPAN when
+    a step does not bracket the minimum, the full search when that does not either (or
     there is no last theta)."""
     if info[REC_COUNT] < 16 or not theta_max > 0.0:
         return math.nan, math.nan, math.nan
@@ -247,10 +265,19 @@ def refit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lag1, theta_max, t
     hi = theta_last + span
     if not (lo > 0.0 and hi < theta_max):
         return fit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lag1, theta_max)
-    lo, hi = _golden(lo, hi, REFIT_STEPS, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
-    width = hi - lo
-    if lo - (theta_last - span) < 2.0 * width or (theta_last + span) - hi < 2.0 * width:
-        return fit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lag1, theta_max)
-    theta = 0.5 * (lo + hi)
+    theta = theta_last
+    d = span
+    for _ in range(REFIT_PARABOLAS):
+        theta = _parabola(theta, d, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
+        if not (lo < theta < hi):
+            break
+        d /= REFIT_SHRINK
+    if not (lo < theta < hi):
+        lo, hi = _golden(lo, hi, REFIT_STEPS, buf, info, h, step_scan, edge_scan, w1, w2,
+                         lag1)
+        width = hi - lo
+        if lo - (theta_last - span) < 2.0 * width or (theta_last + span) - hi < 2.0 * width:
+            return fit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lag1, theta_max)
+        theta = 0.5 * (lo + hi)
     _, y0, gain = _fit_at(theta, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
     return theta, y0, gain
