@@ -28,7 +28,7 @@ REFIT_STEPS = 35
 """Golden-section steps of the refit: its final bracket is (2 REFIT_SPAN) (0.618^35) grid
 steps, about the full search's 2 (0.618^40)."""
 REFIT_PARABOLAS = 3
-"""Parabolic steps of the refit ..."""
+"""Parabolic steps of a refit (of the full search, after the grid's own) ..."""
 REFIT_SHRINK = 16.0
 """... each this many times narrower than the one before."""
 
@@ -214,30 +214,6 @@ def _golden(lo, hi, steps, buf, info, h, step_scan, edge_scan, w1, w2, lag1):
     return lo, hi
 
 
-@jit
-def fit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lag1, theta_max):
-    """(theta [s], y0, G) minimising the residual over theta in (0, theta_max]; NaNs when
-    the record is too short or no theta gives a model. ``lag1``: see identify.solve_ab."""
-    if info[REC_COUNT] < 16 or not theta_max > 0.0:
-        return math.nan, math.nan, math.nan
-    best = 0.0
-    best_sse = math.inf
-    step = theta_max / GRID
-    for k in range(1, GRID + 1):
-        e, _, _ = _fit_at(k * step, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
-        if e < best_sse:
-            best_sse = e
-            best = k * step
-    if best_sse == math.inf:
-        return math.nan, math.nan, math.nan
-    lo = max(0.0, best - step)
-    hi = min(theta_max, best + step)
-    lo, hi = _golden(lo, hi, GOLDEN_STEPS, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
-    theta = 0.5 * (lo + hi)
-    _, y0, gain = _fit_at(theta, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
-    return theta, y0, gain
-
-
 @inline
 def _parabola(x0, d, buf, info, h, step_scan, edge_scan, w1, w2, lag1):
     """Vertex of the parabola through the residual at x0 - d, x0, x0 + d; NaN unless the
@@ -248,6 +224,49 @@ def _parabola(x0, d, buf, info, h, step_scan, edge_scan, w1, w2, lag1):
     if not (f0 < fm and f0 < fp):
         return math.nan
     return x0 + 0.5 * d * (fm - fp) / (fm - 2.0 * f0 + fp)
+
+
+@jit
+def fit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lag1, theta_max):
+    """(theta [s], y0, G) minimising the residual over theta in (0, theta_max]; NaNs when
+    the record is too short or no theta gives a model. ``lag1``: see identify.solve_ab."""
+    if info[REC_COUNT] < 16 or not theta_max > 0.0:
+        return math.nan, math.nan, math.nan
+    best = 0.0
+    best_sse = math.inf
+    f_below = f_above = math.inf  # the residual at the grid neighbours of the best
+    f_last = math.inf
+    step = theta_max / GRID
+    for k in range(1, GRID + 1):
+        e, _, _ = _fit_at(k * step, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
+        if e < best_sse:
+            best_sse = e
+            best = k * step
+            f_below = f_last
+            f_above = math.inf
+        elif k * step - best < 1.5 * step:
+            f_above = e
+        f_last = e
+    if best_sse == math.inf:
+        return math.nan, math.nan, math.nan
+    lo = max(0.0, best - step)
+    hi = min(theta_max, best + step)
+    # the grid's parabola, then narrower ones; the golden section if one does not bracket
+    theta = math.nan
+    if best_sse < f_below and best_sse < f_above and f_above < math.inf:
+        theta = best + 0.5 * step * (f_below - f_above) / (f_below - 2.0 * best_sse + f_above)
+        d = 0.25 * step  # the grid's parabola is coarse: the next one a quarter step wide
+        for _ in range(REFIT_PARABOLAS):
+            if not (lo < theta < hi):
+                break
+            theta = _parabola(theta, d, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
+            d /= REFIT_SHRINK
+    if not (lo < theta < hi):
+        lo, hi = _golden(lo, hi, GOLDEN_STEPS, buf, info, h, step_scan, edge_scan, w1, w2,
+                         lag1)
+        theta = 0.5 * (lo + hi)
+    _, y0, gain = _fit_at(theta, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
+    return theta, y0, gain
 
 
 @jit
