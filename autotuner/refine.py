@@ -26,8 +26,9 @@ from .detectors import (
     moving_average,
     moving_average_reset,
 )
-from .jit import inline, jit
+from .jit import jit
 from .relay import ideal_relay, saturation_relay
+from .sopdt_state import expm2, input_weight
 
 
 class _Loop(NamedTuple):
@@ -41,38 +42,6 @@ Loop = _Loop()
 compiled model_cycle serves all three (a literal int would compile one per value)."""
 
 
-@inline
-def _expm2(a, b, t, out):
-    """out = e^{A t} for A = [[0, 1], [-1/a, -b/a]] (Putzer's formula, any damping)."""
-    mu = -0.5 * b / a
-    q = mu * mu - 1.0 / a
-    if q > 0.0:
-        r = math.sqrt(q)
-        c = math.cosh(r * t)
-        s = math.sinh(r * t) / r
-    elif q < 0.0:
-        r = math.sqrt(-q)
-        c = math.cos(r * t)
-        s = math.sin(r * t) / r
-    else:
-        c = 1.0
-        s = t
-    g = math.exp(mu * t)
-    out[0, 0] = g * (c - mu * s)
-    out[0, 1] = g * s
-    out[1, 0] = g * (-s / a)
-    out[1, 1] = g * (c + (-b / a - mu) * s)
-
-
-@inline
-def _input_weight(a, b, e, out):
-    """out = int_0^t e^{As} ds B = A^-1 (e^{At} - I) B with B = [0, 1/a]; e = e^{At}."""
-    v0 = e[0, 1] / a
-    v1 = (e[1, 1] - 1.0) / a
-    out[0] = -b * v0 - a * v1
-    out[1] = v0
-
-
 @jit
 def discretize_sopdt(K, theta, a, b, h, ad, b_early, b_late, c):
     """Exact ZOH of K e^{-theta s}/(a s^2 + b s + 1) at period h, fractional delay kept.
@@ -84,16 +53,16 @@ def discretize_sopdt(K, theta, a, b, h, ad, b_early, b_late, c):
     if f < 1e-9 * h:
         f = 0.0
     e_late = np.empty((2, 2))
-    _expm2(a, b, h, ad)
-    _expm2(a, b, h - f, e_late)
-    _input_weight(a, b, e_late, b_late)
+    expm2(a, b, h, ad)
+    expm2(a, b, h - f, e_late)
+    input_weight(a, b, e_late, b_late)
     b_early[0] = 0.0
     b_early[1] = 0.0
     if f > 0.0:
         e_f = np.empty((2, 2))
         g_f = np.empty(2)
-        _expm2(a, b, f, e_f)
-        _input_weight(a, b, e_f, g_f)
+        expm2(a, b, f, e_f)
+        input_weight(a, b, e_f, g_f)
         b_early[0] = e_late[0, 0] * g_f[0] + e_late[0, 1] * g_f[1]
         b_early[1] = e_late[1, 0] * g_f[0] + e_late[1, 1] * g_f[1]
     c[0] = K

@@ -19,6 +19,7 @@ import numpy as np
 
 from .identify import solve_ab
 from .jit import inline, jit
+from .sopdt_state import expm2, input_weight
 
 GRID = 64
 GOLDEN_STEPS = 40
@@ -94,31 +95,10 @@ def record_sample(buf, info, pv):
 
 @inline
 def _step_weights(a, b, dt, phi, gam):
-    """phi = e^{A dt}, gam = A^-1 (e^{A dt} - I) [0, 1/a] for A = [[0, 1], [-1/a, -b/a]]: the
-    exact one-sample update of the unit step response [S, S'] of 1/(a s^2 + b s + 1) on a
-    uniform grid of spacing dt (any damping)."""
-    mu = -0.5 * b / a
-    q = mu * mu - 1.0 / a
-    if q > 0.0:
-        r = math.sqrt(q)
-        c = math.cosh(r * dt)
-        s = math.sinh(r * dt) / r
-    elif q < 0.0:
-        r = math.sqrt(-q)
-        c = math.cos(r * dt)
-        s = math.sin(r * dt) / r
-    else:
-        c = 1.0
-        s = dt
-    g = math.exp(mu * dt)
-    phi[0] = g * (c - mu * s)
-    phi[1] = g * s
-    phi[2] = g * (-s / a)
-    phi[3] = g * (c + (-b / a - mu) * s)
-    v0 = phi[1] / a
-    v1 = (phi[3] - 1.0) / a
-    gam[0] = -b * v0 - a * v1
-    gam[1] = v0
+    """phi = e^{A dt} (2x2), gam = A^-1 (e^{A dt} - I) [0, 1/a]: the exact one-sample update
+    of the unit step response [S, S'] of 1/(a s^2 + b s + 1) on a grid of spacing dt."""
+    expm2(a, b, dt, phi)
+    input_weight(a, b, phi, gam)
 
 
 @inline
@@ -152,10 +132,10 @@ def _fit_at(theta, buf, info, h, step_scan, edge_scan, w1, w2, lag1):
     tau_edge = (k0 - edge_scan) * h - theta
     i_step = _first_sample(tau_step, dt, n)
     i_edge = _first_sample(tau_edge, dt, n)
-    phi = np.empty(4)
+    phi = np.empty((2, 2))
     gam = np.empty(2)
     _step_weights(a, b, dt, phi, gam)
-    p00, p01, p10, p11 = phi[0], phi[1], phi[2], phi[3]
+    p00, p01, p10, p11 = phi[0, 0], phi[0, 1], phi[1, 0], phi[1, 1]
     g0, g1 = gam[0], gam[1]
     # the responses at their first samples (state [S, S'] of the unit step at tau > 0)
     s0 = s1 = e0 = e1 = 0.0
