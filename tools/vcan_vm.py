@@ -77,11 +77,12 @@ def ensure_packages(install: bool) -> None:
         raise VmError(f"missing Debian packages {' '.join(missing)} (rerun with --install)")
     sudo = [] if os.geteuid() == 0 else ["sudo"]
     apt = [*sudo, "apt-get", "install", "-y", "-q", "--no-install-recommends", *missing]
+    env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
     try:
-        _run(apt, stdout=subprocess.DEVNULL)
+        _run(apt, stdout=subprocess.DEVNULL, env=env)
     except subprocess.CalledProcessError:  # stale package lists on a fresh machine
-        _run([*sudo, "apt-get", "update", "-q"], stdout=subprocess.DEVNULL)
-        _run(apt, stdout=subprocess.DEVNULL)
+        _run([*sudo, "apt-get", "update", "-q"], stdout=subprocess.DEVNULL, env=env)
+        _run(apt, stdout=subprocess.DEVNULL, env=env)
 
 
 def kernel_package() -> str:
