@@ -6,6 +6,7 @@ import scipy.linalg
 from plant_sim.kernel import simulate
 from plant_sim.model import PlantError, PlantSpec, discretize, state_space
 
+INDEX_POINTS = 200001  # samples of each step response in the index I
 _TAYLOR_TERMS = 30  # for e^{A r} w with ||A r||_1 <= 1: truncation far below 1e-16
 
 
@@ -51,15 +52,18 @@ def sampled_step_response(spec: PlantSpec, t_end: float, points: int) -> np.ndar
     return simulate(discretize(spec, dt), np.ones(points))
 
 
-def quality_index(plant: PlantSpec, model: PlantSpec, points: int = 200001) -> float:
+def quality_index(plant: PlantSpec, model: PlantSpec, points: int = INDEX_POINTS) -> float:
     """I = integral_0^Tend |y_plant - y_model| dt / S for unit steps, S = lag_sum(plant),
     Tend = 10 S; trapezoid rule on `points` equally spaced times."""
+    s, t_end, y_plant = plant_reference(plant, points)
+    return index_of_responses(y_plant, sampled_step_response(model, t_end, points), t_end, s)
+
+
+def plant_reference(plant: PlantSpec, points: int = INDEX_POINTS):
+    """(S, Tend = 10 S, the plant's sampled unit-step response): the plant's side of I, to
+    reuse against many models."""
     s = lag_sum(plant)
-    t_end = 10.0 * s
-    return index_of_responses(
-        sampled_step_response(plant, t_end, points), sampled_step_response(model, t_end, points),
-        t_end, s,
-    )
+    return s, 10.0 * s, sampled_step_response(plant, 10.0 * s, points)
 
 
 def index_of_responses(y_plant: np.ndarray, y_model: np.ndarray, t_end: float,

@@ -15,7 +15,6 @@ cache the parent wrote). Tasks go out in contiguous chunks, plant by plant.
 """
 
 import csv
-import inspect
 import json
 import math
 import multiprocessing
@@ -31,9 +30,9 @@ from threadpoolctl import threadpool_limits
 
 from plant_sim.model import PlantError
 from plant_sim.quality import (
+    INDEX_POINTS,
     index_of_responses,
-    lag_sum,
-    quality_index,
+    plant_reference,
     sampled_step_response,
     sopdt,
 )
@@ -52,7 +51,6 @@ COLUMNS = (
 )
 ERROR_KEYS = ("K_err", "theta_err", "T1_err", "T2_err")  # relative: model / true - 1
 STAT_KEYS = ERROR_KEYS + ("I",)
-INDEX_POINTS = inspect.signature(quality_index).parameters["points"].default
 CHUNK = 8  # experiments per task sent to a worker, at most
 _CACHE_PLANTS = 4  # true step responses kept per process (1.6 MB each)
 NAN = math.nan
@@ -77,9 +75,7 @@ def _true_response(i: int) -> tuple[float, float, np.ndarray]:
     """(S, Tend, the true plant's sampled unit-step response) of variant i, cached."""
     hit = _RESPONSES.get(i)
     if hit is None:
-        plant = _VARIANTS[i].config.plant
-        s = lag_sum(plant)
-        hit = (s, 10.0 * s, sampled_step_response(plant, 10.0 * s, INDEX_POINTS))
+        hit = plant_reference(_VARIANTS[i].config.plant)
         _RESPONSES[i] = hit
         if len(_RESPONSES) > _CACHE_PLANTS:
             _RESPONSES.popitem(last=False)
