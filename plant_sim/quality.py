@@ -1,10 +1,13 @@
 """Exact continuous step responses and the model quality index I of METHOD.md."""
 
+import math
+
 import numpy as np
 import scipy.linalg
 
 from plant_sim.kernel import simulate
 from plant_sim.model import PlantError, PlantSpec, discretize, state_space
+from plant_sim.sopdt_response import sopdt_abs_error_trapezoid
 
 INDEX_POINTS = 200001  # samples of each step response in the index I
 _TAYLOR_TERMS = 30  # for e^{A r} w with ||A r||_1 <= 1: truncation far below 1e-16
@@ -54,14 +57,26 @@ def sampled_step_response(spec: PlantSpec, t_end: float, points: int) -> np.ndar
 
 def quality_index(plant: PlantSpec, model: PlantSpec, points: int = INDEX_POINTS) -> float:
     """I = integral_0^Tend |y_plant - y_model| dt / S for unit steps, S = lag_sum(plant),
-    Tend = 10 S; trapezoid rule on `points` equally spaced times."""
-    s, t_end, y_plant = plant_reference(plant, points)
+    Tend = 10 S; trapezoid rule on `points` equally spaced times.
+
+    A model of the form ``sopdt()`` builds (numerator (K,), denominator (a, b, 1) or, for
+    a == 0, (b, 1)) goes through ``sopdt_index``: the same I to rounding, without sampling the
+    model's response into an array. Any other model, and a model equal to the plant (I == 0
+    exactly), uses the generic path (``sampled_step_response``, ``index_of_responses``).
+    """
+    reference = plant_reference(plant, points)
+    num, den = model.num, model.den
+    if model != plant and len(num) == 1 and den[-1] == 1.0 and len(den) in (2, 3):
+        a, b = (den[0], den[1]) if len(den) == 3 else (0.0, den[0])
+        return sopdt_index(reference, num[0], model.delay, a, b)
+    s, t_end, y_plant = reference
     return index_of_responses(y_plant, sampled_step_response(model, t_end, points), t_end, s)
 
 
 def plant_reference(plant: PlantSpec, points: int = INDEX_POINTS):
     """(S, Tend = 10 S, the plant's sampled unit-step response): the plant's side of I, to
-    reuse against many models."""
+    compute once per plant and reuse against many models (``sopdt_index``,
+    ``index_of_responses``)."""
     s = lag_sum(plant)
     return s, 10.0 * s, sampled_step_response(plant, 10.0 * s, points)
 
@@ -72,6 +87,44 @@ def index_of_responses(y_plant: np.ndarray, y_model: np.ndarray, t_end: float,
     err = np.abs(y_plant - y_model)
     # numpy's trapezoid (the same sum as scipy.integrate's, without importing scipy.integrate)
     return float(np.trapezoid(err, dx=t_end / (y_plant.shape[0] - 1)) / s)
+
+
+_GRID_TOLERANCE = 1e-9  # a dead time within this many samples of the grid is on it (discretize)
+
+
+def sopdt_index(reference, K, theta, a, b) -> float:
+    """I of the model K e^{-theta s} / (a s^2 + b s + 1) against ``reference``, the tuple
+    (S, Tend, y_plant) of ``plant_reference(plant, points)``.
+
+    Equal to ``index_of_responses(y_plant, sampled_step_response(sopdt(K, theta, a=a, b=b),
+    Tend, points), Tend, S)`` to rounding (both build the response by repeated one-step
+    products, ~1e-12 apart per sample: I agrees to ~1e-10 relative at INDEX_POINTS), computed
+    by one jitted loop that builds the model's response sample by sample (no arrays). The dead
+    time is split on the sample grid as ``discretize`` does: a theta within 1e-9 samples of
+    the grid is taken as on it. a == 0 is the first-order model K e^{-theta s} / (b s + 1),
+    as ``sopdt`` gives then.
+
+    Returns NaN, instead of the PlantError that ``sopdt`` raises, for a model that is not a
+    plant: a non-finite K, theta, a or b, K == 0, theta < 0, a < 0 or b <= 0 (unstable,
+    integrating or a pure gain). Arguments that are not numbers raise TypeError/ValueError.
+    """
+    s, t_end, y_plant = reference
+    y_plant = np.ascontiguousarray(y_plant, dtype=np.float64)
+    K, theta, a, b = float(K), float(theta), float(a), float(b)
+    if not (math.isfinite(K) and math.isfinite(theta) and math.isfinite(a)
+            and math.isfinite(b)) or K == 0.0 or theta < 0.0 or a < 0.0 or b <= 0.0:
+        return math.nan
+    n = y_plant.shape[0]
+    h = t_end / (n - 1)
+    ratio = theta / h
+    if ratio >= n:  # the dead time ends after Tend: the model is 0 throughout
+        k0, tau0 = n, 0.0
+    elif abs(ratio - round(ratio)) <= _GRID_TOLERANCE:
+        k0, tau0 = round(ratio), 0.0  # y = 0 at the sample on the dead time, then tau = j h
+    else:
+        d = math.floor(ratio)
+        k0, tau0 = d + 1, h - (theta - d * h)  # first sample after the dead time
+    return float(sopdt_abs_error_trapezoid(y_plant, K, a, b, h, k0, tau0) / s)
 
 
 def sopdt(K, theta, T1=None, T2=None, a=None, b=None) -> PlantSpec:

@@ -29,13 +29,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from plant_sim.model import PlantError
-from plant_sim.quality import (
-    INDEX_POINTS,
-    index_of_responses,
-    plant_reference,
-    sampled_step_response,
-    sopdt,
-)
+from plant_sim.quality import plant_reference, sopdt_index
 
 from .config import ConfigError
 from .experiment import run_experiment
@@ -85,16 +79,15 @@ def _true_response(i: int) -> tuple[float, float, np.ndarray]:
 
 
 def model_index(i: int, K, theta, a, b) -> float:
-    """Index I of K e^{-theta s}/(a s^2 + b s + 1) against variant i's plant (NaN if none);
-    equal to quality_index(plant, sopdt(K, theta, a=a, b=b))."""
+    """Index I of K e^{-theta s}/(a s^2 + b s + 1) against variant i's plant: NaN if a
+    parameter is missing or the model is not a valid plant (where ``sopdt`` raises).
+
+    plant_sim.quality.sopdt_index against the cached plant response: the number
+    quality_index(plant, sopdt(K, theta, a=a, b=b)) gives, except that a model identical to
+    the plant gets rounding noise (~1e-11) here instead of quality_index's exact 0."""
     if None in (K, theta, a, b):
         return NAN
-    s, t_end, y_plant = _true_response(i)
-    try:
-        y_model = sampled_step_response(sopdt(K, theta, a=a, b=b), t_end, INDEX_POINTS)
-    except PlantError:
-        return NAN
-    return index_of_responses(y_plant, y_model, t_end, s)
+    return sopdt_index(_true_response(i), K, theta, a, b)
 
 
 def _f(v) -> float:
