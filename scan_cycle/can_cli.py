@@ -134,7 +134,7 @@ def run_realtime_session(cfg: Config, controller_bus, duration_s: float | None =
     io.block = fb
     start_scan = int(round((cfg.scan.start_time if start_s is None else start_s) / h))
     n = int(round((cfg.scan.max_duration if duration_s is None else duration_s) / h))
-    pv, cv, ph = np.empty(n), np.empty(n), np.empty(n, dtype=np.int64)
+    pv, cv, ph = np.empty(n), np.empty(n), np.empty(n, dtype=np.int8)
 
     def scan(k):
         pv[k], cv[k] = step_once(fb, io, k, sp, u0, start_scan)
@@ -145,7 +145,7 @@ def run_realtime_session(cfg: Config, controller_bus, duration_s: float | None =
 
     timing = run_fixed_period(scan, h, n, stop=ended)
     k = timing.scans
-    trace = Trace.from_arrays(h, np.full(k, sp), pv[:k], cv[:k], ph[:k])
+    trace = Trace.from_arrays(h, sp, pv[:k], cv[:k], ph[:k])
     result = fb.result()
-    x = ExperimentResult(cfg, result, trace, model_quality(cfg.plant, result), k * h)
+    x = ExperimentResult(cfg, result, trace, model_quality(cfg.plant, result), k * h, k)
     return x, timing, io.counters

@@ -3,7 +3,11 @@
 Per scan k (period h): read y[k] from the plant, add the measurement noise, run the block's
 scan step (automatic; start commanded from ``start_scan`` on), write the trace, add the
 load disturbance to the output and advance the plant with it. The loop stops ``post_scans``
-after the test has ended, or at the end of the trace.
+after the test has ended, or after ``max_scans``.
+
+The noise is drawn scan by scan from a numpy Generator (numba runs numpy's algorithms on the
+same bit generator): sample k is the k-th of ``measurement_noise(std, seed, n)``, and only the
+scans that run draw one.
 """
 
 from autotuner.block import scan_step
@@ -28,26 +32,28 @@ def run_simulation(
     x,
     ring,
     head,
-    noise,
+    rng,
+    noise_std,
     load_scan,
     load_value,
     sp,
     u_init,
     start_scan,
     post_scans,
+    max_scans,
     trace_pv,
     trace_cv,
     trace_phase,
 ):
-    """Run until the test has ended plus ``post_scans`` (or the trace is full).
+    """Run until the test has ended plus ``post_scans`` (at most ``max_scans``).
 
-    Returns the number of scans run; the trace arrays hold that many samples."""
-    n_noise = noise.shape[0]
-    n_max = trace_pv.shape[0]
-    stop_at = n_max
-    for k in range(n_max):
+    Returns the number of scans run. The trace arrays (the same length, 0 for no trace) hold
+    the first of them."""
+    n_trace = trace_pv.shape[0]
+    stop_at = max_scans
+    for k in range(max_scans):
         y = plant_output(c, d, delay_samples, has_fraction, x, ring, head)
-        pv = y + noise[k] if k < n_noise else y
+        pv = y + rng.normal(0.0, noise_std) if noise_std > 0.0 else y
         cv = scan_step(
             state,
             tuner_params,
@@ -60,13 +66,14 @@ def run_simulation(
             False,
             u_init,
         )
-        trace_pv[k] = pv
-        trace_cv[k] = cv
-        trace_phase[k] = state[0].phase
+        if k < n_trace:
+            trace_pv[k] = pv
+            trace_cv[k] = cv
+            trace_phase[k] = state[0].phase
         u = cv + load_value if k >= load_scan else cv
         plant_advance(ad, b_early, b_late, delay_samples, x, ring, head, u)
-        if stop_at == n_max and k > start_scan and state[0].busy == 0:
-            stop_at = min(n_max, k + 1 + post_scans)
+        if stop_at == max_scans and k > start_scan and state[0].busy == 0:
+            stop_at = min(max_scans, k + 1 + post_scans)
         if k + 1 >= stop_at:
             return k + 1
-    return n_max
+    return max_scans

@@ -36,7 +36,7 @@ def run_stepped(
     """Run until the test has ended plus post_scans (or max_scans); returns the trace."""
     pv_t = np.empty(max_scans)
     cv_t = np.empty(max_scans)
-    ph_t = np.empty(max_scans, dtype=np.int64)
+    ph_t = np.empty(max_scans, dtype=np.int8)
     stop_at = max_scans
     n = max_scans
     for k in range(max_scans):
@@ -48,4 +48,4 @@ def run_stepped(
             n = k + 1
             break
     h = float(fb.tuner_params[0]["sample_time"])
-    return Trace.from_arrays(h, np.full(n, sp), pv_t[:n], cv_t[:n], ph_t[:n])
+    return Trace.from_arrays(h, sp, pv_t[:n], cv_t[:n], ph_t[:n])

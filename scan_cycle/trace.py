@@ -48,12 +48,16 @@ class Trace:
         return {c: getattr(self, c).tolist() for c in COLUMNS}
 
     @classmethod
-    def from_arrays(cls, h: float, sp: np.ndarray, pv, cv, phase) -> "Trace":
+    def from_arrays(cls, h: float, sp, pv, cv, phase) -> "Trace":
+        """Trace of scan period h [s]; sp a constant (a read-only view, no copy) or one sample
+        per scan; the arrays are used as they are when they have the right dtype."""
         n = len(pv)
+        t = np.arange(n, dtype=np.float64)
+        t *= h
         return cls(
-            np.arange(n) * h,
-            np.asarray(sp, float),
+            t,
+            np.broadcast_to(np.asarray(sp, float), (n,)),
             np.asarray(pv, float),
             np.asarray(cv, float),
-            np.asarray(phase, np.int64),
+            np.asarray(phase, np.int8),
         )

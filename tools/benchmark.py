@@ -40,14 +40,15 @@ from scan_cycle.sim_loop import run_simulation
 import numpy as np
 cfg = load_config(sys.argv[1])
 n = int(sys.argv[2])
-dplant, max_scans, noise, u_init, sp, start_scan, post_scans, load_scan = _setup(cfg)
+dplant, max_scans, u_init, sp, start_scan, post_scans, load_scan = _setup(cfg)
 fb = FunctionBlock(cfg.tuner, cfg.pid)
 fb.settle(u_init, sp)
 ps = dplant.new_state(u_init)
-pv, cv, ph = np.empty(n), np.empty(n), np.empty(n, dtype=np.int64)
+pv, cv, ph = np.empty(n), np.empty(n), np.empty(n, dtype=np.int8)
 t0 = time.perf_counter()
 run_simulation(fb.state, fb.tuner_params, fb.pid_params, fb.pid_state, *dplant.kernel_args(ps),
-               noise, load_scan, 0.0, sp, u_init, start_scan, post_scans, pv, cv, ph)
+               np.random.default_rng(cfg.process.seed), cfg.process.noise_std, load_scan, 0.0, sp,
+               u_init, start_scan, post_scans, n, pv, cv, ph)
 print(n / (time.perf_counter() - t0))
 """
 

@@ -398,17 +398,15 @@ def run_plant(gain=2.0, lags=(10.0, 2.0), delay=3.0, u_init=1.0, out_min=-10.0, 
                                    out_min=out_min, out_max=out_max))
     dp = discretize(PlantSpec.from_factored(gain, lags, delay=delay), h)
     ps = dp.new_state(u_init)
-    noise = (noise_std * np.random.default_rng(seed).standard_normal(n_max) if noise_std > 0.0
-             else np.zeros(0))
     pv = np.zeros(n_max)
     cv = np.zeros(n_max)
-    ph = np.zeros(n_max, dtype=np.int64)
+    ph = np.zeros(n_max, dtype=np.int8)
     n = run_simulation(
         blk.st, blk.tp, blk.pp, blk.ps,
         dp.ad, dp.b_early, dp.b_late, dp.c, dp.d, dp.delay_samples, dp.has_fraction,
         ps.x, ps.ring, ps.head,
-        noise, n_max + 1, 0.0, gain * u_init, u_init, start_scan, post_scans,
-        pv, cv, ph,
+        np.random.default_rng(seed), noise_std, n_max + 1, 0.0, gain * u_init, u_init,
+        start_scan, post_scans, n_max, pv, cv, ph,
     )
     return blk, n, pv[:n], cv[:n], ph[:n]
 

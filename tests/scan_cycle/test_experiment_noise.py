@@ -1,5 +1,6 @@
-"""The jitted loop draws noise for a first block of scans and reruns with all of it only
-when the test outlives the block: the result must not depend on the block size."""
+"""The jitted loop draws its measurement noise scan by scan from default_rng(seed): the same
+samples as measurement_noise (which the stepped loop and the CAN emulator use), so both loops
+give the same test."""
 
 import dataclasses
 from pathlib import Path
@@ -7,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from plant_sim.model import measurement_noise
 from scan_cycle import experiment
 from scan_cycle.config import load_config
 
@@ -22,19 +24,29 @@ def noisy():
                                                                 seed=4))
 
 
-def test_a_test_longer_than_the_noise_block_reruns_with_the_same_noise(noisy, monkeypatch):
-    whole = experiment.run_experiment(noisy, quality=False)
-    assert len(whole.trace) < experiment.NOISE_BLOCK_SCANS
-    monkeypatch.setattr(experiment, "NOISE_BLOCK_SCANS", 1000)
-    rerun = experiment.run_experiment(noisy, quality=False)
-    assert rerun.result.status == whole.result.status == "done"
-    assert rerun.result.model == whole.result.model
-    np.testing.assert_array_equal(rerun.trace.pv, whole.trace.pv)
-    np.testing.assert_array_equal(rerun.trace.cv, whole.trace.cv)
+def test_jitted_loop_draws_the_noise_of_measurement_noise(noisy):
+    fast = experiment.run_experiment(noisy, quality=False)
+    assert fast.result.status == "done"
+    clean = experiment.run_experiment(
+        dataclasses.replace(noisy, process=dataclasses.replace(noisy.process, noise_std=0.0)),
+        quality=False,
+    )
+    n = 15  # within the 3 s dead time (15 scans) the noise has not reached the plant's y yet
+    noise = measurement_noise(noisy.process.noise_std, noisy.process.seed, fast.scans)
+    np.testing.assert_array_equal(fast.trace.pv[:n], clean.trace.pv[:n] + noise[:n])
 
 
-def test_jitted_loop_with_a_noise_block_equals_the_stepped_loop_with_all_noise(noisy):
+def test_jitted_loop_equals_the_stepped_loop_with_the_same_noise(noisy):
     fast = experiment.run_experiment(noisy, quality=False)
     stepped = experiment.run_experiment(noisy, stepped=True, quality=False)
     assert fast.result.model == stepped.result.model
     np.testing.assert_array_equal(fast.trace.pv, stepped.trace.pv)
+    np.testing.assert_array_equal(fast.trace.cv, stepped.trace.cv)
+
+
+def test_without_a_trace_the_result_is_the_same(noisy):
+    with_trace = experiment.run_experiment(noisy, quality=False)
+    bare = experiment.run_experiment(noisy, quality=False, trace=False)
+    assert bare.trace is None
+    assert bare.scans == with_trace.scans == len(with_trace.trace)
+    assert bare.result.model == with_trace.result.model
