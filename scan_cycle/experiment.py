@@ -1,5 +1,6 @@
 """A whole simulated autotune from a Config: plant, block, loop, result and model quality."""
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -7,8 +8,8 @@ import numpy as np
 
 from autotuner.function_block import FunctionBlock
 from autotuner.result import Model, TuneResult
-from plant_sim.model import PlantError, PlantSpec, discretize, measurement_noise
-from plant_sim.quality import quality_index, sopdt
+from plant_sim.model import PlantSpec, discretize, measurement_noise
+from plant_sim.quality import plant_reference, sopdt_index
 
 from .config import Config
 from .process_io import ProcessIO, SimulatedProcess
@@ -40,27 +41,30 @@ def _setup(cfg: Config):
     return dplant, max_scans, u_init, sp, start_scan, post_scans, load_scan
 
 
-def _model_index(plant: PlantSpec, m: Model | None) -> float | None:
+def _index(reference, K, theta, a, b) -> float | None:
+    """Index I of an SOPDT model against the plant's reference response; None if invalid."""
+    i = sopdt_index(reference, K, theta, a, b)
+    return None if math.isnan(i) else i
+
+
+def _model_index(reference, m: Model | None) -> float | None:
     if m is None or m.a is None or m.b is None:
         return None
-    try:
-        return quality_index(plant, sopdt(m.K, m.theta, a=m.a, b=m.b))
-    except PlantError:
-        return None
+    return _index(reference, m.K, m.theta, m.a, m.b)
 
 
 def model_quality(plant: PlantSpec, r: TuneResult) -> dict:
     """Index I of the models in r against the true plant (None where a model is missing)."""
+    reference = plant_reference(plant)
     crit = r.model_critical
     critical = None
     if crit["theta_c"] is not None and crit["Tm"] is not None:
-        critical = quality_index(
-            plant, sopdt(crit["K"], crit["theta_c"], T1=crit["Tm"], T2=crit["Tm"])
-        )
+        tm = crit["Tm"]
+        critical = _index(reference, crit["K"], crit["theta_c"], tm * tm, 2.0 * tm)
     return {
-        "model": _model_index(plant, r.model),
-        "model_closed_form": _model_index(plant, r.model_closed_form),
-        "model_refined": _model_index(plant, r.model_refined),
+        "model": _model_index(reference, r.model),
+        "model_closed_form": _model_index(reference, r.model_closed_form),
+        "model_refined": _model_index(reference, r.model_refined),
         "model_critical": critical,
     }
 

@@ -107,7 +107,7 @@ def run_task(index: int, task: Task) -> dict:
     if t is not None:
         row.update(K_true=t.K, theta_true=t.theta, T1_true=t.T1, T2_true=t.T2)
     try:
-        x = run_experiment(cfg, quality=False)
+        x = run_experiment(cfg, quality=False, trace=False)
     except PlantError as exc:
         row["error"] = f"plant_invalid: {exc}"
         return row
