@@ -3,7 +3,7 @@
 For K e^{-theta s} / (a s^2 + b s + 1) in the state z = [y - K, y'] (A = [[0, 1], [-1/a, -b/a]],
 z(0) = [-K, 0] at the step), the unit-step response is y(tau) = K (1 - E00(tau)) with
 E = e^{A tau} and tau = t - theta. The first column of E at the samples tau0 + j h follows
-from E(tau0) (``sopdt_expm``) by j steps of e^{A h}, so no response array is
+from E(tau0) (``expm2``) by j steps of e^{A h}, so no response array is
 built. With a == 0 the model is K e^{-theta s} / (b s + 1): E00 = e^{-tau/b}.
 """
 
@@ -11,36 +11,8 @@ import math
 
 import numpy as np
 
-from autotuner.jit import inline, jit
+from autotuner.jit import jit
 from autotuner.sopdt_state import expm2
-
-
-@inline
-def sopdt_expm(a, b, t, out):
-    """out = e^{A t} for A = [[0, 1], [-1/a, -b/a]], a > 0, b > 0, t >= 0.
-
-    ``expm2`` except with real poles lam2 < lam1 < 0: there e^{mu t} cosh(r t) and
-    e^{mu t} sinh(r t) / r (mu = (lam1 + lam2) / 2, r = (lam1 - lam2) / 2) are formed as
-    e^{lam1 t} times (1 +- e^{-2 r t}) / 2, with expm1, so a fast pole (r t beyond ~700, a/b
-    far below t) does not overflow cosh into inf * 0 = NaN, and near critical damping
-    (r -> 0) nothing cancels. lam1 = 1 / (a lam2) keeps the slow pole accurate when
-    |lam1| << |lam2|.
-    """
-    disc = 1.0 - 4.0 * a / (b * b)  # the sign of mu^2 - 1/a
-    if disc > 0.0:
-        mu = -0.5 * b / a
-        r = -mu * math.sqrt(disc)
-        lam1 = 1.0 / (a * (mu - r))
-        e1 = math.exp(lam1 * t)
-        w = -math.expm1(-2.0 * r * t)  # 1 - e^{-2 r t}
-        gc = e1 * (1.0 - 0.5 * w)
-        gs = e1 * w / (2.0 * r)
-        out[0, 0] = gc - mu * gs
-        out[0, 1] = gs
-        out[1, 0] = -gs / a
-        out[1, 1] = gc + mu * gs
-    else:
-        expm2(a, b, t, out)
 
 
 @jit
@@ -59,10 +31,10 @@ def sopdt_abs_error_trapezoid(y_ref, K, a, b, h, k0, tau0):
     if k0 < n:
         if a > 0.0:
             e = np.empty((2, 2))
-            sopdt_expm(a, b, tau0, e)
+            expm2(a, b, tau0, e)
             c0 = e[0, 0]
             c1 = e[1, 0]
-            sopdt_expm(a, b, h, e)
+            expm2(a, b, h, e)
             m00 = e[0, 0]
             m01 = e[0, 1]
             m10 = e[1, 0]
