@@ -18,8 +18,6 @@ from numba import types
 
 from autotuner import block, phases
 from autotuner.records import PID_PARAMS, PID_STATE, TUNER_PARAMS, TUNER_STATE
-from plant_sim.model import PlantSpec
-from plant_sim.quality import plant_reference, sopdt_index
 
 PHASE_KERNELS = (phases.phase_compute, phases.phase_refine, phases.phase_tune)
 """The child's first work, in the order the loop needs it: the last phases, which the loop
@@ -83,7 +81,10 @@ def main() -> None:
     for kernel, sig in kernels():
         kernel.compile(sig)
     # then the quality index's kernels (the plant's and the SOPDT model's responses), which the
-    # loop does not use: compiled by one small index
+    # loop does not use: compiled by one small index (scipy is imported only now)
+    from plant_sim.model import PlantSpec
+    from plant_sim.quality import plant_reference, sopdt_index
+
     plant = PlantSpec((1.0,), (1.0, 1.0), 0.5)
     sopdt_index(plant_reference(plant, 11), 1.0, 0.5, 1.0, 2.0)
 
