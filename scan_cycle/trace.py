@@ -2,6 +2,7 @@
 
 import csv
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -13,16 +14,23 @@ COLUMNS = ("t", "sp", "pv", "cv", "phase")
 
 @dataclass(frozen=True)
 class Trace:
-    """t [s], setpoint and pv [pv units], cv [output units], phase (autotuner.enums.Phase)."""
+    """Scan period h [s]; setpoint and pv [pv units], cv [output units], phase
+    (autotuner.enums.Phase); t [s] = k h, built when first read."""
 
-    t: np.ndarray
+    h: float
     sp: np.ndarray
     pv: np.ndarray
     cv: np.ndarray
     phase: np.ndarray
 
+    @cached_property
+    def t(self) -> np.ndarray:
+        t = np.arange(len(self), dtype=np.float64)
+        t *= self.h
+        return t
+
     def __len__(self) -> int:
-        return self.t.shape[0]
+        return self.pv.shape[0]
 
     def __iter__(self):
         """Rows as (t, sp, pv, cv, phase) tuples."""
@@ -52,10 +60,8 @@ class Trace:
         """Trace of scan period h [s]; sp a constant (a read-only view, no copy) or one sample
         per scan; the arrays are used as they are when they have the right dtype."""
         n = len(pv)
-        t = np.arange(n, dtype=np.float64)
-        t *= h
         return cls(
-            t,
+            float(h),
             np.broadcast_to(np.asarray(sp, float), (n,)),
             np.asarray(pv, float),
             np.asarray(cv, float),
