@@ -414,16 +414,22 @@ def model_form(a, b):
 @inline
 def _fit_record(st, tp, w1, w2, h):
     """Fit K and theta to the recorded pretest (a and b from the closed form with w1, w2);
-    returns theta (NaN on failure) and updates K. After a first fit, the fit starts from its
-    theta (w1, w2 change little between refinement iterations)."""
+    returns theta (NaN on failure) and updates K. The fit depends on w1 and w2 alone: with
+    the frequencies of the last fit it is that fit; after a first fit, the search starts
+    from its theta (w1, w2 change little between refinement iterations)."""
+    if w1 == st.record_w1 and w2 == st.record_w2:
+        return st.record_theta
     theta_max = (st.record_scans - st.edge_scan) * h
     theta, _, gain = refit_pretest(
         st.record, st.record_info, h, st.step_scan, st.edge_scan, w1, w2, st.filter_delay,
         theta_max, st.record_theta,
     )
     st.record_theta = theta
+    st.record_w1 = w1
+    st.record_w2 = w2
     K = gain / (st.step_sign * tp.relay_amplitude)
     if not (theta > 0.0 and K * st.plant_sign > 0.0):
+        st.record_w1 = math.nan  # nothing to reuse
         return math.nan
     st.K = K
     return theta
@@ -452,6 +458,8 @@ def phase_compute(st, tp, pv, t, h):
     st.theta_source = THETA_PRETEST
     theta = st.dead_time
     st.record_theta = math.nan  # no fit yet: the first is a full search
+    st.record_w1 = math.nan
+    st.amplitude_slope = math.nan
     if st.noise_std > 0.0:  # the timer is late with noise: fit the recorded pretest
         theta = _fit_record(st, tp, st.omega1, st.omega2, h)
         st.theta_source = THETA_STEP_FIT
@@ -521,13 +529,17 @@ def _relay_amplitude(st, tp, theta, h):
 @inline
 def _amplitude_dead_time(st, tp, a, b, h):
     """Dead time at which the model reproduces the measured ideal-relay amplitude: one
-    secant step from the current theta (the amplitude grows about 1 % per 0.1 s of theta).
-    It pins theta independently of the recorded pretest."""
+    Newton step from the current theta (the amplitude grows about 1 % per 0.1 s of theta).
+    It pins theta independently of the recorded pretest. The amplitude's slope against
+    theta is a secant taken once, at the first theta: the refinement moves theta by a few
+    per cent, over which the slope is nearly constant."""
     theta = st.rtheta
-    step = max(AMPLITUDE_STEP * theta, 2.0 * h)
     a0 = _relay_amplitude(st, tp, theta, h)
-    a1 = _relay_amplitude(st, tp, theta + step, h)
-    slope = (a1 - a0) / step
+    if not st.amplitude_slope > 0.0:
+        step = max(AMPLITUDE_STEP * theta, 2.0 * h)
+        a1 = _relay_amplitude(st, tp, theta + step, h)
+        st.amplitude_slope = (a1 - a0) / step
+    slope = st.amplitude_slope
     if not slope > 0.0:
         return math.nan
     move = (st.amplitude1 - a0) / slope

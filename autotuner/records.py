@@ -122,6 +122,8 @@ TUNER_STATE = np.dtype(
         ("step_scan", "i8"),  # record scan of the rising relay step
         ("edge_scan", "i8"),  # record scan of the falling relay edge
         ("record_theta", "f8"),  # dead time of the last record fit [s] (NaN: none)
+        ("record_w1", "f8"),  # the frequencies that fit used [rad/s]
+        ("record_w2", "f8"),
         ("theta_move", "f8"),  # last dead-time step of the refinement [s] (inf: none)
         ("theta_tol", "f8"),  # dead-time step that ends its alternation [s]
         ("hold_scans", "i8"),  # the dead-time phase holds u0 until this scan
@@ -164,6 +166,7 @@ TUNER_STATE = np.dtype(
         ("refine_iter", "i8"),
         ("high_order", "i8"),  # 1: the limit-cycle delay showed unmodelled lag
         ("amplitude1_model", "f8"),  # the first model's relay-cycle amplitude
+        ("amplitude_slope", "f8"),  # its change with the dead time [pv/s] (NaN: not yet)
         ("rtheta", "f8"),
         ("omega1_eff", "f8"),
         ("omega2_eff", "f8"),

@@ -37,6 +37,7 @@ from autotuner.identify import (
     solve_ab,
 )
 from autotuner.phases import (
+    AMPLITUDE_STEP,
     FILTER_SHARE,
     FILTER_TARGET,
     phase_compute,
@@ -1386,6 +1387,66 @@ def test_noisy_refine_refits_the_dead_time_with_the_corrected_frequencies():
     assert s["K"] == pytest.approx(P1_K, rel=1e-4)
     assert s["rT1"] == pytest.approx(P1_T1, rel=2e-3)
     assert s["rT2"] == pytest.approx(P1_T2, rel=2e-3)
+
+
+def _noisy_refine_state():
+    m = p1_measurements()
+    m.update(dead_time=3.3, noise_std=1e-3, step_sign=1.0, plant_sign=1.0)
+    st = state(**m)
+    _sopdt_record(st, P1_K, P1_THETA, P1_T1 * P1_T2, P1_T1 + P1_T2, 0.0, H, 999, 2999, 3640)
+    return st
+
+
+def test_noisy_refine_takes_the_amplitude_slope_once_at_the_first_dead_time():
+    # the amplitude-matched dead time is a Newton step whose slope is the secant of the
+    # closed-form model's relay amplitude over AMPLITUDE_STEP theta, taken at the first
+    # dead time only
+    st = _noisy_refine_state()
+    tp = params(refine_max_iter=60)
+    assert scan(phase_compute, st, tp, 0.0) == Phase.REFINE
+    s = st[0]
+    assert math.isnan(s["amplitude_slope"])
+    theta0 = s["rtheta"]
+    assert scan(phase_refine, st, tp, 0.0) == Phase.REFINE
+    step = max(AMPLITUDE_STEP * theta0, 2.0 * H)
+
+    def amplitude(theta):  # of the closed-form model with this dead time
+        a, b = solve_ab(theta, s["omega1_eff"], s["omega2_eff"], s["filter_delay"])
+        work = new_record(TUNER_STATE)[0]
+        return model_cycle(s["K"], theta, a, b, H, Loop.RELAY, 0.0, B, s["hysteresis"],
+                           s["filter_scans"], s["period1_relay"], tp[0], work)[1]
+
+    slope = s["amplitude_slope"]
+    assert slope == pytest.approx((amplitude(theta0 + step) - amplitude(theta0)) / step,
+                                  rel=1e-12)
+    assert slope > 0.0
+    for _ in range(60):
+        if scan(phase_refine, st, tp, 0.0) != Phase.REFINE:
+            break
+    assert s["rtheta"] != theta0  # the dead time moved, the slope stayed
+    assert s["amplitude_slope"] == slope
+
+
+def test_noisy_refine_reuses_the_record_fit_while_the_frequencies_stay():
+    # the record fit depends on w1 and w2 alone: a refinement iteration with the frequencies
+    # of the last fit does not read the record again (here emptied after compute's fit)
+    st = _noisy_refine_state()
+    tp = params(refine_max_iter=60)
+    assert scan(phase_compute, st, tp, 0.0) == Phase.REFINE
+    s = st[0]
+    theta_fit, K_fit = s["record_theta"], s["K"]
+    assert (s["record_w1"], s["record_w2"]) == (s["omega1_eff"], s["omega2_eff"])
+    record_reset(s["record_info"])  # a fit now would fail (too short a record)
+    scan(phase_refine, st, tp, 0.0)
+    assert s["error_id"] == ErrorId.NONE
+    assert s["record_theta"] == theta_fit and s["K"] == K_fit
+    # once the frequencies move, the record is fitted again (and fails on the empty record)
+    for _ in range(60):
+        if s["omega1_eff"] != s["record_w1"] or scan(phase_refine, st, tp, 0.0) != Phase.REFINE:
+            break
+    assert s["omega1_eff"] != s["omega1"]
+    scan(phase_refine, st, tp, 0.0)
+    assert math.isnan(s["record_theta"])
 
 
 # --- tune -> idle ------------------------------------------------------------------------------
