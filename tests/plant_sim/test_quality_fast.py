@@ -129,3 +129,18 @@ def test_sopdt_index_takes_any_float_array_and_numbers():
     want = sopdt_index((s, t_end, y), 2, 1, 50, 15)
     assert sopdt_index((s, t_end, np.asfortranarray(y)), 2.0, 1.0, 50.0, 15.0) == want
     assert sopdt_index((s, t_end, list(y)), np.float32(2), 1, 50, 15) == want
+
+
+@pytest.mark.parametrize("points", [2, 3, 4, 5, 6, 7, 8, 9, 10, 13])
+def test_sopdt_index_of_short_responses(points):
+    # the loop steps four stretches of the samples side by side, the rest with the last:
+    # every split of a short response, the dead time before, on and after each sample
+    plant = PLANTS[1]
+    ref = plant_reference(plant, points)
+    s, t_end, y = ref
+    h = t_end / (points - 1)
+    for k in range(points + 1):
+        for theta in (k * h, (k + 0.5) * h):
+            for a, b in ((20.0, 12.0), (0.0, 12.0), (4.0, 1.0)):
+                m = (2.0, theta, a, b)
+                assert_same(sopdt_index(ref, *m), generic_index(ref, *m))
