@@ -1,5 +1,6 @@
 """A whole simulated autotune from a Config: plant, block, loop, result and model quality."""
 
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -8,7 +9,7 @@ import numpy as np
 
 from autotuner.function_block import FunctionBlock
 from autotuner.result import Model, TuneResult
-from plant_sim.model import PlantSpec, discretize, measurement_noise
+from plant_sim.model import DiscretePlant, PlantSpec, discretize, measurement_noise
 from plant_sim.quality import plant_reference, sopdt_index
 
 from .config import Config
@@ -28,10 +29,17 @@ class ExperimentResult:
     scans: int  # scans run
 
 
+@functools.lru_cache(maxsize=16)
+def _discrete_plant(plant: PlantSpec, h: float) -> DiscretePlant:
+    """discretize(plant, h), kept for the next experiment on the same plant (a sweep runs
+    one plant with many seeds); the loops only read it, their state is a new PlantState."""
+    return discretize(plant, h)
+
+
 def _setup(cfg: Config):
     """The simulation's inputs: discrete plant, scan counts, operating point and setpoint."""
     h = cfg.scan.sample_time
-    dplant = discretize(cfg.plant, h)
+    dplant = _discrete_plant(cfg.plant, h)
     max_scans = int(round(cfg.scan.max_duration / h))
     u_init = cfg.process.operating_point
     sp = cfg.plant.gain * u_init
