@@ -12,8 +12,8 @@ import time
 
 import numpy as np
 
-from plant_sim.kernel import plant_advance, plant_output
-from plant_sim.model import DiscretePlant
+from plant_sim.kernel import advance, output
+from plant_sim.model import DiscretePlant, PlantState
 
 from .can_io import ALIVE_MODULO, load_dbc, require_can
 
@@ -43,8 +43,7 @@ class PlantEmulator:
         self.frozen_y = None
 
     def output(self) -> float:
-        p, s = self.plant, self.state
-        y = plant_output(p.c, p.d, p.delay_samples, p.has_fraction, s.x, s.ring, s.head)
+        y = output(self.plant, self.state)
         if self.k < self.noise.shape[0]:
             y += self.noise[self.k]
         if self.freeze_after is not None and self.k >= self.freeze_after:
@@ -64,8 +63,7 @@ class PlantEmulator:
                                        is_fd=True, is_extended_id=False))
 
     def step(self, u: float) -> None:
-        p, s = self.plant, self.state
-        plant_advance(p.ad, p.b_early, p.b_late, p.delay_samples, s.x, s.ring, s.head, u)
+        advance(self.plant, self.state, u)
         self.k += 1
 
     def run_realtime(self, period: float, n_steps: int, stop=lambda: False):
@@ -74,9 +72,8 @@ class PlantEmulator:
         from .realtime import run_fixed_period
 
         u = {"value": float(self.state.ring[self.state.head[0]])}
-        p, s = self.plant, self.state  # load the kernels before the clock runs
-        plant_advance(p.ad, p.b_early, p.b_late, p.delay_samples, s.x.copy(), s.ring.copy(),
-                      s.head.copy(), u["value"])
+        s = self.state  # load the kernels before the clock runs
+        advance(self.plant, PlantState(s.x.copy(), s.ring.copy(), s.head.copy()), u["value"])
 
         def tick(_k):
             while True:

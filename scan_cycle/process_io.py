@@ -8,7 +8,7 @@ from typing import Protocol
 
 import numpy as np
 
-from plant_sim.kernel import plant_advance, plant_output
+from plant_sim.kernel import advance, output
 from plant_sim.model import DiscretePlant
 
 
@@ -39,12 +39,10 @@ class SimulatedProcess:
         self.k = 0
 
     def read(self) -> tuple[float, bool]:
-        p, s = self.plant, self.state
-        y = plant_output(p.c, p.d, p.delay_samples, p.has_fraction, s.x, s.ring, s.head)
+        y = output(self.plant, self.state)
         return (y + self.noise[self.k] if self.k < self.noise.shape[0] else y), True
 
     def write(self, cv: float) -> None:
-        p, s = self.plant, self.state
         u = cv + self.load_value if self.k >= self.load_scan else cv
-        plant_advance(p.ad, p.b_early, p.b_late, p.delay_samples, s.x, s.ring, s.head, u)
+        advance(self.plant, self.state, u)
         self.k += 1

@@ -11,7 +11,7 @@ from autotuner.enums import ErrorId, Mode, Phase
 from autotuner.records import PID_STATE, TUNER_STATE, new_record
 from autotuner.result import THETA_SOURCES
 from autotuner.settings import PidSettings, TunerSettings
-from plant_sim.kernel import plant_advance, plant_output
+from plant_sim.kernel import advance, output
 from plant_sim.model import PlantSpec, discretize
 from scan_cycle.sim_loop import run_simulation
 
@@ -403,8 +403,7 @@ def run_plant(gain=2.0, lags=(10.0, 2.0), delay=3.0, u_init=1.0, out_min=-10.0, 
     ph = np.zeros(n_max, dtype=np.int8)
     n = run_simulation(
         blk.st, blk.tp, blk.pp, blk.ps,
-        dp.ad, dp.b_early, dp.b_late, dp.c, dp.d, dp.delay_samples, dp.has_fraction,
-        ps.x, ps.ring, ps.head,
+        *dp.kernel_args(ps),
         np.random.default_rng(seed), noise_std, n_max + 1, 0.0, gain * u_init, u_init,
         start_scan, post_scans, n_max, pv, cv, ph,
     )
@@ -573,14 +572,14 @@ def test_abort_mid_limit_cycle_restores_u0_and_settings():
     ps = dp.new_state(1.0)
     aborted_at = None
     for k in range(200_000):
-        y = plant_output(dp.c, dp.d, dp.delay_samples, dp.has_fraction, ps.x, ps.ring, ps.head)
+        y = output(dp, ps)
         abort = blk.s["phase"] == Phase.RELAY1 and blk.s["phase_scans"] > 500
         cv = blk.scan(y, 2.0, Mode.MANUAL if k == 0 else Mode.AUTO, start=k >= 10, abort=abort,
                       manual=1.0)
         if abort:
             aborted_at = k
             break
-        plant_advance(dp.ad, dp.b_early, dp.b_late, dp.delay_samples, ps.x, ps.ring, ps.head, cv)
+        advance(dp, ps, cv)
     assert aborted_at is not None
     s = blk.s
     assert s["error_id"] == ErrorId.ABORTED and s["mode"] == Mode.AUTO

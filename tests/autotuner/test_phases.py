@@ -67,7 +67,7 @@ from autotuner.step_fit import (
     unit_step,
 )
 from autotuner.tuning import RULE_SIMC, RULE_ZN, tune
-from plant_sim.kernel import plant_advance, plant_output
+from plant_sim.kernel import advance, output
 from plant_sim.model import PlantSpec, discretize
 
 H = 0.01
@@ -880,8 +880,7 @@ def p1_closed_loop():
         st[0]["phase"] = Phase.RELAY1
         seen = [Phase.RELAY1]
         for _ in range(200_000):
-            y = plant_output(dp.c, dp.d, dp.delay_samples, dp.has_fraction, ps.x, ps.ring,
-                             ps.head)
+            y = output(dp, ps)
             st["phase_scans"] += 1
             st["tune_scans"] += 1
             nxt = int(run_phase(st[0], tp[0], y, float(st[0]["tune_scans"]) * H, H))
@@ -892,8 +891,7 @@ def p1_closed_loop():
                 st[0]["phase_scans"] = 0
             if nxt == Phase.COMPUTE:
                 break
-            plant_advance(dp.ad, dp.b_early, dp.b_late, dp.delay_samples, ps.x, ps.ring,
-                          ps.head, u0 + st[0]["relay_out"])
+            advance(dp, ps, u0 + st[0]["relay_out"])
         _P1_LOOP.update(seen=seen, state=st)
     return _P1_LOOP["seen"], _P1_LOOP["state"]
 

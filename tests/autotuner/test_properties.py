@@ -15,7 +15,7 @@ from autotuner.enums import N_PHASES, ErrorId, Mode, Phase
 from autotuner.records import PID_STATE, TUNER_STATE, new_record
 from autotuner.settings import PidSettings, TunerSettings
 from autotuner.tuning import RULE_NAMES
-from plant_sim.kernel import plant_advance, plant_output
+from plant_sim.kernel import advance, output
 from plant_sim.model import PlantSpec, discretize
 
 H = 0.01
@@ -49,7 +49,7 @@ def phase_snapshots():
     x = dp.new_state(U0)
     snaps = {}
     for k in range(200_000):
-        y = plant_output(dp.c, dp.d, dp.delay_samples, dp.has_fraction, x.x, x.ring, x.head)
+        y = output(dp, x)
         cv = scan_step(s, tp, pp, ps, y, SP, Mode.MANUAL if k == 0 else Mode.AUTO, k >= 5,
                        False, U0, True)
         ph = int(s[0]["phase"])
@@ -58,7 +58,7 @@ def phase_snapshots():
                                                           x.head.copy()))
         if k > 5 and s[0]["busy"] == 0:
             break
-        plant_advance(dp.ad, dp.b_early, dp.b_late, dp.delay_samples, x.x, x.ring, x.head, cv)
+        advance(dp, x, cv)
     return tp, snaps
 
 

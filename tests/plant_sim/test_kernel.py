@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from plant_sim.kernel import plant_advance, plant_output, simulate
-from plant_sim.model import PlantSpec, discretize
+from plant_sim.kernel import advance, output, plant_advance, plant_output, simulate
+from plant_sim.model import KERNEL_TUPLE_ORDER, PlantSpec, discretize
+from plant_sim.quality import step_response
 
 PLANT4_NUM = (4.5, 3.0)  # 3 (1.5 s + 1)
 PLANT4_DEN = tuple(
@@ -142,34 +143,42 @@ def test_scan_order_biproper_feedthrough(delay, first):
     assert y[first] == pytest.approx(2.0 - (1.0 - np.exp(-tau)), abs=1e-12)
 
 
-def test_kernels_step_by_step_match_simulate():
-    """Driving the two kernels by hand in scan order gives simulate's output; the ring wraps."""
+@pytest.mark.parametrize("form", ["tuples", "arrays"])
+def test_kernels_step_by_step_match_simulate(form):
+    """Driving the two kernels by hand in scan order gives simulate's output; the ring wraps.
+    The weights as DiscretePlant.weights gives them (tuples for these 5 states) and as the
+    arrays (the form of a plant above KERNEL_TUPLE_ORDER) give the same samples."""
     dplant = discretize(PlantSpec(PLANT4_NUM, PLANT4_DEN, 0.0537), 0.01)
+    assert dplant.ad.shape == (5, 5) and 5 <= KERNEL_TUPLE_ORDER
+    ad, b_early, b_late, c = dplant.weights
+    assert isinstance(ad, tuple) and len(ad) == 5 and isinstance(c, tuple)
+    if form == "arrays":
+        ad, b_early, b_late, c = dplant.ad, dplant.b_early, dplant.b_late, dplant.c
     u = np.random.default_rng(5).normal(size=200)
     state = dplant.new_state(0.25)
     y = np.empty_like(u)
     heads = set()
     for k, uk in enumerate(u):
-        y[k] = plant_output(
-            dplant.c,
-            dplant.d,
-            dplant.delay_samples,
-            dplant.has_fraction,
-            state.x,
-            state.ring,
-            state.head,
-        )
-        plant_advance(
-            dplant.ad,
-            dplant.b_early,
-            dplant.b_late,
-            dplant.delay_samples,
-            state.x,
-            state.ring,
-            state.head,
-            uk,
-        )
+        y[k] = plant_output(c, dplant.d, dplant.delay_samples, dplant.has_fraction, state.x,
+                            state.ring, state.head)
+        plant_advance(ad, b_early, b_late, dplant.delay_samples, state.x, state.ring,
+                      state.head, uk)
         assert state.ring[state.head[0]] == uk
         heads.add(int(state.head[0]))
     assert heads == set(range(dplant.delay_samples + 2))
     np.testing.assert_array_equal(y, simulate(dplant, u, 0.25))
+
+
+def test_a_plant_above_the_tuple_order_runs_on_its_arrays():
+    lags = tuple(1.0 + 0.5 * i for i in range(KERNEL_TUPLE_ORDER + 1))
+    spec = PlantSpec.from_factored(1.5, lags, delay=0.2)
+    dplant = discretize(spec, 0.05)
+    assert dplant.weights[0] is dplant.ad
+    state = dplant.new_state(0.0)
+    y = [output(dplant, state)]
+    for _ in range(1999):
+        advance(dplant, state, 1.0)
+        y.append(output(dplant, state))
+    np.testing.assert_array_equal(y, simulate(dplant, np.ones(2000)))
+    ref = step_response(spec, sample_times(0.05, 2000))  # exact, by expm
+    assert np.max(np.abs(np.asarray(y) - ref)) <= 1e-9 * 1.5
