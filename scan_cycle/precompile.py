@@ -85,7 +85,7 @@ def main() -> None:
     from plant_sim.model import PlantSpec
     from plant_sim.quality import plant_reference, sopdt_index
 
-    plant = PlantSpec((1.0,), (1.0, 1.0), 0.5)
+    plant = PlantSpec((1.0,), (1.0, 2.0, 1.0), 0.5)  # 2 states, as the default plant 1
     sopdt_index(plant_reference(plant, 11), 1.0, 0.5, 1.0, 2.0)
 
 

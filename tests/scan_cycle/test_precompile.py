@@ -1,5 +1,6 @@
 """The background compile of a cold start: the kernels the child compiles are the ones the
-simulation loop calls (same signatures), so the loop loads them from the cache."""
+simulation loop and the index I of the default plant's models call (same signatures), so
+the run loads them from the cache."""
 
 import os
 import subprocess
@@ -28,9 +29,12 @@ class Listener(event.Listener):
 event.register("numba:compile", Listener())
 from scan_cycle.config import load_config
 from scan_cycle.experiment import run_experiment
-x = run_experiment(load_config(sys.argv[1]), quality=False)
+x = run_experiment(load_config(sys.argv[1]))
 assert x.result.status == "done", x.result.status
-again = [k.py_func.__qualname__ for k, _ in precompile.kernels() if k.py_func in compiled]
+from plant_sim.kernel import _simulate
+from plant_sim.sopdt_response import sopdt_abs_error_trapezoid
+child = [k for k, _ in precompile.kernels()] + [_simulate, sopdt_abs_error_trapezoid]
+again = [k.py_func.__qualname__ for k in child if k.py_func in compiled]
 print("compiled again:", again)
 assert not again
 assert "run_simulation" in {f.__qualname__ for f in compiled}
