@@ -3,10 +3,11 @@
     python tools/benchmark.py [--repeat 5]
 
 Prints: scans per second of the jitted simulation loop with the whole function block (paper
-plant 1, and the 6-state plant 4 with its lead); the same loop run as plain Python (the
-same code with numba's JIT disabled, in a subprocess, over the first scans of the test) and
-the ratio; the wall time of one whole plant-1 experiment after warm-up; `autotune run` wall
-time with a cold numba cache and a warm one, and its peak memory.
+plant 1 with and without the trace, and plant 4: five lags and a lead, 5 states); the same
+loop run as plain Python (the same code with numba's JIT disabled, in a subprocess, over the
+first scans of the test) and the ratio; the wall time of one whole plant-1 experiment after
+warm-up; `autotune run` wall time with a cold numba cache and a warm one, and its peak
+memory.
 
 The loop figures are single-threaded: this process runs with one OpenBLAS thread, because
 the worker threads that the setup's small matrix calls (expm in the discretisation) wake
@@ -53,17 +54,19 @@ print(n / (time.perf_counter() - t0))
 """
 
 
-def _experiment_rate(config: Path, repeat: int) -> tuple[float, float, int]:
-    """(scans per second, seconds per experiment, scans) of the jitted loop, best of repeat."""
+def _experiment_rate(config: Path, repeat: int, trace: bool = True) -> tuple[float, float, int]:
+    """(scans per second, seconds per experiment, scans) of the jitted loop, best of repeat;
+    with the trace (pv, cv and phase of every scan, as `autotune run` keeps it) or without
+    (as a sweep runs)."""
     from scan_cycle.config import load_config
     from scan_cycle.experiment import run_experiment
 
     cfg = load_config(config)
-    run_experiment(cfg, quality=False)  # compile / load the cache
+    run_experiment(cfg, quality=False, trace=trace)  # compile / load the cache
     best = float("inf")
     scans = 0
     for _ in range(repeat):
-        x = run_experiment(cfg, quality=False)
+        x = run_experiment(cfg, quality=False, trace=trace)
         best = min(best, x.wall_time_s)
         scans = x.scans
     return scans / best, best, scans
@@ -98,6 +101,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args()
     rate1, t1, n1 = _experiment_rate(CONFIGS / "plant1.toml", args.repeat)
+    rate1_bare, t1_bare, _ = _experiment_rate(CONFIGS / "plant1.toml", args.repeat, trace=False)
     rate4, _, n4 = _experiment_rate(CONFIGS / "plant4.toml", args.repeat)
     py1 = _python_rate(CONFIGS / "plant1.toml")
     with tempfile.TemporaryDirectory() as cold:
@@ -107,11 +111,13 @@ def main() -> None:
     print("| quantity | value |")
     print("|---|---|")
     print(f"| jitted loop, plant 1 (whole block, {n1} scans) | {rate1 / 1e6:.2f} M scans/s |")
-    print(f"| jitted loop, plant 4 (6 states, {n4} scans) | {rate4 / 1e6:.2f} M scans/s |")
+    print(f"| same, without the trace | {rate1_bare / 1e6:.2f} M scans/s |")
+    print(f"| jitted loop, plant 4 (5 states, {n4} scans) | {rate4 / 1e6:.2f} M scans/s |")
     print(f"| plain Python, same loop, plant 1 (first {REFERENCE_SCANS} scans) | "
           f"{py1 / 1e3:.1f} k scans/s |")
     print(f"| ratio jitted / plain Python | {rate1 / py1:.0f} |")
-    print(f"| one whole plant-1 experiment after warm-up | {1e3 * t1:.1f} ms |")
+    print(f"| one whole plant-1 experiment after warm-up | {1e3 * t1:.1f} ms "
+          f"({1e3 * t1_bare:.1f} ms without the trace) |")
     print(f"| `autotune run`, cold numba cache | {cold_wall:.2f} s |")
     print(f"| `autotune run`, warm numba cache | {warm_wall:.2f} s |")
     print(f"| `autotune run`, warm numba cache, one OpenBLAS thread | {warm_one:.2f} s |")
