@@ -232,7 +232,8 @@ def run_vm(timeout: float, pytest_args: list[str], install: bool) -> int:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--install", action="store_true", help="apt-get the Debian packages needed")
-    p.add_argument("--timeout", type=float, default=300.0, help="seconds for the guest")
+    p.add_argument("--timeout", type=float, default=900.0,
+                   help="seconds for the guest (emulated, no KVM: 100-300 s on 2 cores)")
     p.add_argument("pytest_args", nargs="*", help="extra pytest arguments (after --)")
     a = p.parse_args(argv)
     try:
