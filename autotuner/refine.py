@@ -28,7 +28,7 @@ from .detectors import (
 )
 from .jit import jit
 from .relay import ideal_relay, saturation_relay
-from .sopdt_state import expm2, input_weight
+from .sopdt_state import expm2, step_weights
 
 
 class _Loop(NamedTuple):
@@ -54,15 +54,13 @@ def discretize_sopdt(K, theta, a, b, h, ad, b_early, b_late, c):
         f = 0.0
     e_late = np.empty((2, 2))
     expm2(a, b, h, ad)
-    expm2(a, b, h - f, e_late)
-    input_weight(a, b, e_late, b_late)
+    step_weights(a, b, h - f, e_late, b_late)
     b_early[0] = 0.0
     b_early[1] = 0.0
     if f > 0.0:
         e_f = np.empty((2, 2))
         g_f = np.empty(2)
-        expm2(a, b, f, e_f)
-        input_weight(a, b, e_f, g_f)
+        step_weights(a, b, f, e_f, g_f)
         b_early[0] = e_late[0, 0] * g_f[0] + e_late[0, 1] * g_f[1]
         b_early[1] = e_late[1, 0] * g_f[0] + e_late[1, 1] * g_f[1]
     c[0] = K

@@ -50,3 +50,11 @@ def input_weight(a, b, e, out):
     v1 = (e[1, 1] - 1.0) / a
     out[0] = -b * v0 - a * v1
     out[1] = v0
+
+
+@inline
+def step_weights(a, b, t, e, g):
+    """e = e^{A t} (2x2) and g = A^-1 (e^{A t} - I) [0, 1/a]: the exact update of the state
+    [y, y'] of 1/(a s^2 + b s + 1) over t under a constant unit input (ZOH)."""
+    expm2(a, b, t, e)
+    input_weight(a, b, e, g)

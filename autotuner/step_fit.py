@@ -9,8 +9,8 @@ closed form, and
     pv(t) = y0 + G (S(t - t_step - theta) - S(t - t_edge - theta)),   G = K B step_sign,
 
 with S the unit step response of 1/(a s^2 + b s + 1), is linear in y0 and G. The residual is
-minimised over theta by a grid search refined by golden section. Times in s, frequencies in
-rad/s.
+minimised over theta by a grid search refined by parabolic steps (a golden section when a
+step does not bracket the minimum). Times in s, frequencies in rad/s.
 """
 
 import math
@@ -19,7 +19,7 @@ import numpy as np
 
 from .identify import solve_ab
 from .jit import inline, jit
-from .sopdt_state import expm2, input_weight
+from .sopdt_state import step_weights
 
 GRID = 64
 GOLDEN_STEPS = 40
@@ -39,28 +39,6 @@ REC_DECIM = 1  # scans per block
 REC_SUM = 2  # sum and count of the running block
 REC_N = 3
 REC_SLOTS = 4
-
-
-@inline
-def unit_step(tau, a, b):
-    """Unit step response of 1/(a s^2 + b s + 1) at tau [s] (0 for tau <= 0), any damping."""
-    if tau <= 0.0:
-        return 0.0
-    disc = b * b - 4.0 * a
-    if disc > 1e-12 * b * b:
-        r = math.sqrt(disc)
-        t1 = 0.5 * (b + r)
-        t2 = a / t1
-        return 1.0 - (t1 * math.exp(-tau / t1) - t2 * math.exp(-tau / t2)) / (t1 - t2)
-    if disc < -1e-12 * b * b:
-        T = math.sqrt(a)
-        xi = b / (2.0 * T)
-        wd = math.sqrt(1.0 - xi * xi) / T
-        return 1.0 - math.exp(-xi * tau / T) * (
-            math.cos(wd * tau) + xi / math.sqrt(1.0 - xi * xi) * math.sin(wd * tau)
-        )
-    T = 0.5 * b
-    return 1.0 - (1.0 + tau / T) * math.exp(-tau / T)
 
 
 @inline
@@ -91,14 +69,6 @@ def record_sample(buf, info, pv):
         n = half
         info[REC_DECIM] *= 2.0
     info[REC_COUNT] = n
-
-
-@inline
-def _step_weights(a, b, dt, phi, gam):
-    """phi = e^{A dt} (2x2), gam = A^-1 (e^{A dt} - I) [0, 1/a]: the exact one-sample update
-    of the unit step response [S, S'] of 1/(a s^2 + b s + 1) on a grid of spacing dt."""
-    expm2(a, b, dt, phi)
-    input_weight(a, b, phi, gam)
 
 
 @inline
@@ -134,16 +104,16 @@ def _fit_at(theta, buf, info, h, step_scan, edge_scan, w1, w2, lag1):
     i_edge = _first_sample(tau_edge, dt, n)
     phi = np.empty((2, 2))
     gam = np.empty(2)
-    _step_weights(a, b, dt, phi, gam)
+    step_weights(a, b, dt, phi, gam)
     p00, p01, p10, p11 = phi[0, 0], phi[0, 1], phi[1, 0], phi[1, 1]
     g0, g1 = gam[0], gam[1]
     # the responses at their first samples (state [S, S'] of the unit step at tau > 0)
     s0 = s1 = e0 = e1 = 0.0
     if i_step < n:
-        _step_weights(a, b, tau_step + i_step * dt, phi, gam)
+        step_weights(a, b, tau_step + i_step * dt, phi, gam)
         s0, s1 = gam[0], gam[1]
     if i_edge < n:
-        _step_weights(a, b, tau_edge + i_edge * dt, phi, gam)
+        step_weights(a, b, tau_edge + i_edge * dt, phi, gam)
         e0, e1 = gam[0], gam[1]
     offset = buf[0]  # sums about the first sample: no cancellation for a large pv
     sx = sxx = sy = sxy = syy = 0.0
@@ -206,6 +176,19 @@ def _parabola(x0, d, buf, info, h, step_scan, edge_scan, w1, w2, lag1):
     return x0 + 0.5 * d * (fm - fp) / (fm - 2.0 * f0 + fp)
 
 
+@inline
+def _parabolas(theta, d, lo, hi, buf, info, h, step_scan, edge_scan, w1, w2, lag1):
+    """Up to REFIT_PARABOLAS parabolic steps from theta, the first d wide, each REFIT_SHRINK
+    times narrower; stops once theta leaves (lo, hi) (a step that did not bracket the
+    minimum gives NaN, which is outside too)."""
+    for _ in range(REFIT_PARABOLAS):
+        if not (lo < theta < hi):
+            break
+        theta = _parabola(theta, d, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
+        d /= REFIT_SHRINK
+    return theta
+
+
 @jit
 def fit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lag1, theta_max):
     """(theta [s], y0, G) minimising the residual over theta in (0, theta_max]; NaNs when
@@ -235,12 +218,9 @@ def fit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lag1, theta_max):
     theta = math.nan
     if best_sse < f_below and best_sse < f_above and f_above < math.inf:
         theta = best + 0.5 * step * (f_below - f_above) / (f_below - 2.0 * best_sse + f_above)
-        d = 0.25 * step  # the grid's parabola is coarse: the next one a quarter step wide
-        for _ in range(REFIT_PARABOLAS):
-            if not (lo < theta < hi):
-                break
-            theta = _parabola(theta, d, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
-            d /= REFIT_SHRINK
+        # the grid's parabola is coarse: the next one a quarter step wide
+        theta = _parabolas(theta, 0.25 * step, lo, hi, buf, info, h, step_scan, edge_scan,
+                           w1, w2, lag1)
     if not (lo < theta < hi):
         lo, hi = _golden(lo, hi, GOLDEN_STEPS, buf, info, h, step_scan, edge_scan, w1, w2,
                          lag1)
@@ -264,13 +244,8 @@ def refit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lag1, theta_max, t
     hi = theta_last + span
     if not (lo > 0.0 and hi < theta_max):
         return fit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lag1, theta_max)
-    theta = theta_last
-    d = span
-    for _ in range(REFIT_PARABOLAS):
-        theta = _parabola(theta, d, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
-        if not (lo < theta < hi):
-            break
-        d /= REFIT_SHRINK
+    theta = _parabolas(theta_last, span, lo, hi, buf, info, h, step_scan, edge_scan, w1, w2,
+                       lag1)
     if not (lo < theta < hi):
         lo, hi = _golden(lo, hi, REFIT_STEPS, buf, info, h, step_scan, edge_scan, w1, w2,
                          lag1)

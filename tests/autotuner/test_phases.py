@@ -64,7 +64,6 @@ from autotuner.step_fit import (
     record_reset,
     record_sample,
     refit_pretest,
-    unit_step,
 )
 from autotuner.tuning import RULE_SIMC, RULE_ZN, tune
 from plant_sim.kernel import advance, output
@@ -967,6 +966,29 @@ def test_compute_inconsistent_measurements(dead_time, omega1, omega2):
     st = _compute_state(dead_time=dead_time, omega1=omega1, omega2=omega2)
     assert scan(phase_compute, st, tp, 0.0) == Phase.IDLE
     assert st[0]["error_id"] == ErrorId.MEASUREMENTS_INCONSISTENT
+
+
+def unit_step(tau, a, b):
+    """Closed-form unit step response of 1/(a s^2 + b s + 1) at tau [s] (0 for tau <= 0),
+    any damping: builds the records the fit is tested on."""
+    if tau <= 0.0:
+        return 0.0
+    disc = b * b - 4.0 * a
+    if disc > 1e-12 * b * b:
+        r = math.sqrt(disc)
+        t1 = 0.5 * (b + r)
+        t2 = a / t1
+        return 1.0 - (t1 * math.exp(-tau / t1) - t2 * math.exp(-tau / t2)) / (t1 - t2)
+    if disc < -1e-12 * b * b:
+        T = math.sqrt(a)
+        xi = b / (2.0 * T)
+        wd = math.sqrt(1.0 - xi * xi) / T
+        return 1.0 - math.exp(-xi * tau / T) * (
+            math.cos(wd * tau) + xi / math.sqrt(1.0 - xi * xi) * math.sin(wd * tau)
+        )
+    T = 0.5 * b
+    return 1.0 - (1.0 + tau / T) * math.exp(-tau / T)
+
 
 
 def _sopdt_record(st, K, theta, a, b, y0, h, step_scan, edge_scan, n, noise=None):
