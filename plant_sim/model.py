@@ -219,17 +219,25 @@ def _zoh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarra
     return e[:n, :n], e[:n, n]
 
 
+GRID_TOLERANCE = 1e-9
+"""A dead time within this many samples of the sample grid is taken as on it."""
+
+
+def split_delay(delay: float, h: float) -> tuple[int, float]:
+    """(d, f) with delay = d h + f, 0 <= f < h [s]; f = 0 within GRID_TOLERANCE samples."""
+    ratio = delay / h
+    if abs(ratio - round(ratio)) <= GRID_TOLERANCE:
+        return round(ratio), 0.0
+    d = math.floor(ratio)
+    return d, delay - d * h
+
+
 def discretize(spec: PlantSpec, sample_time: float) -> DiscretePlant:
     """Exact ZOH discretisation of spec at sample_time (s); the dead time is not rounded."""
     h = float(sample_time)
     if not math.isfinite(h) or h <= 0.0:
         raise PlantError(f"sample time must be finite and > 0 s, got {sample_time}")
-    ratio = spec.delay / h
-    if abs(ratio - round(ratio)) <= 1e-9:
-        delay_samples, f = round(ratio), 0.0
-    else:
-        delay_samples = math.floor(ratio)
-        f = spec.delay - delay_samples * h
+    delay_samples, f = split_delay(spec.delay, h)
     a, b, c, d = state_space(spec)
     if d != 0.0 and delay_samples == 0 and f == 0.0:
         raise PlantError(

@@ -6,7 +6,7 @@ import numpy as np
 import scipy.linalg
 
 from plant_sim.kernel import simulate
-from plant_sim.model import PlantError, PlantSpec, discretize, state_space
+from plant_sim.model import PlantError, PlantSpec, discretize, split_delay, state_space
 from plant_sim.sopdt_response import sopdt_abs_error_trapezoid
 
 INDEX_POINTS = 200001  # samples of each step response in the index I
@@ -89,9 +89,6 @@ def index_of_responses(y_plant: np.ndarray, y_model: np.ndarray, t_end: float,
     return float(np.trapezoid(err, dx=t_end / (y_plant.shape[0] - 1)) / s)
 
 
-_GRID_TOLERANCE = 1e-9  # a dead time within this many samples of the grid is on it (discretize)
-
-
 def sopdt_index(reference, K, theta, a, b) -> float:
     """I of the model K e^{-theta s} / (a s^2 + b s + 1) against ``reference``, the tuple
     (S, Tend, y_plant) of ``plant_reference(plant, points)``.
@@ -100,9 +97,8 @@ def sopdt_index(reference, K, theta, a, b) -> float:
     Tend, points), Tend, S)`` to rounding (both build the response by repeated one-step
     products, ~1e-12 apart per sample: I agrees to ~1e-10 relative at INDEX_POINTS), computed
     by one jitted loop that builds the model's response sample by sample (no arrays). The dead
-    time is split on the sample grid as ``discretize`` does: a theta within 1e-9 samples of
-    the grid is taken as on it. a == 0 is the first-order model K e^{-theta s} / (b s + 1),
-    as ``sopdt`` gives then.
+    time is split on the sample grid as ``discretize`` does (``split_delay``). a == 0 is the
+    first-order model K e^{-theta s} / (b s + 1), as ``sopdt`` gives then.
 
     Returns NaN, instead of the PlantError that ``sopdt`` raises, for a model that is not a
     plant: a non-finite K, theta, a or b, K == 0, theta < 0, a < 0 or b <= 0 (unstable,
@@ -116,14 +112,13 @@ def sopdt_index(reference, K, theta, a, b) -> float:
         return math.nan
     n = y_plant.shape[0]
     h = t_end / (n - 1)
-    ratio = theta / h
-    if ratio >= n:  # the dead time ends after Tend: the model is 0 throughout
+    d, f = split_delay(theta, h)
+    if theta / h >= n:  # the dead time ends after Tend: the model is 0 throughout
         k0, tau0 = n, 0.0
-    elif abs(ratio - round(ratio)) <= _GRID_TOLERANCE:
-        k0, tau0 = round(ratio), 0.0  # y = 0 at the sample on the dead time, then tau = j h
+    elif f == 0.0:
+        k0, tau0 = d, 0.0  # y = 0 at the sample on the dead time, then tau = j h
     else:
-        d = math.floor(ratio)
-        k0, tau0 = d + 1, h - (theta - d * h)  # first sample after the dead time
+        k0, tau0 = d + 1, h - f  # first sample after the dead time
     return float(sopdt_abs_error_trapezoid(y_plant, K, a, b, h, k0, tau0) / s)
 
 
