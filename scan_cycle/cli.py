@@ -183,9 +183,9 @@ def _run(args) -> int:
     cfg = load_config(args.config)
     _require_plotting(args)
     if not args.stepped:
-        from .precompile import start_background_compile
+        from .precompile import compile_for_cold_start
 
-        start_background_compile()
+        compile_for_cold_start()
     with threadpool_limits(1, user_api="blas"):  # small matrices: BLAS threads only spin
         x = run_experiment(cfg, stepped=args.stepped)
     d = to_json_dict(x)

@@ -1,17 +1,19 @@
-"""On a cold numba cache, compile the last kernels of the loop in a second process.
+"""On a cold numba cache, compile the loop's kernels in two processes.
 
-A cold start compiles about 30 kernels, most of the time numba's own Python work on one core.
-The loop types its callees in order, and the kernels of the last phases (the model fit, the
-refinement, the tuning rules) and of the block's end-of-test and outside-a-test scans do not
-depend on it: a child process compiles them into the shared on-disk cache while this process
-compiles the loop from the first phase on, and the loop then loads them from the cache
-(whichever comes second to a kernel loads it). Then the child compiles the quality index's
-kernels, which run after the loop. The child starts only when the cache does not hold its
-first kernel yet, and it inherits NUMBA_CACHE_DIR. Run as ``python -m scan_cycle.precompile``.
+A cold start compiles about 30 kernels, most of the time numba's own Python work. The phases
+and the block's scans are kernels of their own, which the loop only calls: compiled before
+it, in any process, the loop finds them in memory or in the on-disk cache. So on a cold
+cache this process starts a child that compiles the record fit's and the refinement's phases
+(about half the work), compiles the block's scans and the other phases itself, and waits
+until the child's are in the cache; the loop's own compile then loads them and compiles
+nothing twice. After those kernels the child compiles the quality index's, which run after
+the loop. The child starts only when the cache does not hold its first kernel yet, and it
+inherits NUMBA_CACHE_DIR. Run as ``python -m scan_cycle.precompile``.
 """
 
 import subprocess
 import sys
+import time
 
 import numba
 from numba import types
@@ -19,10 +21,19 @@ from numba import types
 from autotuner import block, phases
 from autotuner.records import PID_PARAMS, PID_STATE, TUNER_PARAMS, TUNER_STATE
 
-PHASE_KERNELS = (phases.phase_compute, phases.phase_refine, phases.phase_tune)
-"""The child's first work, in the order the loop needs it: the last phases, which the loop
-reaches after some 8 s of compiling the others (the model fit and the refinement are the
-largest). Then the block's end-of-test and outside-a-test scans, which it types last."""
+CHILD_PHASES = (phases.phase_compute, phases.phase_refine)
+"""The child's kernels, in the order the loop calls them: the closed form with the fit of
+the recorded pretest, and the refinement with its model loops."""
+
+PARENT_PHASES = (
+    phases.phase_freeze, phases.phase_gain_pretest, phases.phase_dead_time,
+    phases.phase_relay1, phases.phase_sat_relay1, phases.phase_relay2, phases.phase_sat_relay2,
+    phases.phase_tune,
+)
+"""The other phases, compiled by this process while the child compiles its own."""
+
+WAIT_LIMIT_S = 300.0  # the longest wait for the child; then the loop compiles what is missing
+_POLL_S = 0.02
 
 
 def _records() -> tuple:
@@ -37,21 +48,30 @@ def _phase_signature() -> tuple:
 
 
 def _block_kernels() -> tuple:
-    """(kernel, signature) of the block's finish and control scans as the simulation loop
-    calls them (pv, sp and h float; mode an int; the start edge a bool; pv always fresh)."""
-    f8 = types.float64
-    rec = _records()
+    """(kernel, signature) of the block's scans outside the phases, as the simulation loop
+    calls them (pv, sp, h and the manual value float; mode and error id ints; the start edge
+    a bool; pv always fresh)."""
+    f8, i8 = types.float64, types.int64
+    st, tp, pp, ps = _records()
     return (
-        (block._finish, (*rec, f8, f8, f8)),
-        (block._control_scan, (*rec, f8, f8, types.int64, types.boolean, f8,
+        (block._first_scan, (st, pp, ps, f8, f8, i8, f8, f8)),
+        (block._control_scan, (st, tp, pp, ps, f8, f8, i8, types.boolean, f8,
                                types.literal(True), f8)),
+        (block._abort, (st, pp, ps, f8, f8, f8, i8)),
+        (block._finish, (st, tp, pp, ps, f8, f8, f8)),
     )
 
 
-def kernels() -> list:
-    """Every kernel the child compiles, with its signature, in its order."""
+def child_kernels() -> list:
+    """(kernel, signature) of the loop's kernels the child compiles, in its order."""
     sig = _phase_signature()
-    return [(k, sig) for k in PHASE_KERNELS] + list(_block_kernels())
+    return [(k, sig) for k in CHILD_PHASES]
+
+
+def parent_kernels() -> list:
+    """(kernel, signature) of the loop's kernels this process compiles before the loop."""
+    sig = _phase_signature()
+    return list(_block_kernels()) + [(k, sig) for k in PARENT_PHASES]
 
 
 def _cached(kernel, sig) -> bool:
@@ -66,8 +86,10 @@ _children: list[subprocess.Popen] = []  # kept until exit: a child may outlive t
 
 
 def start_background_compile() -> subprocess.Popen | None:
-    """Start the child that compiles kernels() when the cache is cold; None when warm."""
-    if _cached(PHASE_KERNELS[0], _phase_signature()):
+    """Start the child that compiles child_kernels() (then the index's) when the cache is
+    cold; None when warm."""
+    kernel, sig = child_kernels()[0]
+    if _cached(kernel, sig):
         return None
     child = subprocess.Popen(
         [sys.executable, "-m", "scan_cycle.precompile"],
@@ -77,8 +99,31 @@ def start_background_compile() -> subprocess.Popen | None:
     return child
 
 
+def wait_for_child(child: subprocess.Popen, limit_s: float = WAIT_LIMIT_S) -> bool:
+    """Wait until the child's last loop kernel is in the cache (true), or the child ended
+    without it or limit_s passed (false: the loop compiles what is missing itself)."""
+    kernel, sig = child_kernels()[-1]
+    deadline = time.monotonic() + limit_s
+    while not _cached(kernel, sig):
+        if child.poll() is not None or time.monotonic() > deadline:
+            return _cached(kernel, sig)
+        time.sleep(_POLL_S)
+    return True
+
+
+def compile_for_cold_start() -> None:
+    """On a cold cache, have every kernel the loop calls compiled before the loop compiles:
+    the last phases by the child, the rest here. Nothing to do on a warm cache."""
+    child = start_background_compile()
+    if child is None:
+        return
+    for kernel, sig in parent_kernels():
+        kernel.compile(sig)
+    wait_for_child(child)
+
+
 def main() -> None:
-    for kernel, sig in kernels():
+    for kernel, sig in child_kernels():
         kernel.compile(sig)
     # then the quality index's kernels (the plant's and the SOPDT model's responses), which the
     # loop does not use: compiled by one small index (scipy is imported only now)

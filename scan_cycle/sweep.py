@@ -369,9 +369,9 @@ def sweep_command(args) -> int:
     _check_writable(args.json, "--json")
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers must be at least 1, got {args.workers}")
-    from .precompile import start_background_compile
+    from .precompile import compile_for_cold_start
 
-    start_background_compile()
+    compile_for_cold_start()
     res = run_sweep(spec, args.workers, progress=not args.no_progress)
     print(format_summary(res))
     if args.csv:

@@ -1,10 +1,12 @@
-"""The background compile of a cold start: the kernels the child compiles are the ones the
-simulation loop and the index I of the default plant's models call (same signatures), so
-the run loads them from the cache."""
+"""The two-process compile of a cold start: the kernels the child and this process compile
+before the loop are the ones the simulation loop and the index I of the default plant's
+models call (same signatures), so the loop compiles none of them again; the wait for the
+child ends when its kernels are cached, when it exits, or at the time limit."""
 
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -20,6 +22,8 @@ import sys
 from numba.core import event
 from scan_cycle import precompile
 precompile.main()
+for kernel, sig in precompile.parent_kernels():
+    kernel.compile(sig)
 compiled = set()
 class Listener(event.Listener):
     def on_start(self, ev):
@@ -33,15 +37,16 @@ x = run_experiment(load_config(sys.argv[1]))
 assert x.result.status == "done", x.result.status
 from plant_sim.kernel import _simulate
 from plant_sim.sopdt_response import sopdt_abs_error_trapezoid
-child = [k for k, _ in precompile.kernels()] + [_simulate, sopdt_abs_error_trapezoid]
-again = [k.py_func.__qualname__ for k in child if k.py_func in compiled]
+before = precompile.child_kernels() + precompile.parent_kernels()
+before = [k for k, _ in before] + [_simulate, sopdt_abs_error_trapezoid]
+again = [k.py_func.__qualname__ for k in before if k.py_func in compiled]
 print("compiled again:", again)
 assert not again
 assert "run_simulation" in {f.__qualname__ for f in compiled}
 """
 
 
-def test_the_loop_loads_every_kernel_the_child_compiled(tmp_path):
+def test_the_loop_compiles_no_kernel_compiled_before_it(tmp_path):
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
     out = subprocess.run(
         [sys.executable, "-c", _LOOP_AFTER_CHILD, str(ROOT / "configs" / "plant1_slow_scan.toml")],
@@ -54,3 +59,60 @@ def test_the_loop_loads_every_kernel_the_child_compiled(tmp_path):
 def test_no_child_on_a_warm_cache():
     precompile.main()  # compiles, or loads from this session's cache
     assert precompile.start_background_compile() is None
+
+
+def test_no_compile_here_on_a_warm_cache(monkeypatch):
+    precompile.main()
+    monkeypatch.setattr(precompile, "parent_kernels", lambda: pytest.fail("compiled"))
+    precompile.compile_for_cold_start()
+
+
+def test_every_phase_is_compiled_once_by_one_of_the_two():
+    from autotuner.enums import PHASE_NAMES
+
+    kernels = [k for k, _ in precompile.child_kernels() + precompile.parent_kernels()]
+    phases = [k.py_func.__name__ for k in kernels if k.py_func.__name__.startswith("phase_")]
+    assert sorted(phases) == sorted(f"phase_{name}" for name in PHASE_NAMES[1:])  # not idle
+
+
+def _stub_cache(monkeypatch, answers):
+    """_cached answers in turn (the last one from then on)."""
+    calls = []
+
+    def cached(kernel, sig):
+        calls.append(kernel)
+        return answers[min(len(calls), len(answers)) - 1]
+
+    monkeypatch.setattr(precompile, "_cached", cached)
+    return calls
+
+
+def test_the_wait_ends_when_the_child_kernels_are_cached(monkeypatch):
+    calls = _stub_cache(monkeypatch, [False, False, True])
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        assert precompile.wait_for_child(child, limit_s=20.0)
+        assert len(calls) == 3
+        assert child.poll() is None  # it was not waited for
+    finally:
+        child.kill()
+        child.wait()
+
+
+def test_the_wait_ends_when_the_child_exits_without_them(monkeypatch):
+    _stub_cache(monkeypatch, [False])
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    assert not precompile.wait_for_child(child, limit_s=60.0)
+    assert child.poll() == 0
+
+
+def test_the_wait_ends_at_its_limit(monkeypatch):
+    _stub_cache(monkeypatch, [False])
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        t0 = time.monotonic()
+        assert not precompile.wait_for_child(child, limit_s=0.2)
+        assert time.monotonic() - t0 < 10.0
+    finally:
+        child.kill()
+        child.wait()
