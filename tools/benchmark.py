@@ -1,13 +1,17 @@
 """Benchmarks of the scan loop and the CLI, measured in one run on this machine.
 
-    python tools/benchmark.py [--repeat 5]
+    python tools/benchmark.py [--repeat 5] [--cold 3]
 
 Prints: scans per second of the jitted simulation loop with the whole function block (paper
 plant 1 with and without the trace, and plant 4: five lags and a lead, 5 states); the same
 loop run as plain Python (the same code with numba's JIT disabled, in a subprocess, over the
 first scans of the test) and the ratio; the wall time of one whole plant-1 experiment after
-warm-up; `autotune run` wall time with a cold numba cache and a warm one, and its peak
-memory.
+warm-up; `autotune run` wall time with a cold numba cache (each of ``--cold`` runs in a new
+empty cache, and their median) and a warm one, and its peak memory.
+
+With the trace, the loop writes 17 bytes per scan into newly allocated memory, and the first
+touch of those pages is part of its time (about 0.6 ms of a plant-1 experiment on the 2-core
+development machine, whose page faults are slow); the row without the trace leaves it out.
 
 The loop figures are single-threaded: this process runs with one OpenBLAS thread, because
 the worker threads that the setup's small matrix calls (expm in the discretisation) wake
@@ -19,6 +23,7 @@ is timed as a user runs it (the BLAS default), and once more with one OpenBLAS t
 import argparse
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -98,16 +103,21 @@ def _cli_time(cache_dir: str, one_blas_thread: bool = False) -> tuple[float, flo
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--repeat", type=int, default=5, help="experiments timed per loop figure")
+    ap.add_argument("--cold", type=int, default=3, help="cold-cache runs of `autotune run`")
     args = ap.parse_args()
+    if args.repeat < 1 or args.cold < 1:
+        ap.error("--repeat and --cold must be at least 1")
     rate1, t1, n1 = _experiment_rate(CONFIGS / "plant1.toml", args.repeat)
     rate1_bare, t1_bare, _ = _experiment_rate(CONFIGS / "plant1.toml", args.repeat, trace=False)
     rate4, _, n4 = _experiment_rate(CONFIGS / "plant4.toml", args.repeat)
     py1 = _python_rate(CONFIGS / "plant1.toml")
-    with tempfile.TemporaryDirectory() as cold:
-        cold_wall, _ = _cli_time(cold)
-        warm_wall, peak = _cli_time(cold)
-        warm_one, _ = _cli_time(cold, one_blas_thread=True)
+    cold_walls = []
+    for _ in range(args.cold):
+        with tempfile.TemporaryDirectory() as cold:
+            cold_walls.append(_cli_time(cold)[0])
+            warm_wall, peak = _cli_time(cold)
+            warm_one, _ = _cli_time(cold, one_blas_thread=True)
     print("| quantity | value |")
     print("|---|---|")
     print(f"| jitted loop, plant 1 (whole block, {n1} scans) | {rate1 / 1e6:.2f} M scans/s |")
@@ -118,7 +128,9 @@ def main() -> None:
     print(f"| ratio jitted / plain Python | {rate1 / py1:.0f} |")
     print(f"| one whole plant-1 experiment after warm-up | {1e3 * t1:.1f} ms "
           f"({1e3 * t1_bare:.1f} ms without the trace) |")
-    print(f"| `autotune run`, cold numba cache | {cold_wall:.2f} s |")
+    print(f"| `autotune run`, cold numba cache (median of {len(cold_walls)}) | "
+          f"{statistics.median(cold_walls):.2f} s "
+          f"({' / '.join(f'{w:.2f}' for w in cold_walls)}) |")
     print(f"| `autotune run`, warm numba cache | {warm_wall:.2f} s |")
     print(f"| `autotune run`, warm numba cache, one OpenBLAS thread | {warm_one:.2f} s |")
     print(f"| `autotune run`, peak memory | {peak:.0f} MiB |")
