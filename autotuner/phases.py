@@ -527,14 +527,17 @@ def _relay_amplitude(st, tp, theta, h):
 
 
 @inline
-def _amplitude_dead_time(st, tp, a, b, h):
+def _amplitude_dead_time(st, tp, a, b, h, amplitude_now):
     """Dead time at which the model reproduces the measured ideal-relay amplitude: one
     Newton step from the current theta (the amplitude grows about 1 % per 0.1 s of theta).
     It pins theta independently of the recorded pretest. The amplitude's slope against
     theta is a secant taken once, at the first theta: the refinement moves theta by a few
-    per cent, over which the slope is nearly constant."""
+    per cent, over which the slope is nearly constant. ``amplitude_now``: the model's
+    amplitude at the current theta and frequencies when already simulated, else NaN."""
     theta = st.rtheta
-    a0 = _relay_amplitude(st, tp, theta, h)
+    a0 = amplitude_now
+    if math.isnan(a0):
+        a0 = _relay_amplitude(st, tp, theta, h)
     if not st.amplitude_slope > 0.0:
         step = max(AMPLITUDE_STEP * theta, 2.0 * h)
         a1 = _relay_amplitude(st, tp, theta + step, h)
@@ -568,18 +571,19 @@ def phase_refine(st, tp, pv, t, h):
         return Phase.TUNE
     st.refine_iter += 1
     B = tp.relay_amplitude
+    amplitude_now = math.nan  # the model's relay amplitude at this theta, a and b
     if st.refine_iter == 1:
-        _, amplitude_model = model_cycle(
+        _, amplitude_now = model_cycle(
             st.K, st.rtheta, a, b, h, Loop.RELAY, 0.0, B, st.hysteresis, st.filter_scans,
             st.period1_relay, tp, st,
         )
-        st.amplitude1_model = amplitude_model
-        if _dead_time_rule(st, tp, amplitude_model) == 1:
+        st.amplitude1_model = amplitude_now
+        if _dead_time_rule(st, tp, amplitude_now) == 1:
             return Phase.IDLE if st.error_id != ErrorId.NONE else Phase.REFINE
     if st.theta_source == THETA_STEP_FIT:
         theta = _combined_dead_time(
             _fit_record(st, tp, st.omega1_eff, st.omega2_eff, h),
-            _amplitude_dead_time(st, tp, a, b, h),
+            _amplitude_dead_time(st, tp, a, b, h, amplitude_now),
         )
         move = abs(theta - st.rtheta)
         if theta > 0.0 and move > st.theta_tol:

@@ -40,6 +40,7 @@ from autotuner.phases import (
     AMPLITUDE_STEP,
     FILTER_SHARE,
     FILTER_TARGET,
+    _amplitude_dead_time,
     phase_compute,
     phase_dead_time,
     phase_freeze,
@@ -1445,6 +1446,26 @@ def test_noisy_refine_takes_the_amplitude_slope_once_at_the_first_dead_time():
             break
     assert s["rtheta"] != theta0  # the dead time moved, the slope stayed
     assert s["amplitude_slope"] == slope
+
+
+def test_noisy_refine_newton_step_starts_from_a_known_amplitude():
+    # the first iteration has simulated the model's relay amplitude at this theta for the
+    # dead-time rule: the Newton step takes that amplitude instead of simulating it again
+    st = _noisy_refine_state()
+    tp = params(refine_max_iter=60)
+    assert scan(phase_compute, st, tp, 0.0) == Phase.REFINE
+    assert scan(phase_refine, st, tp, 0.0) == Phase.REFINE  # takes the slope
+    s = st[0]
+    theta, slope, measured = s["rtheta"], s["amplitude_slope"], s["amplitude1"]
+    a, b = solve_ab(theta, s["omega1_eff"], s["omega2_eff"], s["filter_delay"])
+    work = new_record(TUNER_STATE)[0]
+    simulated = model_cycle(s["K"], theta, a, b, H, Loop.RELAY, 0.0, B, s["hysteresis"],
+                            s["filter_scans"], s["period1_relay"], tp[0], work)[1]
+    for known in (0.99 * measured, 1.003 * measured):
+        assert _amplitude_dead_time(s, tp[0], a, b, H, known) == pytest.approx(
+            theta + (measured - known) / slope, rel=1e-12)
+    assert _amplitude_dead_time(s, tp[0], a, b, H, math.nan) == pytest.approx(
+        theta + (measured - simulated) / slope, rel=1e-12)
 
 
 def test_noisy_refine_reuses_the_record_fit_while_the_frequencies_stay():
