@@ -11,6 +11,7 @@ the loop. The child starts only when the cache does not hold its first kernel ye
 inherits NUMBA_CACHE_DIR. Run as ``python -m scan_cycle.precompile``.
 """
 
+import os
 import subprocess
 import sys
 import time
@@ -75,11 +76,16 @@ def parent_kernels() -> list:
 
 
 def _cached(kernel, sig) -> bool:
-    """Whether the on-disk cache holds kernel for sig (True if that cannot be told)."""
+    """Whether the on-disk cache holds kernel for sig: its index names a data file for sig and
+    the file is there (numba writes the index first, each file whole). Read without loading
+    the kernel, which the loop loads if it needs it; True if that cannot be told."""
     try:
-        return kernel._cache.load_overload(sig, kernel.targetctx) is not None
+        cache = kernel._cache
+        files = cache._cache_file
+        name = files._load_index().get(cache._index_key(sig, kernel.targetctx.codegen()))
     except AttributeError:  # a numba without this cache interface: do not start the child
         return True
+    return name is not None and os.path.exists(os.path.join(files._cache_path, name))
 
 
 _children: list[subprocess.Popen] = []  # kept until exit: a child may outlive the command

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
+from numba import types
 
 from scan_cycle import precompile
 
@@ -59,6 +60,13 @@ def test_the_loop_compiles_no_kernel_compiled_before_it(tmp_path):
 def test_no_child_on_a_warm_cache():
     precompile.main()  # compiles, or loads from this session's cache
     assert precompile.start_background_compile() is None
+
+
+def test_cached_tells_a_cached_signature_from_one_never_compiled():
+    precompile.main()
+    kernel, sig = precompile.child_kernels()[0]
+    assert precompile._cached(kernel, sig)
+    assert not precompile._cached(kernel, sig[:2] + (types.float32,) * 3)
 
 
 def test_no_compile_here_on_a_warm_cache(monkeypatch):
