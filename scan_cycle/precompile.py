@@ -119,7 +119,8 @@ def wait_for_child(child: subprocess.Popen, limit_s: float = WAIT_LIMIT_S) -> bo
 
 def compile_for_cold_start() -> None:
     """On a cold cache, have every kernel the loop calls compiled before the loop compiles:
-    the last phases by the child, the rest here. Nothing to do on a warm cache."""
+    the record fit's and the refinement's phases by the child, the others and the block's
+    scans here. Nothing to do on a warm cache."""
     child = start_background_compile()
     if child is None:
         return
