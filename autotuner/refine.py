@@ -95,8 +95,12 @@ def model_cycle(
     c0 = c[0]
     x0 = 0.0
     x1 = 0.0
-    ring = np.zeros(d + 2)  # past inputs, newest at head (plant_sim.model's ring layout)
-    size = d + 2
+    # past inputs, newest at head, in plant_sim.model's ring layout (a power of two >= d + 2)
+    size = 2
+    while size < d + 2:
+        size *= 2
+    ring = np.zeros(size)
+    mask = size - 1
     head = 0
     cyc = work.model_cycle
     cycle_reset(cyc)
@@ -123,32 +127,25 @@ def model_cycle(
             relay = saturation_relay(s_f, slope, amplitude)
         else:
             relay = ideal_relay(s_f, relay, amplitude, hysteresis)
-        cycle_update(
+        ended = cycle_update(
             cyc, s, s_f, k * h, h, hysteresis, tp.min_cycles, tp.period_tol, tp.amplitude_tol,
             0.0, 0.0,
         )
-        if loop != Loop.RELAY and not saturating and cyc[CY_N] >= 1.0:
-            saturating = True
-            cycle_reset(cyc)
-        elif cyc[CY_CONVERGED] == 1.0:
-            period = cyc[CY_PERIOD]
-            cycle_amplitude = cyc[CY_AMPLITUDE]
-            break
-        elif cyc[CY_N] >= tp.max_cycles:
-            break
+        if ended == 1:  # the cycle count and the convergence change only here
+            if loop != Loop.RELAY and not saturating:
+                saturating = True
+                cycle_reset(cyc)
+            elif cyc[CY_CONVERGED] == 1.0:
+                period = cyc[CY_PERIOD]
+                cycle_amplitude = cyc[CY_AMPLITUDE]
+                break
+            elif cyc[CY_N] >= tp.max_cycles:
+                break
         # plant_advance: push u[k], x[k+1] = ad x[k] + b_early u[k-d-1] + b_late u[k-d]
-        head += 1
-        if head == size:
-            head = 0
+        head = (head + 1) & mask
         ring[head] = relay
-        i_late = head - d
-        if i_late < 0:
-            i_late += size
-        i_early = i_late - 1
-        if i_early < 0:
-            i_early += size
-        u_late = ring[i_late]
-        u_early = ring[i_early]
+        u_late = ring[(head - d) & mask]
+        u_early = ring[(head - d - 1) & mask]
         x0_next = be0 * u_early + bl0 * u_late + a00 * x0 + a01 * x1
         x1 = be1 * u_early + bl1 * u_late + a10 * x0 + a11 * x1
         x0 = x0_next

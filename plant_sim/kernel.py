@@ -24,33 +24,20 @@ def plant_output(c, d, delay_samples, has_fraction, x, ring, head):
     for i in range(len(c)):
         y += c[i] * x[i]
     # u[k-1-j] is at head - j: j = d for u[k-d-1] (f > 0), j = d - 1 for u[k-d] (f == 0).
-    # j = -1 only occurs with D == 0 (see model).
-    size = ring.shape[0]
-    idx = head[0] - delay_samples + (0 if has_fraction else 1)
-    if idx < 0:
-        idx += size
-    if idx >= size:
-        idx -= size
-    return y + d * ring[idx]
+    # j = -1 only occurs with D == 0 (see model). The ring's size is a power of two.
+    mask = ring.shape[0] - 1
+    return y + d * ring[(head[0] - delay_samples + (0 if has_fraction else 1)) & mask]
 
 
 @inline
 def plant_advance(ad, b_early, b_late, delay_samples, x, ring, head, u):
     """Push u[k] into the ring and step x[k] -> x[k+1] in place."""
-    size = ring.shape[0]
-    newest = head[0] + 1
-    if newest == size:
-        newest = 0
+    mask = ring.shape[0] - 1  # the ring's size is a power of two
+    newest = (head[0] + 1) & mask
     ring[newest] = u
     head[0] = newest
-    i_late = newest - delay_samples
-    if i_late < 0:
-        i_late += size
-    i_early = i_late - 1
-    if i_early < 0:
-        i_early += size
-    u_late = ring[i_late]
-    u_early = ring[i_early]
+    u_late = ring[(newest - delay_samples) & mask]
+    u_early = ring[(newest - delay_samples - 1) & mask]
     # Row i of an upper Hessenberg ad uses x[i-1] (saved in prev before it was overwritten)
     # and x[i:], which are still old.
     n = len(b_early)

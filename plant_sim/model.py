@@ -10,14 +10,15 @@ Scan order (one scan k of the loop):
   3. ``plant_advance(..., u[k])``: pushes ``u[k]`` into the ring, then
      ``x[k+1] = ad x[k] + b_early u[k-d-1] + b_late u[k-d]``.
 
-Ring indexing: the ring holds ``d + 2`` past inputs; ``head[0]`` is the index of the newest one.
-Between scans the newest is ``u[k-1]``, so ``u[k-1-j]`` is at ``(head - j) mod (d + 2)`` for
-``0 <= j <= d + 1``. The output needs ``u(kh - theta)``, which is ``u[k-d-1]`` (``j = d``) when
-``f > 0`` and ``u[k-d]`` (``j = d - 1``) when ``f == 0``. For ``d == 0, f == 0`` that would be
-``u[k]``, not yet known: ``discretize`` rejects it when ``D != 0`` (with ``D == 0`` the term
-vanishes and the kernel reads a harmless in-range slot). In ``plant_advance``, after the push
-the newest is ``u[k]``, so ``u[k-d]`` is at ``head - d`` and ``u[k-d-1]`` at ``head - d - 1``
-(mod ``d + 2``).
+Ring indexing: the ring holds the past inputs in ``ring_size(d)`` slots (a power of two, at
+least ``d + 2``, so that an index wraps with a mask instead of a branch); ``head[0]`` is the
+index of the newest one. Between scans the newest is ``u[k-1]``, so ``u[k-1-j]`` is at
+``(head - j) mod size`` for ``0 <= j <= d + 1``. The output needs ``u(kh - theta)``, which is
+``u[k-d-1]`` (``j = d``) when ``f > 0`` and ``u[k-d]`` (``j = d - 1``) when ``f == 0``. For
+``d == 0, f == 0`` that would be ``u[k]``, not yet known: ``discretize`` rejects it when
+``D != 0`` (with ``D == 0`` the term vanishes and the kernel reads a harmless slot). In
+``plant_advance``, after the push the newest is ``u[k]``, so ``u[k-d]`` is at ``head - d`` and
+``u[k-d-1]`` at ``head - d - 1`` (mod size).
 
 The state coordinates are the real Schur form of the controllable canonical realisation, so
 ``ad`` is upper (quasi-)triangular; the kernel relies on that (upper Hessenberg) to update
@@ -156,12 +157,17 @@ KERNEL_TUPLE_ORDER = 8
 """Largest plant order whose weights the kernels take as tuples (see DiscretePlant.weights)."""
 
 
+def ring_size(delay_samples: int) -> int:
+    """Slots of the input ring for d whole delay samples: the smallest power of two >= d + 2."""
+    return 1 << (delay_samples + 1).bit_length()
+
+
 @dataclass
 class PlantState:
     """Mutable plant state for the kernels (see the module docstring for the ring layout)."""
 
     x: np.ndarray  # (n,) float64
-    ring: np.ndarray  # (d+2,) float64, past inputs
+    ring: np.ndarray  # (ring_size(d),) float64, past inputs
     head: np.ndarray  # (1,) int64, index in ring of the newest input
 
 
@@ -205,7 +211,7 @@ class DiscretePlant:
         """Steady state for the constant input u_init held forever."""
         n = self.ad.shape[0]
         x = np.linalg.solve(np.eye(n) - self.ad, self.b_early + self.b_late) * float(u_init)
-        ring = np.full(self.delay_samples + 2, float(u_init))
+        ring = np.full(ring_size(self.delay_samples), float(u_init))
         return PlantState(x=x, ring=ring, head=np.zeros(1, dtype=np.int64))
 
 

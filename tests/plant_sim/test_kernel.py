@@ -5,7 +5,7 @@ import pytest
 import scipy.signal
 
 from plant_sim.kernel import advance, output, plant_advance, plant_output, simulate
-from plant_sim.model import KERNEL_TUPLE_ORDER, PlantSpec, discretize
+from plant_sim.model import KERNEL_TUPLE_ORDER, PlantSpec, discretize, ring_size
 from plant_sim.quality import step_response
 
 PLANT4_NUM = (4.5, 3.0)  # 3 (1.5 s + 1)
@@ -165,7 +165,7 @@ def test_kernels_step_by_step_match_simulate(form):
                       state.head, uk)
         assert state.ring[state.head[0]] == uk
         heads.add(int(state.head[0]))
-    assert heads == set(range(dplant.delay_samples + 2))
+    assert heads == set(range(ring_size(dplant.delay_samples)))
     np.testing.assert_array_equal(y, simulate(dplant, u, 0.25))
 
 

@@ -12,6 +12,7 @@ from plant_sim.model import (
     PlantState,
     discretize,
     measurement_noise,
+    ring_size,
 )
 
 PLANT1 = PlantSpec((2.0,), (20.0, 12.0, 1.0), 3.0)
@@ -133,11 +134,18 @@ def test_biproper_feedthrough():
     assert dplant.delay_samples == 50 and dplant.delay_fraction == 0.0
 
 
+@pytest.mark.parametrize("d, size", [(0, 2), (1, 4), (2, 4), (3, 8), (6, 8), (7, 16),
+                                     (510, 512), (511, 1024)])
+def test_ring_size_is_the_smallest_power_of_two_holding_d_plus_2(d, size):
+    assert ring_size(d) == size
+
+
 def test_new_state_layout():
     dplant = discretize(PlantSpec((2.0,), (20.0, 12.0, 1.0), 2.0137), 0.01)
     state = dplant.new_state(1.5)
     assert isinstance(state, PlantState)
-    assert state.ring.shape == (203,) and np.all(state.ring == 1.5)
+    assert dplant.delay_samples == 201
+    assert state.ring.shape == (256,) and np.all(state.ring == 1.5)  # a power of two >= d + 2
     assert state.head.shape == (1,) and state.head.dtype == np.int64
     # steady state: x is a fixed point of the update and the output is K * u
     x_next = dplant.ad @ state.x + (dplant.b_early + dplant.b_late) * 1.5
