@@ -112,12 +112,11 @@ def main() -> None:
     rate1_bare, t1_bare, _ = _experiment_rate(CONFIGS / "plant1.toml", args.repeat, trace=False)
     rate4, _, n4 = _experiment_rate(CONFIGS / "plant4.toml", args.repeat)
     py1 = _python_rate(CONFIGS / "plant1.toml")
-    cold_walls = []
-    for _ in range(args.cold):
-        with tempfile.TemporaryDirectory() as cold:
-            cold_walls.append(_cli_time(cold)[0])
-            warm_wall, peak = _cli_time(cold)
-            warm_one, _ = _cli_time(cold, one_blas_thread=True)
+    with tempfile.TemporaryDirectory() as root:
+        caches = [os.path.join(root, str(i)) for i in range(args.cold)]
+        cold_walls = [_cli_time(cache)[0] for cache in caches]
+        warm_wall, peak = _cli_time(caches[-1])
+        warm_one, _ = _cli_time(caches[-1], one_blas_thread=True)
     print("| quantity | value |")
     print("|---|---|")
     print(f"| jitted loop, plant 1 (whole block, {n1} scans) | {rate1 / 1e6:.2f} M scans/s |")

@@ -34,8 +34,9 @@ def test_the_digest_follows_every_source_of_the_packages(tmp_path, monkeypatch):
     changed = source_digest()
     (tmp_path / "scan_cycle" / "new_module.py").unlink()
     assert changed != source_digest()
+    before = source_digest()
     (tmp_path / "README.md").write_text("not a source")  # outside the packages
-    assert source_digest() == source_digest()
+    assert source_digest() == before
 
 
 def test_every_kernel_keys_its_cache_by_the_digest():
