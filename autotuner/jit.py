@@ -47,7 +47,9 @@ class SourceStampedCache(FunctionCache):
 
 def _kernel_decorator(**options):
     def decorate(fn):
-        kernel = njit(cache=True, nogil=True, error_model="numpy", **options)(fn)
+        # cache=False and the cache set here: numba's own would be built and discarded (each
+        # build checks its directory by writing a file)
+        kernel = njit(cache=False, nogil=True, error_model="numpy", **options)(fn)
         kernel._cache = SourceStampedCache(fn)
         return kernel
 
