@@ -89,8 +89,8 @@ def test_unknown_ids_and_bad_frames_are_ignored_and_counted(slow_scan_reference)
 
 
 def test_emulator_stop_is_a_stale_input_fault_with_u0_restored():
-    cfg = load_config(None)
-    x, io = over_the_bus(cfg, stop_after=20_000)
+    cfg = load_config(SLOW_SCAN)
+    x, io = over_the_bus(cfg, timeout_s=0.05, stop_after=1000)  # 200 s in: the relay runs
     r = x.result
     assert r.status == "error" and r.error["code"] == ErrorId.STALE_INPUT
     assert x.trace.cv[-1] == pytest.approx(cfg.process.operating_point, abs=1e-9)
@@ -154,8 +154,8 @@ def test_realtime_session_against_a_free_running_emulator():
 
 
 def test_stuck_alive_counter_is_a_stale_input_fault():
-    cfg = load_config(None)
-    x, io = over_the_bus(cfg, stuck_counter_after=15_000)
+    cfg = load_config(SLOW_SCAN)
+    x, io = over_the_bus(cfg, timeout_s=0.05, stuck_counter_after=750)
     assert x.result.error["code"] == ErrorId.STALE_INPUT
     assert io.counters.alive_repeated > cfg.tuner.stale_scans
     assert x.trace.cv[-1] == pytest.approx(cfg.process.operating_point, abs=1e-9)
