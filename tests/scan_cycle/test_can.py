@@ -44,6 +44,7 @@ def over_the_bus(cfg, inject=None, timeout_s=1.0, **faults):
     io = CanProcessIO(ctrl_bus, lockstep=True, timeout_s=timeout_s)
     try:
         x = run_experiment(cfg, process=io, quality=False)
+        io.send_status(x.result)  # the emulator stops on it (else it waits out its timeout)
     finally:
         thread.join(5.0)
         plant_bus.shutdown()
