@@ -9,12 +9,36 @@ jitted loop can run the same block.
 """
 
 import math
+import operator
+
+import numpy as np
+from numba import typeof, types
 
 from .block import scan_step
 from .enums import ERROR_MESSAGES, ERROR_NAMES, Mode
 from .records import PID_STATE, TUNER_STATE, new_record
 from .result import TuneResult, read_result
 from .settings import PidSettings, TunerSettings
+
+
+_SCALARS = (types.float64, types.float64, types.int64, types.boolean, types.boolean,
+            types.float64, types.boolean)  # pv, sp, mode, start, abort, manual_value, pv_fresh
+
+
+_COMPILED_SCANS: dict = {}
+
+
+def _compiled_scan(records: tuple):
+    """scan_step compiled (or loaded) for these records' types and FunctionBlock.scan's
+    converted scalars, kept per record layout. Called directly it skips numba's type dispatch
+    of every call, which for the four record arguments costs about 10 us (the scan itself
+    well under 1 us). With numba's JIT disabled, scan_step itself."""
+    if not hasattr(scan_step, "compile"):
+        return scan_step
+    key = tuple((type(r), r.dtype) for r in records)
+    if key not in _COMPILED_SCANS:
+        _COMPILED_SCANS[key] = scan_step.compile(tuple(typeof(r) for r in records) + _SCALARS)
+    return _COMPILED_SCANS[key]
 
 
 class FunctionBlock:
@@ -26,6 +50,7 @@ class FunctionBlock:
         self.tuner_params = tuner.to_record()
         self.pid_params = pid.to_record()
         self.pid_state = new_record(PID_STATE)
+        self._bound = None  # (records, their compiled scan), bound at the first scan
 
     def scan(
         self,
@@ -41,19 +66,16 @@ class FunctionBlock:
         pv_fresh false marks a scan without a new measurement (the output is held)."""
         if mode not in (Mode.MANUAL, Mode.AUTO):
             raise ValueError(f"mode must be Mode.MANUAL or Mode.AUTO, got {mode!r}")
-        return scan_step(
-            self.state,
-            self.tuner_params,
-            self.pid_params,
-            self.pid_state,
-            float(pv),
-            float(sp),
-            int(mode),
-            bool(start),
-            bool(abort),
-            float(manual_value),
-            bool(pv_fresh),
-        )
+        records = (self.state, self.tuner_params, self.pid_params, self.pid_state)
+        if self._bound is None:
+            self._bound = records, _compiled_scan(records)
+        bound, scan = self._bound
+        # the compiled scan reads its records by their types' layout: records other than the
+        # ones it was bound to (reassigned attributes) go through numba's checked dispatch
+        if not all(map(operator.is_, records, bound)):
+            scan = scan_step
+        return scan(*records, float(pv), float(sp), int(mode), bool(start), bool(abort),
+                    float(manual_value), bool(pv_fresh))
 
     def settle(self, cv: float, sp: float) -> None:
         """Start as a loop already settled in automatic: output cv, pv at the setpoint sp."""
@@ -67,7 +89,8 @@ class FunctionBlock:
         ps["initialized"] = 1
 
     def _field(self, name: str):
-        return self.state[0][name]
+        # through a plain ndarray view: a recarray's field look-up costs five times more
+        return self.state.view(np.ndarray)[name][0]
 
     @property
     def phase(self) -> int:
