@@ -22,12 +22,14 @@ from numba import types
 from autotuner import block, phases
 from autotuner.records import PID_PARAMS, PID_STATE, TUNER_PARAMS, TUNER_STATE
 
-CHILD_PHASES = (phases.phase_compute, phases.phase_refine)
-"""The child's kernels, in the order the loop calls them: the closed form with the fit of
-the recorded pretest, and the refinement with its model loops."""
+CHILD_PHASES = (phases.phase_compute, phases.phase_refine, phases.phase_dead_time)
+"""The child's kernels: the closed form with the fit of the recorded pretest, the refinement
+with its model loops, and the dead-time timer, which shares no compiled callee with the
+others' (with it the two processes take about as long: measured 7.9 s for the child's first
+two against 9.4 s for this process's kernels with it)."""
 
 PARENT_PHASES = (
-    phases.phase_freeze, phases.phase_gain_pretest, phases.phase_dead_time,
+    phases.phase_freeze, phases.phase_gain_pretest,
     phases.phase_relay1, phases.phase_sat_relay1, phases.phase_relay2, phases.phase_sat_relay2,
     phases.phase_tune,
 )
