@@ -20,7 +20,6 @@ from .records import PID_STATE, TUNER_STATE, new_record
 from .result import TuneResult, read_result
 from .settings import PidSettings, TunerSettings
 
-
 _SCALARS = (types.float64, types.float64, types.int64, types.boolean, types.boolean,
             types.float64, types.boolean)  # pv, sp, mode, start, abort, manual_value, pv_fresh
 

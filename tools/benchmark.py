@@ -1,13 +1,15 @@
 """Benchmarks of the scan loop and the CLI, measured in one run on this machine.
 
-    python tools/benchmark.py [--repeat 5] [--cold 3]
+    python tools/benchmark.py [--repeat 5] [--cold 3] [--no-sweep]
 
 Prints: scans per second of the jitted simulation loop with the whole function block (paper
 plant 1 with and without the trace, and plant 4: five lags and a lead, 5 states); the same
 loop run as plain Python (the same code with numba's JIT disabled, in a subprocess, over the
 first scans of the test) and the ratio; the wall time of one whole plant-1 experiment after
 warm-up; `autotune run` wall time with a cold numba cache (each of ``--cold`` runs in a new
-empty cache, and their median) and a warm one, and its peak memory.
+empty cache, and their median) and a warm one, and its peak memory; the wall time of
+`autotune sweep configs/sweep_plant1_noise.toml` (10,000 noisy plant-1 experiments on all
+cores, warm cache; about a minute, skipped with ``--no-sweep``).
 
 With the trace, the loop writes 17 bytes per scan into newly allocated memory, and the first
 touch of those pages is part of its time (about 0.6 ms of a plant-1 experiment on the 2-core
@@ -36,6 +38,7 @@ os.environ["OPENBLAS_NUM_THREADS"] = "1"  # before numpy and scipy load OpenBLAS
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
 REFERENCE_SCANS = 20_000
+SWEEP_SPEC = CONFIGS / "sweep_plant1_noise.toml"
 
 _REFERENCE = """
 import sys, time
@@ -101,10 +104,20 @@ def _cli_time(cache_dir: str, one_blas_thread: bool = False) -> tuple[float, flo
     return wall, peak
 
 
+def _sweep_time(cache_dir: str) -> float:
+    """Wall seconds of `autotune sweep SWEEP_SPEC`, as a user runs it, with the given cache."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir)
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "scan_cycle.cli", "sweep", str(SWEEP_SPEC),
+                    "--no-progress"], env=env, cwd=ROOT, capture_output=True, check=True)
+    return time.perf_counter() - t0
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5, help="experiments timed per loop figure")
     ap.add_argument("--cold", type=int, default=3, help="cold-cache runs of `autotune run`")
+    ap.add_argument("--no-sweep", action="store_true", help="skip the 10,000-experiment sweep")
     args = ap.parse_args()
     if args.repeat < 1 or args.cold < 1:
         ap.error("--repeat and --cold must be at least 1")
@@ -117,6 +130,7 @@ def main() -> None:
         cold_walls = [_cli_time(cache)[0] for cache in caches]
         warm_wall, peak = _cli_time(caches[-1])
         warm_one, _ = _cli_time(caches[-1], one_blas_thread=True)
+        sweep = None if args.no_sweep else _sweep_time(caches[-1])
     print("| quantity | value |")
     print("|---|---|")
     print(f"| jitted loop, plant 1 (whole block, {n1} scans) | {rate1 / 1e6:.2f} M scans/s |")
@@ -133,6 +147,11 @@ def main() -> None:
     print(f"| `autotune run`, warm numba cache | {warm_wall:.2f} s |")
     print(f"| `autotune run`, warm numba cache, one OpenBLAS thread | {warm_one:.2f} s |")
     print(f"| `autotune run`, peak memory | {peak:.0f} MiB |")
+    if sweep is not None:
+        from scan_cycle.sweep import default_workers
+
+        print(f"| `autotune sweep` of 10,000 noisy plant-1 experiments ({default_workers()} "
+              f"workers, warm cache) | {sweep:.1f} s |")
 
 
 if __name__ == "__main__":

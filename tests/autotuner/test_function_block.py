@@ -45,8 +45,9 @@ def test_scan_equals_the_kernel_on_copies_of_the_records_through_a_test():
         advance(dp, x_fb, cv_fb)
         advance(dp, x_k, cv_k)
     assert fb.phase >= Phase.RELAY1  # the test got past the pretest
-    for mine, kernels in zip((fb.state, fb.tuner_params, fb.pid_params, fb.pid_state), records):
-        assert mine.tobytes() == kernels.tobytes()
+    mine = (fb.state, fb.tuner_params, fb.pid_params, fb.pid_state)
+    for facade, kernels in zip(mine, records, strict=True):
+        assert facade.tobytes() == kernels.tobytes()
 
 
 def test_a_record_of_another_layout_is_refused_by_the_checked_dispatch():
