@@ -28,16 +28,17 @@ _COMPILED_SCANS: dict = {}
 
 
 def _compiled_scan(records: tuple):
-    """scan_step compiled (or loaded) for these records' types and FunctionBlock.scan's
-    converted scalars, kept per record layout. Called directly it skips numba's type dispatch
-    of every call, which for the four record arguments costs about 10 us (the scan itself
-    well under 1 us). With numba's JIT disabled, scan_step itself."""
+    """scan_step compiled (or loaded) for these records' numba types and FunctionBlock.scan's
+    converted scalars, kept per signature. Called directly it skips numba's type dispatch of
+    every call, which for the four record arguments costs about 10 us (the scan itself well
+    under 1 us); typing the records here once costs about 2 ms. With numba's JIT disabled,
+    scan_step itself."""
     if not hasattr(scan_step, "compile"):
         return scan_step
-    key = tuple((type(r), r.dtype) for r in records)
-    if key not in _COMPILED_SCANS:
-        _COMPILED_SCANS[key] = scan_step.compile(tuple(typeof(r) for r in records) + _SCALARS)
-    return _COMPILED_SCANS[key]
+    sig = tuple(typeof(r) for r in records) + _SCALARS
+    if sig not in _COMPILED_SCANS:
+        _COMPILED_SCANS[sig] = scan_step.compile(sig)
+    return _COMPILED_SCANS[sig]
 
 
 class FunctionBlock:
