@@ -3,10 +3,10 @@ damping): used by the refinement's model loops and the pretest record fit."""
 
 import math
 
-from .jit import inline
+from .jit import inline, jit
 
 
-@inline
+@jit  # a kernel of its own: inlined, its 11 call sites took 0.8 s more to compile
 def expm2(a, b, t, out):
     """out = e^{A t} for A = [[0, 1], [-1/a, -b/a]], a > 0, b > 0, t >= 0 (any damping).
 

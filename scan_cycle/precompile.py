@@ -1,14 +1,14 @@
 """On a cold numba cache, compile the loop's kernels in two processes.
 
 A cold start compiles about 30 kernels, most of the time numba's own Python work. The phases
-and the block's scans are kernels of their own, which the loop only calls: compiled before
-it, in any process, the loop finds them in memory or in the on-disk cache. So on a cold
-cache this process starts a child that compiles the record fit's and the refinement's phases
-(about half the work), compiles the block's scans and the other phases itself, and waits
-until the child's are in the cache; the loop's own compile then loads them and compiles
-nothing twice. After those kernels the child compiles the quality index's, which run after
-the loop. The child starts only when the cache does not hold its first kernel yet, and it
-inherits NUMBA_CACHE_DIR. Run as ``python -m scan_cycle.precompile``.
+and the block's scans are kernels of their own, which the loop only calls: compiled before it,
+in any process, the loop finds them in memory or in the on-disk cache. So on a cold cache this
+process starts a child that compiles the record fit's, the refinement's and the dead-time
+timer's phases (about half the work), compiles the block's scans and the other phases itself,
+and waits until the child's are in the cache; the loop's own compile then loads them and
+compiles nothing twice. After those kernels the child compiles the quality index's, which run
+after the loop. The child starts only when the cache does not hold its first kernel yet, and
+it inherits NUMBA_CACHE_DIR. Run as ``python -m scan_cycle.precompile``.
 """
 
 import os
@@ -24,9 +24,8 @@ from autotuner.records import PID_PARAMS, PID_STATE, TUNER_PARAMS, TUNER_STATE
 
 CHILD_PHASES = (phases.phase_compute, phases.phase_refine, phases.phase_dead_time)
 """The child's kernels: the closed form with the fit of the recorded pretest, the refinement
-with its model loops, and the dead-time timer, which shares no compiled callee with the
-others' (with it the two processes take about as long: measured 7.9 s for the child's first
-two against 9.4 s for this process's kernels with it)."""
+with its model loops, then the dead-time timer, which shares no compiled callee with this
+process's kernels; so the two processes take about as long (6.3 s and 6.6 s in one cold start)."""
 
 PARENT_PHASES = (
     phases.phase_freeze, phases.phase_gain_pretest,
