@@ -4,6 +4,7 @@
 import argparse
 import json
 import math
+import os
 import sys
 
 from .config import ConfigError, load_config
@@ -194,21 +195,31 @@ def _run(args) -> int:
     return 0 if d["status"] == "done" else 1
 
 
+def _command(args) -> int:
+    if args.command == "run":
+        return _run(args)
+    if args.command == "tune":
+        return _tune(args)
+    if args.command == "can":
+        return _can(args)
+    if args.command == "plant-emulator":
+        return _emulator(args)
+    if args.command == "sweep":
+        from .sweep import sweep_command
+
+        return sweep_command(args)
+    return 2
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
-        if args.command == "run":
-            return _run(args)
-        if args.command == "tune":
-            return _tune(args)
-        if args.command == "can":
-            return _can(args)
-        if args.command == "plant-emulator":
-            return _emulator(args)
-        if args.command == "sweep":
-            from .sweep import sweep_command
-
-            return sweep_command(args)
+        rc = _command(args)
+        sys.stdout.flush()  # a reader that left shows here, not as a message at exit
+        return rc
+    except BrokenPipeError:  # the reader of stdout left (`| head`): stop without a message
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
     except OSError as exc:
         print(f"autotune: error: {exc.filename}: {exc.strerror}", file=sys.stderr)
         return 2
@@ -217,7 +228,6 @@ def main(argv=None) -> int:
             raise
         print(f"autotune: error: {exc}", file=sys.stderr)
         return 2
-    return 2
 
 
 if __name__ == "__main__":

@@ -39,6 +39,36 @@ def test_console_script_bad_config_no_traceback(tmp_path):
     assert "Traceback" not in p.stderr and "delay is required" in p.stderr
 
 
+class _ClosedPipe:
+    """A stdout whose reader has left (`autotune run | head -1` after the first line)."""
+
+    def __init__(self, fd):
+        self._fd = fd
+
+    def write(self, text):
+        raise BrokenPipeError(32, "Broken pipe")
+
+    def flush(self):
+        raise BrokenPipeError(32, "Broken pipe")
+
+    def fileno(self):
+        return self._fd
+
+
+def test_a_reader_that_leaves_ends_the_command_quietly(tmp_path, capsys, monkeypatch):
+    """No "autotune: error: None: Broken pipe": exit 1, nothing on stderr, and stdout's file
+    descriptor then points at the null device (the interpreter's last flush goes there)."""
+    out = tmp_path / "stdout"
+    with open(out, "w") as f:
+        monkeypatch.setattr(sys, "stdout", _ClosedPipe(f.fileno()))
+        monkeypatch.setattr("scan_cycle.cli._command", lambda args: print("Status: done") or 0)
+        rc = main(["run"])
+        f.write("after")  # to the null device now, not the file
+    assert rc == 1
+    assert capsys.readouterr().err == ""
+    assert out.read_text() == ""
+
+
 @pytest.mark.slow
 def test_run_default_writes_json_and_trace(tmp_path, capsys):
     j, t = tmp_path / "r.json", tmp_path / "t.csv"
