@@ -31,7 +31,7 @@ def _compiled_scan(records: tuple):
     """scan_step compiled (or loaded) for these records' numba types and FunctionBlock.scan's
     converted scalars, kept per signature. Called directly it skips numba's type dispatch of
     every call, which for the four record arguments costs about 10 us (the scan itself well
-    under 1 us); typing the records here once costs about 2 ms. With numba's JIT disabled,
+    under 1 us); typing the records here once costs about 1 ms. With numba's JIT disabled,
     scan_step itself."""
     if not hasattr(scan_step, "compile"):
         return scan_step

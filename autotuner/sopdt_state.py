@@ -6,7 +6,7 @@ import math
 from .jit import inline, jit
 
 
-@jit  # a kernel of its own: inlined, its 11 call sites took 0.8 s more to compile
+@jit  # a kernel of its own: inlined at 11 call sites it took 1.5 s more to compile
 def expm2(a, b, t, out):
     """out = e^{A t} for A = [[0, 1], [-1/a, -b/a]], a > 0, b > 0, t >= 0 (any damping).
 
