@@ -109,7 +109,7 @@ def _start_test(st, tp, pp, ps, mode_request, sp):
     st.phase_start[Phase.FREEZE] = 0.0
 
 
-@inline
+@jit
 def _end_test(st, pp, ps, pv, sp, h, u):
     """Common exit: output to u, PID seeded for a bumpless start."""
     t = st.tune_scans * h

@@ -411,7 +411,7 @@ def model_form(a, b):
     return ModelForm.OVERDAMPED if disc > 0.0 else ModelForm.UNDERDAMPED
 
 
-@inline
+@jit
 def _fit_record(st, tp, w1, w2, h):
     """Fit K and theta to the recorded pretest (a and b from the closed form with w1, w2);
     returns theta (NaN on failure) and updates K. The fit depends on w1 and w2 alone: with
@@ -435,7 +435,7 @@ def _fit_record(st, tp, w1, w2, h):
     return theta
 
 
-@inline
+@jit
 def _closed_form(st, theta):
     """The closed-form model for dead time theta; 0 if a or b is not positive."""
     st.theta = theta

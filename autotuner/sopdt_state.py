@@ -52,7 +52,7 @@ def input_weight(a, b, e, out):
     out[1] = v0
 
 
-@inline
+@jit
 def step_weights(a, b, t, e, g):
     """e = e^{A t} (2x2) and g = A^-1 (e^{A t} - I) [0, 1/a]: the exact update of the state
     [y, y'] of 1/(a s^2 + b s + 1) over t under a constant unit input (ZOH)."""

@@ -176,7 +176,7 @@ def _parabola(x0, d, buf, info, h, step_scan, edge_scan, w1, w2, lag1):
     return x0 + 0.5 * d * (fm - fp) / (fm - 2.0 * f0 + fp)
 
 
-@inline
+@jit
 def _parabolas(theta, d, lo, hi, buf, info, h, step_scan, edge_scan, w1, w2, lag1):
     """Up to REFIT_PARABOLAS parabolic steps from theta, the first d wide, each REFIT_SHRINK
     times narrower; stops once theta leaves (lo, hi) (a step that did not bracket the
