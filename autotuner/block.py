@@ -151,9 +151,15 @@ def _finish(st, tp, pp, ps, pv, sp, h):
 def _tuning_scan(st, tp, pp, ps, pv, sp, h):
     st.tune_scans += 1
     st.phase_scans += 1
-    t = st.tune_scans * h
     current = st.phase
-    nxt = run_phase(st, tp, pv, t, h)
+    nxt = run_phase(st, tp, pv, st.tune_scans * h, h)
+    _after_phase(st, tp, pp, ps, pv, sp, h, current, nxt)
+
+
+@jit
+def _after_phase(st, tp, pp, ps, pv, sp, h, current, nxt):
+    """The rest of a tuning scan: abort on the phase's error, finish after the tuning phase,
+    else enter the next phase and output u0 + bias + relay."""
     if st.error_id != ErrorId.NONE:
         _abort(st, pp, ps, pv, sp, h, st.error_id)
         return
@@ -161,6 +167,7 @@ def _tuning_scan(st, tp, pp, ps, pv, sp, h):
         _finish(st, tp, pp, ps, pv, sp, h)
         return
     if nxt != current:
+        t = st.tune_scans * h
         st.phase_end[current] = t
         st.phase_start[nxt] = t
         st.phase = nxt
@@ -169,7 +176,7 @@ def _tuning_scan(st, tp, pp, ps, pv, sp, h):
     pid_track(pp, ps, sp, pv, h, st.cv)
 
 
-@inline
+@jit
 def _supervise(st, tp, pv, sp, mode_request, abort_edge, pv_fresh):
     """Fault checks of a tuning scan, in priority order: an error id, -1 for a stale scan
     that is held (no phase progress), or 0 when the scan may run."""
@@ -240,8 +247,11 @@ def scan_step(
 
     ``pv_fresh`` false marks a scan without a new measurement (bus timeout): the output is
     held, and too many in a row during a test raise the stale-input fault. Inlined into the
-    simulation loop: only the tuning scan's own path is copied there, the rare paths (first
-    scan, outside a test, abort, finish) are compiled once as kernels of their own."""
+    simulation loop, which compiles last, after every kernel it calls: only the edges and the
+    phase dispatch are copied there. The fault checks, the rest of a tuning scan and the rare
+    paths (first scan, outside a test, abort, finish) are kernels of their own, compiled
+    before the loop (the loop's compile took 1.8-1.9 s instead of 2.4-2.7 s, and a plant-1
+    experiment 0-3 % longer)."""
     st = state[0]
     tp = tuner_params[0]
     pp = pid_params[0]

@@ -4,8 +4,8 @@ A cold start compiles about 30 kernels, most of the time numba's own Python work
 and the block's scans are kernels of their own, which the loop only calls: compiled before it,
 in any process, the loop finds them in memory or in the on-disk cache. So on a cold cache this
 process starts a child that compiles the record fit's, the refinement's and the dead-time
-timer's phases (about half the work), compiles the block's scans and the other phases itself,
-and waits until the child's are in the cache; the loop's own compile then loads them and
+timer's phases, the first scan and the fault checks (about half the work), compiles the
+block's other scans and the other phases itself, and waits until the child's are in the cache; the loop's own compile then loads them and
 compiles nothing twice. After those kernels the child compiles the quality index's, which run
 after the loop. The child starts only when the cache does not hold its first kernel yet, and
 it inherits NUMBA_CACHE_DIR. Run as ``python -m scan_cycle.precompile``.
@@ -23,9 +23,10 @@ from autotuner import block, phases
 from autotuner.records import PID_PARAMS, PID_STATE, TUNER_PARAMS, TUNER_STATE
 
 CHILD_PHASES = (phases.phase_compute, phases.phase_refine, phases.phase_dead_time)
-"""The child's kernels: the closed form with the fit of the recorded pretest, the refinement
+"""The child's phases: the closed form with the fit of the recorded pretest, the refinement
 with its model loops, then the dead-time timer, which shares no compiled callee with this
-process's kernels; so the two processes take about as long (6.3 s and 6.6 s in one cold start)."""
+process's kernels. With the first scan and the fault checks after them, the two processes
+take about as long (7.3 s and 7.4 s in one cold start)."""
 
 PARENT_PHASES = (
     phases.phase_freeze, phases.phase_gain_pretest,
@@ -51,23 +52,34 @@ def _phase_signature() -> tuple:
 
 def _block_kernels() -> tuple:
     """(kernel, signature) of the block's scans outside the phases, as the simulation loop
-    calls them (pv, sp, h and the manual value float; mode and error id ints; the start edge
-    a bool; pv always fresh)."""
+    calls them (pv, sp, h and the manual value float; mode, phase and error id ints; the
+    start edge a bool; never an abort, pv always fresh)."""
     f8, i8 = types.float64, types.int64
     st, tp, pp, ps = _records()
     return (
-        (block._first_scan, (st, pp, ps, f8, f8, i8, f8, f8)),
         (block._control_scan, (st, tp, pp, ps, f8, f8, i8, types.boolean, f8,
                                types.literal(True), f8)),
         (block._abort, (st, pp, ps, f8, f8, f8, i8)),
         (block._finish, (st, tp, pp, ps, f8, f8, f8)),
+        (block._after_phase, (st, tp, pp, ps, f8, f8, f8, i8, i8)),
+    )
+
+
+def _child_block_kernels() -> tuple:
+    """(kernel, signature) of the block's scans that call no kernel of the others: the first
+    scan and the fault checks, compiled by the child after its phases."""
+    f8, i8 = types.float64, types.int64
+    st, tp, pp, ps = _records()
+    return (
+        (block._first_scan, (st, pp, ps, f8, f8, i8, f8, f8)),
+        (block._supervise, (st, tp, f8, f8, i8, types.literal(False), types.literal(True))),
     )
 
 
 def child_kernels() -> list:
     """(kernel, signature) of the loop's kernels the child compiles, in its order."""
     sig = _phase_signature()
-    return [(k, sig) for k in CHILD_PHASES]
+    return [(k, sig) for k in CHILD_PHASES] + list(_child_block_kernels())
 
 
 def parent_kernels() -> list:
