@@ -307,7 +307,7 @@ def moving_average(m, ring, x, n):
     (One exit: see cycle_update.)"""
     mean = x
     if n > 1:
-        head = int(m[MA_HEAD])
+        head = np.uint64(m[MA_HEAD])  # unsigned: numba adds no wraparound check to ring[head]
         filled = int(m[MA_FILLED])
         if filled == n:
             m[MA_SUM] -= ring[head]
@@ -316,7 +316,6 @@ def moving_average(m, ring, x, n):
             m[MA_FILLED] = filled
         ring[head] = x
         m[MA_SUM] += x
-        head += 1
-        m[MA_HEAD] = 0.0 if head == n else head
+        m[MA_HEAD] = 0.0 if m[MA_HEAD] + 1.0 == n else m[MA_HEAD] + 1.0
         mean = m[MA_SUM] / filled
     return mean
