@@ -1,14 +1,15 @@
 """On a cold numba cache, compile the loop's kernels in two processes.
 
-A cold start compiles about 30 kernels, most of the time numba's own Python work. The phases
+A cold start compiles about 35 kernels, most of the time numba's own Python work. The phases
 and the block's scans are kernels of their own, which the loop only calls: compiled before it,
 in any process, the loop finds them in memory or in the on-disk cache. So on a cold cache this
 process starts a child that compiles the record fit's, the refinement's and the dead-time
 timer's phases, the first scan and the fault checks (about half the work), compiles the
-block's other scans and the other phases itself, and waits until the child's are in the cache; the loop's own compile then loads them and
-compiles nothing twice. After those kernels the child compiles the quality index's, which run
-after the loop. The child starts only when the cache does not hold its first kernel yet, and
-it inherits NUMBA_CACHE_DIR. Run as ``python -m scan_cycle.precompile``.
+block's other scans and the other phases itself, and waits until the child's are in the
+cache; the loop's own compile then loads them and compiles nothing twice. After those kernels
+the child compiles the quality index's, which run after the loop. The child starts only when
+the cache does not hold its first kernel yet, and it inherits NUMBA_CACHE_DIR. Run as
+``python -m scan_cycle.precompile``.
 """
 
 import os
