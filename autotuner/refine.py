@@ -100,11 +100,8 @@ def model_cycle(
     while size < d + 2:
         size *= 2
     ring = np.zeros(size)
-    # unsigned ring indices: numba checks a signed index for wraparound on every access
-    mask = np.uint64(size - 1)
-    head = np.uint64(0)
-    one = np.uint64(1)
-    ud = np.uint64(d)
+    mask = size - 1
+    head = 0
     cyc = work.model_cycle
     cycle_reset(cyc)
     ma = work.model_ma
@@ -145,10 +142,12 @@ def model_cycle(
             elif cyc[CY_N] >= tp.max_cycles:
                 break
         # plant_advance: push u[k], x[k+1] = ad x[k] + b_early u[k-d-1] + b_late u[k-d]
-        head = (head + one) & mask
-        ring[head] = relay
-        u_late = ring[(head - ud) & mask]
-        u_early = ring[(head - ud - one) & mask]
+        head = (head + 1) & mask
+        # unsigned indices (the masked values are >= 0): numba checks a signed index for
+        # wraparound on every access
+        ring[np.uint64(head)] = relay
+        u_late = ring[np.uint64((head - d) & mask)]
+        u_early = ring[np.uint64((head - d - 1) & mask)]
         x0_next = be0 * u_early + bl0 * u_late + a00 * x0 + a01 * x1
         x1 = be1 * u_early + bl1 * u_late + a10 * x0 + a11 * x1
         x0 = x0_next

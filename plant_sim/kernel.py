@@ -24,23 +24,21 @@ def plant_output(c, d, delay_samples, has_fraction, x, ring, head):
     for i in range(len(c)):
         y += c[i] * x[i]
     # u[k-1-j] is at head - j: j = d for u[k-d-1] (f > 0), j = d - 1 for u[k-d] (f == 0).
-    # j = -1 only occurs with D == 0 (see model). The ring's size is a power of two; the
-    # index is unsigned (wraps modulo 2^64, then the mask), so numba adds no wraparound check.
-    mask = np.uint64(ring.shape[0] - 1)
-    j = np.uint64(delay_samples - (0 if has_fraction else 1))
-    return y + d * ring[(np.uint64(head[0]) - j) & mask]
+    # j = -1 only occurs with D == 0 (see model). The ring's size is a power of two. The
+    # masked index is >= 0 and made unsigned: numba checks a signed index for wraparound.
+    mask = ring.shape[0] - 1
+    return y + d * ring[np.uint64((head[0] - delay_samples + (0 if has_fraction else 1)) & mask)]
 
 
 @inline
 def plant_advance(ad, b_early, b_late, delay_samples, x, ring, head, u):
     """Push u[k] into the ring and step x[k] -> x[k+1] in place."""
-    mask = np.uint64(ring.shape[0] - 1)  # a power of two; unsigned indices as in plant_output
-    newest = (np.uint64(head[0]) + np.uint64(1)) & mask
-    ring[newest] = u
+    mask = ring.shape[0] - 1  # the ring's size is a power of two; unsigned indices as above
+    newest = (head[0] + 1) & mask
+    ring[np.uint64(newest)] = u
     head[0] = newest
-    late = np.uint64(delay_samples)
-    u_late = ring[(newest - late) & mask]
-    u_early = ring[(newest - late - np.uint64(1)) & mask]
+    u_late = ring[np.uint64((newest - delay_samples) & mask)]
+    u_early = ring[np.uint64((newest - delay_samples - 1) & mask)]
     # Row i of an upper Hessenberg ad uses x[i-1] (saved in prev before it was overwritten)
     # and x[i:], which are still old.
     n = len(b_early)

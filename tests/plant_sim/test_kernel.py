@@ -182,3 +182,42 @@ def test_a_plant_above_the_tuple_order_runs_on_its_arrays():
     np.testing.assert_array_equal(y, simulate(dplant, np.ones(2000)))
     ref = step_response(spec, sample_times(0.05, 2000))  # exact, by expm
     assert np.max(np.abs(np.asarray(y) - ref)) <= 1e-9 * 1.5
+
+
+
+_RING_CASES = (  # (num, den, delay): no delay, a fraction of a scan, biproper whole and fraction
+    ((2.0,), (20.0, 12.0, 1.0), 0.0), ((2.0,), (20.0, 12.0, 1.0), 0.055),
+    ((1.0, 2.0), (1.0, 1.0), 0.03), ((1.0, 2.0), (1.0, 1.0), 0.035),
+)
+_PLAIN_PYTHON = """
+import ast
+import sys
+import numpy as np
+from plant_sim.kernel import simulate
+from plant_sim.model import PlantSpec, discretize
+u = np.random.default_rng(3).normal(size=300)
+for num, den, delay in ast.literal_eval(sys.argv[1]):
+    np.save(sys.stdout.buffer, simulate(discretize(PlantSpec(num, den, delay), 0.01), u, 0.5))
+"""
+
+
+def test_plain_python_kernels_give_the_jitted_samples_without_warnings():
+    """With numba's JIT disabled (the benchmark's plain-Python reference) the kernels run as
+    numpy code: the unsigned ring indices raise no warning (warnings are errors here) and
+    every sample equals the jitted one, with and without dead time and feedthrough."""
+    import io
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    out = subprocess.run([sys.executable, "-W", "error", "-c", _PLAIN_PYTHON, repr(_RING_CASES)],
+                         cwd=Path(__file__).resolve().parents[2], env=env,
+                         capture_output=True, timeout=120)
+    assert out.returncode == 0, out.stderr.decode()
+    buf = io.BytesIO(out.stdout)
+    u = np.random.default_rng(3).normal(size=300)
+    for num, den, delay in _RING_CASES:
+        jitted = simulate(discretize(PlantSpec(num, den, delay), 0.01), u, 0.5)
+        np.testing.assert_array_equal(np.load(buf), jitted)
