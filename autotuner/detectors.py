@@ -316,6 +316,7 @@ def moving_average(m, ring, x, n):
             m[MA_FILLED] = filled
         ring[head] = x
         m[MA_SUM] += x
-        m[MA_HEAD] = 0.0 if m[MA_HEAD] + 1.0 == n else m[MA_HEAD] + 1.0
+        following = m[MA_HEAD] + 1.0
+        m[MA_HEAD] = 0.0 if following == n else following
         mean = m[MA_SUM] / filled
     return mean

@@ -1,14 +1,15 @@
 """The one place that sets the numba options, so every kernel compiles alike.
 
 ``jit`` makes a compiled function of its own: the entry points (the simulation loop, the
-phases, the block's rare scans), the large kernels called from several places (the model
-cycle, the pretest fit, the tuning rules, the 2x2 matrix exponential) and the helpers that run
-once per test or per fit but are called from several kernels (the closed form, the record fit,
-its parabolic steps, the step weights, the end of a test), since numba types and lowers an
-inlined body anew at every call site. ``inline`` is for everything else: numba copies its body
-into the jitted caller (before type inference), so the scan path has no call overhead and no
-separately compiled, cached and re-linked library per helper. Called from Python, an
-``inline`` kernel compiles on its own like a ``jit`` one (the tests drive them that way).
+phases, the block's scans around the phase dispatch), the large kernels called from several
+places (the model cycle, the pretest fit, the tuning rules, the 2x2 matrix exponential) and
+the helpers that run once per test or per fit but are called from several kernels (the
+closed form, the record fit, its parabolic steps, the step weights, the end of a test), since
+numba types and lowers an inlined body anew at every call site. ``inline`` is for everything
+else: numba copies its body into the jitted caller (before type inference), so the scan path
+has no call overhead and no separately compiled, cached and re-linked library per helper.
+Called from Python, an ``inline`` kernel compiles on its own like a ``jit`` one (the tests
+drive them that way).
 
 Both cache the compiled code on disk. numba keys a cached kernel by its own source file's
 time stamp only, while the code it holds includes every kernel it calls or inlines, from
