@@ -1,5 +1,11 @@
 """The discrete plant against independent continuous-time references, and the scan order."""
 
+import io
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 import scipy.signal
@@ -205,12 +211,6 @@ def test_plain_python_kernels_give_the_jitted_samples_without_warnings():
     """With numba's JIT disabled (the benchmark's plain-Python reference) the kernels run as
     numpy code: the unsigned ring indices raise no warning (warnings are errors here) and
     every sample equals the jitted one, with and without dead time and feedthrough."""
-    import io
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-
     env = dict(os.environ, NUMBA_DISABLE_JIT="1")
     out = subprocess.run([sys.executable, "-W", "error", "-c", _PLAIN_PYTHON, repr(_RING_CASES)],
                          cwd=Path(__file__).resolve().parents[2], env=env,
