@@ -9,7 +9,7 @@ buffers would take more than LIMIT_BYTES is refused with the key to change.
 - the index I's step response of the plant: INDEX_POINTS samples over 10 lag sums, whose
   dead-time ring is at that much finer step;
 - a sweep's rows: all are kept for the summary and --json (8 KB each at the peak, measured);
-- with figures (``scan_cycle.plots``), the trace figure's lines and the closed-loop figure's
+- with figures (``scan_cycle.report.plots``), the trace figure's lines and the closed-loop figure's
   responses over 8 times (lag sum + dead time) at the scan period, with their lines
   (matplotlib keeps some 45 B per point of a line: 140 and 190 B per sample measured).
 """

@@ -7,8 +7,8 @@ import math
 import os
 import sys
 
-from .atomic import atomic_open, check_output_path
-from .config import ConfigError, check_size, load_config
+from scan_cycle.atomic import atomic_open, check_output_path
+from scan_cycle.config import ConfigError, check_size, load_config
 
 # The exceptions that are a user's mistake (one line, exit code 2), by module. A command
 # imports only what it uses, so only the modules already loaded are checked.
@@ -18,9 +18,9 @@ USER_ERRORS = {
     "autotuner.settings": "SettingsError",
     "plant_sim.model": "PlantError",
     "scan_cycle.retune": "RetuneError",
-    "scan_cycle.plots": "PlotError",
-    "scan_cycle.can_cli": "BusError",
-    "scan_cycle.can_io": "CanUnavailable",
+    "scan_cycle.report.plots": "PlotError",
+    "scan_cycle.can.cli": "BusError",
+    "scan_cycle.can.adapter": "CanUnavailable",
 }
 
 
@@ -61,7 +61,7 @@ def _parser() -> argparse.ArgumentParser:
         help="closed-loop time constant [s] for simc/imc (default: the run's; 0 = theta)",
     )
     tune.add_argument("--json", metavar="PATH", help="write the settings and robustness as JSON")
-    from .can_cli import add_bus_arguments
+    from scan_cycle.can.cli import add_bus_arguments
 
     bus = sub.add_parser("can", help="autotune over a CAN bus against a plant emulator (lockstep)")
     add_bus_arguments(bus)
@@ -99,9 +99,9 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _can(args) -> int:
-    from .can_cli import run_can
-    from .can_io import FIRST_FRAME_S
-    from .report import summary, to_json_dict
+    from scan_cycle.can.adapter import FIRST_FRAME_S
+    from scan_cycle.can.cli import run_can
+    from scan_cycle.report.result import summary, to_json_dict
 
     cfg = load_config(args.config)
     _check_outputs(args, cfg)
@@ -113,7 +113,7 @@ def _can(args) -> int:
         raise ConfigError("--wait and --timeout must be > 0")
     timing = None
     if args.realtime:
-        from .can_cli import CONTROLLER_RECEIVES, open_bus, run_realtime_session
+        from scan_cycle.can.cli import CONTROLLER_RECEIVES, open_bus, run_realtime_session
 
         bus = open_bus(args.interface, args.channel, CONTROLLER_RECEIVES)
         try:
@@ -146,7 +146,7 @@ def _can(args) -> int:
 def _require_plotting(args) -> None:
     """Fail before the test when figures are asked for and matplotlib is missing."""
     if getattr(args, "plot", None) or getattr(args, "report", None):
-        from .plots import pyplot
+        from scan_cycle.report.plots import pyplot
 
         pyplot()
 
@@ -161,7 +161,7 @@ def _check_outputs(args, cfg=None) -> None:
     if plot:
         check_output_path(plot, directory=True, option="--plot")
     if report:
-        from .markdown_report import default_figure_dir
+        from scan_cycle.report.markdown import default_figure_dir
 
         check_output_path(default_figure_dir(report), directory=True, option="--report")
     if cfg is not None and (plot or report):
@@ -177,18 +177,18 @@ def _write_outputs(args, x, d: dict) -> None:
     if args.trace:
         x.trace.to_csv(args.trace)
     if args.plot:
-        from .plots import write_plots
+        from scan_cycle.report.plots import write_plots
 
         for path in write_plots(x, args.plot):
             print(f"wrote {path}")
     if getattr(args, "report", None):
-        from .markdown_report import write_report
+        from scan_cycle.report.markdown import write_report
 
         print(f"wrote {write_report(x, args.report)}")
 
 
 def _emulator(args) -> int:
-    from .can_cli import run_emulator
+    from scan_cycle.can.cli import run_emulator
 
     if not 0.0 <= args.drop_rate < 1.0 or args.latency < 0.0 or not args.timeout > 0.0:
         raise ConfigError("--drop-rate must be in [0, 1), --latency >= 0 and --timeout > 0")
@@ -212,7 +212,7 @@ def _emulator(args) -> int:
 
 
 def _tune(args) -> int:
-    from .retune import format_retune, load_result, retune
+    from scan_cycle.retune import format_retune, load_result, retune
 
     _check_outputs(args)
     d = load_result(args.result)
@@ -229,14 +229,14 @@ def _tune(args) -> int:
 def _run(args) -> int:
     from threadpoolctl import threadpool_limits
 
-    from .experiment import run_experiment
-    from .report import summary, to_json_dict
+    from scan_cycle.experiment import run_experiment
+    from scan_cycle.report.result import summary, to_json_dict
 
     cfg = load_config(args.config)
     _check_outputs(args, cfg)
     _require_plotting(args)
     if not args.stepped:
-        from .precompile import compile_for_cold_start
+        from scan_cycle.precompile import compile_for_cold_start
 
         compile_for_cold_start()
     with threadpool_limits(1, user_api="blas"):  # small matrices: BLAS threads only spin
@@ -257,7 +257,7 @@ def _command(args) -> int:
     if args.command == "plant-emulator":
         return _emulator(args)
     if args.command == "sweep":
-        from .sweep import sweep_command
+        from scan_cycle.sweep.engine import sweep_command
 
         return sweep_command(args)
     return 2

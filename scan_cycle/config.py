@@ -17,9 +17,8 @@ from pathlib import Path
 
 from autotuner.settings import PidSettings, SettingsError, TunerSettings
 from plant_sim.model import PlantError, PlantSpec
-
-from .budget import over_budget
-from .textfile import UnreadableInput, read_text
+from scan_cycle.budget import over_budget
+from scan_cycle.textfile import UnreadableInput, read_text
 
 
 class ConfigError(ValueError):

@@ -11,12 +11,11 @@ from autotuner.function_block import FunctionBlock
 from autotuner.result import Model, TuneResult
 from plant_sim.model import DiscretePlant, PlantSpec, discretize, measurement_noise
 from plant_sim.quality import plant_reference, sopdt_index
-
-from .config import Config
-from .process_io import ProcessIO, SimulatedProcess
-from .sim_loop import run_simulation
-from .stepped import run_stepped
-from .trace import Trace
+from scan_cycle.config import Config
+from scan_cycle.process_io import ProcessIO, SimulatedProcess
+from scan_cycle.sim_loop import run_simulation
+from scan_cycle.stepped import run_stepped
+from scan_cycle.trace import Trace
 
 TRACE_SCANS = 1 << 18
 """Scans of trace allocated first (4.5 MB; a paper plant's whole test at h = 0.01 s)."""

@@ -28,8 +28,7 @@ from autotuner.tuning import RULE_NAMES, RULE_ZN, tune
 from plant_sim.kernel import plant_advance, plant_output
 from plant_sim.model import DiscretePlant, PlantError, discretize
 from plant_sim.quality import sopdt
-
-from .textfile import UnreadableInput, read_text
+from scan_cycle.textfile import UnreadableInput, read_text
 
 DERIV_FILTER = 10.0
 

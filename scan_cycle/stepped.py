@@ -13,9 +13,8 @@ import numpy as np
 
 from autotuner.enums import ErrorId, Mode
 from autotuner.function_block import FunctionBlock
-
-from .process_io import ProcessIO
-from .trace import Trace
+from scan_cycle.process_io import ProcessIO
+from scan_cycle.trace import Trace
 
 
 class ProcessFault(Exception):

@@ -8,8 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from autotuner.enums import PHASE_NAMES
-
-from .atomic import atomic_open
+from scan_cycle.atomic import atomic_open
 
 COLUMNS = ("t", "sp", "pv", "cv", "phase")
 

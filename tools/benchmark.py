@@ -196,7 +196,7 @@ def main() -> None:
     print(f"| `autotune run`, warm numba cache, one OpenBLAS thread | {warm_one:.2f} s |")
     print(f"| `autotune run`, peak memory | {peak:.0f} MiB |")
     if sweep is not None:
-        from scan_cycle.sweep import default_workers
+        from scan_cycle.sweep.engine import default_workers
 
         print(f"| `autotune sweep` of 10,000 noisy plant-1 experiments ({default_workers()} "
               f"workers, warm cache) | {sweep:.1f} s |")

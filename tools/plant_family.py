@@ -5,7 +5,7 @@ and judged against the targets below.
     python tools/plant_family.py [--workers N] [--subset N] [--families fopdt,lag] [--seed S]
                                  [--noise 0,0.01] [--csv PATH] [--markdown PATH]
 
-Per plant and noise level (scan_cycle.family.plant_rows): done or the error name, the
+Per plant and noise level (scan_cycle.sweep.family.plant_rows): done or the error name, the
 warnings, I_ar of the model used for tuning and I_best of the best SOPDT fit of the true step
 response (plant_sim.reference), stability and Ms of the returned PID on the true plant, and
 the test length in ultimate periods Tu of the true plant. Noise is white, a fraction of |K B|.
@@ -27,7 +27,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from plant_sim.family import FAMILIES, FamilyError, plant_family  # noqa: E402
-from scan_cycle.family import COLUMNS, NOISE_FRACTIONS, run_family  # noqa: E402
+from scan_cycle.sweep.family import COLUMNS, NOISE_FRACTIONS, run_family  # noqa: E402
 
 DONE_TARGET = {0.0: 99.0, "noisy": 97.0}  # % of plants done, noise-free / with noise
 MS_MAX = 2.0  # every done run stable with Ms at most this

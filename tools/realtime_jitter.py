@@ -14,9 +14,9 @@ import uuid
 import can
 
 from plant_sim.model import discretize
-from scan_cycle.can_cli import run_realtime_session
+from scan_cycle.can.cli import run_realtime_session
+from scan_cycle.can.emulator import PlantEmulator
 from scan_cycle.config import load_config
-from scan_cycle.plant_emulator import PlantEmulator
 
 
 def main() -> None:

@@ -12,7 +12,7 @@ from scan_cycle import budget
 from scan_cycle.cli import main
 from scan_cycle.config import ConfigError, parse_config
 from scan_cycle.retune import RetuneError, load_result
-from scan_cycle.sweep_spec import SweepSpecError, parse_sweep_spec
+from scan_cycle.sweep.spec import SweepSpecError, parse_sweep_spec
 from scan_cycle.textfile import MAX_INPUT_BYTES
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"

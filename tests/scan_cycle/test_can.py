@@ -15,17 +15,17 @@ can = pytest.importorskip("can")
 from autotuner.enums import ErrorId  # noqa: E402
 from plant_sim.model import discretize  # noqa: E402
 from scan_cycle import plant_emulator as emulator_module  # noqa: E402
-from scan_cycle.can_cli import warm_up  # noqa: E402
-from scan_cycle.can_frames import (  # noqa: E402
+from scan_cycle.can.adapter import CanProcessIO, load_dbc  # noqa: E402
+from scan_cycle.can.cli import warm_up  # noqa: E402
+from scan_cycle.can.emulator import PlantEmulator  # noqa: E402
+from scan_cycle.can.frames import (  # noqa: E402
     MAX_DELTA_COUNTER,
     BusCounters,
     FrameChecker,
     protected_frames,
 )
-from scan_cycle.can_io import CanProcessIO, load_dbc  # noqa: E402
 from scan_cycle.config import load_config  # noqa: E402
 from scan_cycle.experiment import run_experiment  # noqa: E402
-from scan_cycle.plant_emulator import PlantEmulator  # noqa: E402
 
 pytestmark = [pytest.mark.can, pytest.mark.slow]
 
@@ -358,7 +358,7 @@ def test_an_emulator_bus_error_ends_its_run_with_a_fault():
 
 def test_realtime_session_against_a_free_running_emulator():
     from autotuner.enums import Phase
-    from scan_cycle.can_cli import run_realtime_session
+    from scan_cycle.can.cli import run_realtime_session
 
     cfg = load_config(None)
     channel = f"rt-{uuid.uuid4()}"
@@ -382,7 +382,7 @@ def test_realtime_session_against_a_free_running_emulator():
 
 
 def test_realtime_session_bus_error_is_an_io_fault():
-    from scan_cycle.can_cli import run_realtime_session
+    from scan_cycle.can.cli import run_realtime_session
 
     cfg = load_config(None)
     channel = f"rt-fault-{uuid.uuid4()}"
@@ -442,7 +442,7 @@ def test_two_percent_frame_loss_keeps_the_time_base(seed):
 
 def _first_bus_fails(monkeypatch, **fail):
     """open_bus gives the first caller (the controller) a FailingBus."""
-    import scan_cycle.can_cli as cli_mod
+    import scan_cycle.can.cli as cli_mod
 
     real = cli_mod.open_bus
     calls = []
@@ -562,7 +562,7 @@ def test_cli_emulator_bus_fault_is_one_line_exit_1(capsys, monkeypatch):
 
 
 def test_the_commands_filter_the_bus_to_the_frames_their_side_reads():
-    from scan_cycle.can_cli import CONTROLLER_RECEIVES, EMULATOR_RECEIVES, open_bus
+    from scan_cycle.can.cli import CONTROLLER_RECEIVES, EMULATOR_RECEIVES, open_bus
 
     channel = f"filter-{uuid.uuid4()}"
     sender = bus(channel)

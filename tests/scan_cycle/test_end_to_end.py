@@ -12,7 +12,7 @@ import pytest
 
 from scan_cycle.config import load_config
 from scan_cycle.experiment import run_experiment
-from scan_cycle.report import summary, to_json_dict
+from scan_cycle.report.result import summary, to_json_dict
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 TRUE = {1: (2.0, 3.0, 10.0, 2.0), 2: (1.0, 2.0, 10.0, 1.0), 5: (2.0, 1.0, 10.0, 5.0)}

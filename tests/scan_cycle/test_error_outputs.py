@@ -15,7 +15,7 @@ from scan_cycle.cli import main
 from scan_cycle.config import parse_config
 from scan_cycle.experiment import run_experiment
 from scan_cycle.process_io import SimulatedProcess
-from scan_cycle.report import summary, to_json_dict
+from scan_cycle.report.result import summary, to_json_dict
 
 pytestmark = pytest.mark.slow
 
@@ -78,7 +78,7 @@ def test_the_json_and_the_summary_of_a_faulty_test_carry_no_model(stale_in_refin
 
 def test_report_and_figures_of_a_faulty_test(stale_in_refine, tmp_path):
     pytest.importorskip("matplotlib")
-    from scan_cycle.markdown_report import write_report
+    from scan_cycle.report.markdown import write_report
 
     path = write_report(stale_in_refine, tmp_path / "report.md")
     text = path.read_text()
@@ -90,7 +90,7 @@ def test_report_and_figures_of_a_faulty_test(stale_in_refine, tmp_path):
 
 def test_can_status_of_a_faulty_test_carries_no_model(stale_in_refine):
     can = pytest.importorskip("can")
-    from scan_cycle.can_io import CanProcessIO
+    from scan_cycle.can.adapter import CanProcessIO
 
     channel = f"status-{uuid.uuid4()}"
     tx = can.Bus(interface="virtual", channel=channel, fd=True)
@@ -102,7 +102,7 @@ def test_can_status_of_a_faulty_test_carries_no_model(stale_in_refine):
     finally:
         tx.shutdown()
         rx.shutdown()
-    from scan_cycle.can_frames import load_dbc
+    from scan_cycle.can.frames import load_dbc
 
     sig = load_dbc().get_message_by_name("TunerStatus").decode(msg.data)
     assert all(math.isnan(sig[k]) for k in ("K", "Theta", "T1", "T2"))

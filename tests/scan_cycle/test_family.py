@@ -1,11 +1,11 @@
-"""scan_cycle.family: a family plant's config and its benchmark rows."""
+"""scan_cycle.sweep.family: a family plant's config and its benchmark rows."""
 
 import math
 
 import pytest
 
 from plant_sim.family import plant_family
-from scan_cycle.family import COLUMNS, duration_of_test, family_config, plant_rows
+from scan_cycle.sweep.family import COLUMNS, duration_of_test, family_config, plant_rows
 
 
 @pytest.fixture(scope="module")

@@ -27,9 +27,9 @@ def no_run(monkeypatch):
     """Every way a command starts its work fails the test."""
     monkeypatch.setattr("scan_cycle.precompile.compile_for_cold_start", _not_reached)
     monkeypatch.setattr("scan_cycle.experiment.run_experiment", _not_reached)
-    monkeypatch.setattr("scan_cycle.can_cli.run_can", _not_reached)
+    monkeypatch.setattr("scan_cycle.can.cli.run_can", _not_reached)
     monkeypatch.setattr("scan_cycle.retune.retune", _not_reached)
-    monkeypatch.setattr("scan_cycle.sweep.run_sweep", _not_reached)
+    monkeypatch.setattr("scan_cycle.sweep.engine.run_sweep", _not_reached)
 
 
 def _result_json(tmp_path) -> str:
@@ -110,7 +110,7 @@ def test_figures_and_report_are_renamed_into_place(tmp_path, monkeypatch):
     pytest.importorskip("matplotlib")
     from scan_cycle.config import load_config
     from scan_cycle.experiment import run_experiment
-    from scan_cycle.markdown_report import write_report
+    from scan_cycle.report.markdown import write_report
 
     renames = []
     real_replace = os.replace

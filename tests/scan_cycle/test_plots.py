@@ -21,7 +21,7 @@ def experiment():
 
 @pytest.mark.slow
 def test_trace_figure(experiment):
-    from scan_cycle.plots import trace_figure
+    from scan_cycle.report.plots import trace_figure
 
     fig = trace_figure(experiment)
     ax, bx = fig.axes
@@ -37,7 +37,7 @@ def test_trace_figure(experiment):
 
 @pytest.mark.slow
 def test_step_and_nyquist_figures(experiment):
-    from scan_cycle.plots import nyquist_figure, step_figure
+    from scan_cycle.report.plots import nyquist_figure, step_figure
 
     ax = step_figure(experiment).axes[0]
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
@@ -57,7 +57,7 @@ def test_step_and_nyquist_figures(experiment):
 
 @pytest.mark.slow
 def test_closed_loop_responses(experiment):
-    from scan_cycle.plots import closed_loop_figure, closed_loop_responses
+    from scan_cycle.report.plots import closed_loop_figure, closed_loop_responses
 
     r = closed_loop_responses(experiment)
     h = experiment.config.scan.sample_time

@@ -9,7 +9,7 @@ import pytest
 
 from scan_cycle.config import parse_config
 from scan_cycle.experiment import run_experiment
-from scan_cycle.report import summary
+from scan_cycle.report.result import summary
 
 pytestmark = pytest.mark.slow
 

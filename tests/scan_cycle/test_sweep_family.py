@@ -3,9 +3,9 @@
 import pytest
 
 from plant_sim.family import COUNTS, plant_family
-from scan_cycle.family import family_config
-from scan_cycle.sweep import run_sweep
-from scan_cycle.sweep_spec import SweepSpecError, load_sweep_spec, parse_sweep_spec
+from scan_cycle.sweep.engine import run_sweep
+from scan_cycle.sweep.family import family_config
+from scan_cycle.sweep.spec import SweepSpecError, load_sweep_spec, parse_sweep_spec
 
 
 def test_family_spec_gives_the_family_plants_with_their_configs():

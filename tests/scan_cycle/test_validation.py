@@ -5,7 +5,7 @@ import pytest
 
 from plant_sim.model import PlantSpec
 from plant_sim.quality import sopdt
-from scan_cycle.validation import fit_scores, replay, summary_lines, validate
+from scan_cycle.report.validation import fit_scores, replay, summary_lines, validate
 
 
 def test_fit_scores_by_hand():
@@ -57,7 +57,7 @@ def test_validation_in_json_and_summary():
 
     from scan_cycle.config import load_config
     from scan_cycle.experiment import run_experiment
-    from scan_cycle.report import summary, to_json_dict
+    from scan_cycle.report.result import summary, to_json_dict
 
     x = run_experiment(load_config(None))
     d = json.loads(json.dumps(to_json_dict(x), allow_nan=False))

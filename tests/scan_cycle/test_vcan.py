@@ -19,8 +19,8 @@ import pytest
 
 can = pytest.importorskip("can")
 
-from scan_cycle.can_frames import protected_frames  # noqa: E402
-from scan_cycle.can_io import CanProcessIO, load_dbc  # noqa: E402
+from scan_cycle.can.adapter import CanProcessIO, load_dbc  # noqa: E402
+from scan_cycle.can.frames import protected_frames  # noqa: E402
 from scan_cycle.config import load_config  # noqa: E402
 from scan_cycle.experiment import run_experiment  # noqa: E402
 

@@ -16,9 +16,8 @@ from plant_sim.family import FamilyPlant, in_time_units
 from plant_sim.model import PlantError
 from plant_sim.reference import ar_index, ar_reference, best_sopdt, ultimate_period
 from plant_sim.robustness import RobustnessError, loop_robustness
-
-from .config import Config, ProcessConfig, ScanConfig
-from .experiment import run_experiment
+from scan_cycle.config import Config, ProcessConfig, ScanConfig
+from scan_cycle.experiment import run_experiment
 
 NAN = math.nan
 NOISE_FRACTIONS = (0.0, 0.01)  # of |K B|: noise-free and 1 % white noise

@@ -30,10 +30,9 @@ from itertools import product
 from pathlib import Path
 
 from plant_sim.model import PlantError, PlantSpec
-
-from .budget import too_many_experiments
-from .config import Config, ConfigError, check_size, load_config
-from .textfile import UnreadableInput, read_text
+from scan_cycle.budget import too_many_experiments
+from scan_cycle.config import Config, ConfigError, check_size, load_config
+from scan_cycle.textfile import UnreadableInput, read_text
 
 
 class SweepSpecError(ConfigError):
@@ -230,10 +229,9 @@ def _variants(source, base_dir: Path, plants, grid: dict) -> tuple[Variant, ...]
 
 def _family_variants(source, sweep: dict, grid: dict) -> tuple[Variant, ...]:
     """The plant family's plants as variants (named as in the family, e.g. "sopdt-07"), each
-    with its experiment config (scan_cycle.family.family_config), scaled by the grid."""
+    with its experiment config (scan_cycle.sweep.family.family_config), scaled by the grid."""
     from plant_sim.family import FAMILIES, FamilyError, plant_family
-
-    from .family import family_config
+    from scan_cycle.sweep.family import family_config
 
     seed = sweep["family"]
     if not _whole(seed, 0):

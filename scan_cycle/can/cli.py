@@ -5,11 +5,11 @@ import dataclasses
 import sys
 import threading
 
-from .atomic import atomic_path
-from .can_frames import load_dbc, protected_frames
-from .can_io import FIRST_FRAME_S, CanProcessIO, require_can
-from .config import Config
-from .stepped import ProcessFault
+from scan_cycle.atomic import atomic_path
+from scan_cycle.can.adapter import FIRST_FRAME_S, CanProcessIO, require_can
+from scan_cycle.can.frames import load_dbc, protected_frames
+from scan_cycle.config import Config
+from scan_cycle.stepped import ProcessFault
 
 FORBIDDEN_INTERFACES = {"udp_multicast"}  # sends through the default route, off the machine
 CONTROLLER_RECEIVES = ("PlantMeasurement",)
@@ -77,7 +77,7 @@ def run_can(cfg: Config, interface: str, channel: str, log_path: str | None = No
     plant's first frame (NoPeer), then each scan up to timeout_s [s] for its measurement.
     Returns the ExperimentResult (the index I is against the configured plant) and the
     adapter; a bus error ends the test with io_fault (adapter.counters.fault)."""
-    from .experiment import model_quality, run_experiment
+    from scan_cycle.experiment import model_quality, run_experiment
 
     warm_up(cfg)
     bus = open_bus(interface, channel, CONTROLLER_RECEIVES)
@@ -114,8 +114,7 @@ def run_emulator(cfg: Config, interface: str, channel: str,
     the scan period for max_duration (real time); returns the PlantEmulator (steps ``k``,
     ``counters``, ``ended``). NoPeer when no controller frame came within timeout_s [s]."""
     from plant_sim.model import discretize, measurement_noise
-
-    from .plant_emulator import PlantEmulator
+    from scan_cycle.can.emulator import PlantEmulator
 
     bus = open_bus(interface, channel, EMULATOR_RECEIVES)
     try:
@@ -143,11 +142,10 @@ def run_realtime_session(cfg: Config, controller_bus, duration_s: float | None =
     import numpy as np
 
     from autotuner.function_block import FunctionBlock
-
-    from .experiment import ExperimentResult, model_quality
-    from .realtime import run_fixed_period
-    from .stepped import step_once
-    from .trace import Trace
+    from scan_cycle.experiment import ExperimentResult, model_quality
+    from scan_cycle.realtime import run_fixed_period
+    from scan_cycle.stepped import step_once
+    from scan_cycle.trace import Trace
 
     h = cfg.scan.sample_time
     u0 = cfg.process.operating_point

@@ -4,9 +4,9 @@ settings, the phase timeline and the figures (written next to the report)."""
 import os
 from pathlib import Path
 
-from .atomic import atomic_open
-from .experiment import ExperimentResult
-from .report import summary, to_json_dict
+from scan_cycle.atomic import atomic_open
+from scan_cycle.experiment import ExperimentResult
+from scan_cycle.report.result import summary, to_json_dict
 
 
 def _f(v, fmt=".6g") -> str:
@@ -43,7 +43,7 @@ def default_figure_dir(path: str | Path) -> Path:
 def write_report(x: ExperimentResult, path: str | Path, figure_dir: str | Path | None = None
                  ) -> Path:
     """Write the report to path; figures go to figure_dir (default: <report>_figures)."""
-    from .plots import write_plots
+    from scan_cycle.report.plots import write_plots
 
     path = Path(path)
     fig_dir = Path(figure_dir) if figure_dir else default_figure_dir(path)

@@ -20,10 +20,9 @@ import numpy as np
 from autotuner.enums import PHASE_NAMES
 from plant_sim.model import PlantSpec, discretize
 from plant_sim.quality import lag_sum, sopdt, step_response
-
-from .atomic import atomic_path
-from .experiment import ExperimentResult
-from .retune import closed_loop, pid_record
+from scan_cycle.atomic import atomic_path
+from scan_cycle.experiment import ExperimentResult
+from scan_cycle.retune import closed_loop, pid_record
 
 FILES = ("trace.png", "step_responses.png", "nyquist.png", "closed_loop.png")
 _PHASE_COLORS = ("white", "0.85", "tab:blue", "tab:purple", "tab:orange", "tab:red",

@@ -1,9 +1,8 @@
 """The experiment as a JSON-ready dict and as a readable text summary."""
 
 from autotuner.result import Model
-
-from .experiment import ExperimentResult
-from .validation import summary_lines, validate
+from scan_cycle.experiment import ExperimentResult
+from scan_cycle.report.validation import summary_lines, validate
 
 
 def _model_dict(m: Model | None) -> dict | None:

@@ -2,7 +2,7 @@
 
     autotune sweep SPEC [--workers N] [--csv PATH] [--json PATH] [--no-progress]
 
-The spec (scan_cycle.sweep_spec) names the plants, a grid of perturbations, noise levels and
+The spec (scan_cycle.sweep.spec) names the plants, a grid of perturbations, noise levels and
 seeds. Each experiment is ``run_experiment(cfg, quality=False)``; the index I of the model used
 for tuning is computed here against the true plant's step response, sampled once per plant
 and reused (the same numbers as plant_sim.quality.quality_index). Errors of K, theta, T1, T2
@@ -38,11 +38,10 @@ from threadpoolctl import threadpool_limits
 
 from plant_sim.model import PlantError
 from plant_sim.quality import plant_reference, sopdt_index
-
-from .atomic import atomic_open, check_output_path
-from .config import ConfigError
-from .experiment import run_experiment
-from .sweep_spec import SweepSpec, Task, Variant, load_sweep_spec
+from scan_cycle.atomic import atomic_open, check_output_path
+from scan_cycle.config import ConfigError
+from scan_cycle.experiment import run_experiment
+from scan_cycle.sweep.spec import SweepSpec, Task, Variant, load_sweep_spec
 
 COLUMNS = (
     "index", "plant", "gain_scale", "tc_scale", "delay_scale", "noise_std", "seed",
@@ -482,7 +481,7 @@ def sweep_command(args) -> int:
             check_output_path(getattr(args, option), option=f"--{option}")
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers must be at least 1, got {args.workers}")
-    from .precompile import compile_for_cold_start
+    from scan_cycle.precompile import compile_for_cold_start
 
     with contextlib.ExitStack() as stack:
         out = stack.enter_context(csv_rows(args.csv)) if args.csv else None

@@ -3,11 +3,11 @@
 The adapter takes an already built ``can.Bus`` (``interface="virtual"`` in tests,
 ``socketcan``/``vcan0`` or any python-can interface in use). Frames and their scaling live in
 ``configs/autotuner.dbc``: ControllerOutput (u, block state), PlantMeasurement (y),
-TunerStatus (the identified model), each with an E2E counter and CRC (scan_cycle.can_frames).
+TunerStatus (the identified model), each with an E2E counter and CRC (scan_cycle.can.frames).
 No bytes are packed by hand.
 
 Counting, as a PLC bus coupler would: frames of other ids, or whose length, CRC or counter
-does not check, are dropped and counted (scan_cycle.can_frames). A scan without a fresh
+does not check, are dropped and counted (scan_cycle.can.frames). A scan without a fresh
 measurement is reported to the block as not fresh (``pv_fresh``), which bridges it and, too
 many in a row during a test, raises the stale-input fault. A bus error raises ProcessFault
 (the stepped loop ends the test with io_fault) and is kept in ``counters.fault``.
@@ -15,7 +15,7 @@ many in a row during a test, raises the stale-input fault. A bus error raises Pr
 
 import time
 
-from .can_frames import (  # noqa: F401 - DBC_PATH, load_dbc, require_can: the adapter's API
+from scan_cycle.can.frames import (  # noqa: F401 - DBC_PATH, load_dbc, require_can: the adapter's API
     ALIVE_MODULO,
     DBC_PATH,
     BusCounters,
@@ -24,7 +24,7 @@ from .can_frames import (  # noqa: F401 - DBC_PATH, load_dbc, require_can: the a
     protected_frames,
     require_can,
 )
-from .stepped import ProcessFault
+from scan_cycle.stepped import ProcessFault
 
 FIRST_FRAME_S = 120.0  # lockstep: how long the controller waits for the plant's first frame
 

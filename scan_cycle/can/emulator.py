@@ -4,7 +4,7 @@ Lockstep clock: one plant step per received ControllerOutput frame (deterministi
 tests); the emulator compiles its kernels, sends y[0] and then y[k+1] after each u[k], until
 the controller's TunerStatus frame. Start the controller first: y[0] goes to whoever is on
 the bus. Real-time clock: free running at its own period on the newest u received. Received
-frames pass the E2E checks of scan_cycle.can_frames (a frame that fails is dropped and
+frames pass the E2E checks of scan_cycle.can.frames (a frame that fails is dropped and
 counted); a bus error ends the run with ``counters.fault`` set. Faults: noise (config), a
 frame drop rate, extra latency before each y frame, a frozen output, a stuck alive counter,
 a stop.
@@ -16,8 +16,7 @@ import numpy as np
 
 from plant_sim.kernel import advance, output
 from plant_sim.model import DiscretePlant, PlantState
-
-from .can_frames import (
+from scan_cycle.can.frames import (
     ALIVE_MODULO,
     BusCounters,
     FrameChecker,
@@ -25,7 +24,7 @@ from .can_frames import (
     protected_frames,
     require_can,
 )
-from .stepped import ProcessFault
+from scan_cycle.stepped import ProcessFault
 
 
 class PlantEmulator:
@@ -119,7 +118,7 @@ class PlantEmulator:
         """Free-running at its own period: each step takes the newest u received (u_init
         until the first), steps the plant and sends y. Returns the loop's Timing; a bus error
         ends the run (counters.fault)."""
-        from .realtime import run_fixed_period
+        from scan_cycle.realtime import run_fixed_period
 
         u = {"value": float(self.state.ring[self.state.head[0]])}
         self.warm_up()  # before the clock runs

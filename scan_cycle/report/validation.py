@@ -18,8 +18,7 @@ import numpy as np
 from plant_sim.kernel import simulate
 from plant_sim.model import PlantError, PlantSpec, discretize
 from plant_sim.quality import sopdt
-
-from .experiment import ExperimentResult
+from scan_cycle.experiment import ExperimentResult
 
 CANDIDATES = ("closed_form", "refined", "record_fit", "critical")
 
