@@ -12,7 +12,7 @@ and counted, never fatal.
 from dataclasses import dataclass
 from pathlib import Path
 
-DBC_PATH = Path(__file__).resolve().parents[1] / "configs" / "autotuner.dbc"
+DBC_PATH = Path(__file__).resolve().parents[2] / "configs" / "autotuner.dbc"
 ALIVE_MODULO = 256
 MAX_DELTA_COUNTER = 15
 """Largest counter step still used (up to 14 frames lost in a row); a larger step, or a

@@ -16,7 +16,7 @@ from plant_sim.quality import quality_index, sopdt
 from scan_cycle.cli import main
 from scan_cycle.config import load_config
 from scan_cycle.experiment import run_experiment
-from scan_cycle.sweep.engine import engine as sweep
+from scan_cycle.sweep import engine as sweep
 from scan_cycle.sweep.spec import (
     SweepSpecError,
     load_sweep_spec,

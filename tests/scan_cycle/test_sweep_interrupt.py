@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from scan_cycle.cli import main
-from scan_cycle.sweep.engine import engine as sweep
+from scan_cycle.sweep import engine as sweep
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
