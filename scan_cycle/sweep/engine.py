@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 from threadpoolctl import threadpool_limits
+from tqdm import tqdm
 
 from plant_sim.model import PlantError
 from plant_sim.quality import plant_reference, sopdt_index
@@ -159,50 +160,14 @@ def _init_worker(variants: tuple[Variant, ...], index: bool, blas_threads: int) 
 # --- the sweep --------------------------------------------------------------------------------
 
 
-class Progress:
-    """A progress bar on a stream: redrawn in place on a terminal (at most 10 times a second),
-    otherwise one line per 10 % done."""
-
-    def __init__(self, total: int, stream=None, enabled: bool = True):
-        self.total, self.done = total, 0
-        self.stream = sys.stderr if stream is None else stream
-        self.enabled = enabled and total > 0
-        self.tty = self.enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
-        self.t0 = time.perf_counter()
-        self._last_draw = -1.0
-        self._last_decile = 0
-
-    def update(self, n: int) -> None:
-        self.done += n
-        if not self.enabled:
-            return
-        now = time.perf_counter()
-        if self.tty:
-            if now - self._last_draw >= 0.1 or self.done == self.total:
-                self._last_draw = now
-                self.stream.write("\r" + self.line(now - self.t0))
-                if self.done == self.total:
-                    self.stream.write("\n")
-                self.stream.flush()
-        else:
-            decile = 10 * self.done // self.total
-            if decile > self._last_decile:
-                self._last_decile = decile
-                self.stream.write(self.line(now - self.t0) + "\n")
-                self.stream.flush()
-
-    def close(self) -> None:
-        """End a bar left part-way on a terminal (after Ctrl-C) with its line."""
-        if self.tty and self._last_draw >= 0.0 and self.done < self.total:
-            self.stream.write("\n")
-            self.stream.flush()
-
-    def line(self, elapsed: float) -> str:
-        frac = self.done / self.total
-        bar = "#" * int(30 * frac)
-        eta = elapsed / frac - elapsed if frac > 0 else math.nan
-        return (f"sweep [{bar:<30}] {self.done}/{self.total} {100 * frac:3.0f}% "
-                f"{elapsed:.1f} s, {eta:.0f} s left")
+def progress_bar(total: int, stream=None, enabled: bool = True) -> tqdm:
+    """The sweep's progress bar (tqdm) on stream (default stderr): redrawn in place on a
+    terminal (at most 10 times a second), otherwise written at every 10 % done."""
+    stream = sys.stderr if stream is None else stream
+    tty = hasattr(stream, "isatty") and stream.isatty()
+    return tqdm(total=total, file=stream, disable=not enabled or total == 0, desc="sweep",
+                unit="run", dynamic_ncols=tty, ncols=None if tty else 80,
+                mininterval=0.1 if tty else 0.0, miniters=None if tty else max(1, total // 10))
 
 
 @dataclass
@@ -266,7 +231,7 @@ def run_sweep(spec: SweepSpec, workers: int | None = None, progress: bool = True
     workers = default_workers() if workers is None else workers
     if workers < 1:
         raise ConfigError(f"--workers must be at least 1, got {workers}")
-    bar = Progress(len(tasks), stream, progress)
+    bar = progress_bar(len(tasks), stream, progress)
     t0 = time.perf_counter()
     _init(spec.variants, spec.index)
     rows: list[dict | None] = [None] * len(tasks)
@@ -294,6 +259,7 @@ def run_sweep(spec: SweepSpec, workers: int | None = None, progress: bool = True
                 _run_pool(spec, rest, workers, start_method, finished)
     except KeyboardInterrupt:
         interrupted = True
+    finally:
         bar.close()
     wall = time.perf_counter() - t0
     done = [r for r in rows if r is not None]

@@ -208,29 +208,41 @@ class _Tty(io.StringIO):
         return True
 
 
-def test_progress_not_a_tty_prints_at_most_ten_lines():
+def test_progress_not_a_tty_writes_once_per_ten_percent():
     out = io.StringIO()
-    p = sweep.Progress(1000, out)
+    p = sweep.progress_bar(1000, out)
     for _ in range(1000):
         p.update(1)
-    lines = out.getvalue().splitlines()
-    assert len(lines) == 10 and "\r" not in out.getvalue()
-    assert "1000/1000 100%" in lines[-1] and "100/1000" in lines[0]
+    p.close()
+    states = [s for s in out.getvalue().split("\r") if s]
+    assert len(states) <= 12 and out.getvalue().endswith("\n")  # 0, 10, ..., 100 %; close
+    assert [f"{100 * k}/1000" in states[k] for k in range(11)] == [True] * 11
+    assert "100/1000" in states[1] and "1000/1000" in states[-1] and "100%" in states[-1]
 
 
 def test_progress_on_a_tty_redraws_in_place():
     out = _Tty()
-    p = sweep.Progress(50, out)
+    p = sweep.progress_bar(50, out)
     for _ in range(50):
         p.update(1)
+    p.close()
     text = out.getvalue()
     assert text.startswith("\r") and 2 <= text.count("\r") <= 3  # redraws are throttled
     assert text.count("\n") == 1 and text.endswith("\n")
-    assert "50/50 100%" in text.rsplit("\r", 1)[1]
+    assert "50/50" in text.rsplit("\r", 1)[1]
     silent = io.StringIO()
-    q = sweep.Progress(5, silent, enabled=False)
+    q = sweep.progress_bar(5, silent, enabled=False)
     q.update(5)
+    q.close()
     assert silent.getvalue() == ""
+
+
+def test_progress_cut_short_ends_its_line():
+    out = _Tty()
+    p = sweep.progress_bar(50, out)
+    p.update(20)
+    p.close()  # as after Ctrl-C
+    assert out.getvalue().endswith("\n") and "20/50" in out.getvalue().rsplit("\r", 1)[1]
 
 
 # --- whole sweeps ---------------------------------------------------------------------------
