@@ -92,6 +92,9 @@ def _parser() -> argparse.ArgumentParser:
     sweep = sub.add_parser("sweep", help="many simulated experiments in parallel, one table")
     sweep.add_argument("spec", help="sweep spec TOML: plants, grid, noise levels, seeds")
     sweep.add_argument("--workers", type=int, metavar="N", help="processes (default: all cores)")
+    sweep.add_argument("--scheduler", metavar="ADDRESS",
+                       help="run on the Dask cluster of this scheduler, e.g. tcp://host:8786 "
+                            "(needs the cluster extra)")
     sweep.add_argument("--csv", metavar="PATH", help="write one row per experiment as CSV")
     sweep.add_argument("--json", metavar="PATH", help="write the rows and the summary as JSON")
     sweep.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")

@@ -1,6 +1,7 @@
 """Batch sweeps: many whole simulated experiments in parallel, one row each, and a summary.
 
-    autotune sweep SPEC [--workers N] [--csv PATH] [--json PATH] [--no-progress]
+    autotune sweep SPEC [--workers N | --scheduler ADDRESS] [--csv PATH] [--json PATH]
+                        [--no-progress]
 
 The spec (scan_cycle.sweep.spec) names the plants, a grid of perturbations, noise levels and
 seeds. Each experiment is ``run_experiment(cfg, quality=False)``; the index I of the model used
@@ -11,7 +12,8 @@ empty. An experiment that ends in an error id is a row with that error name.
 
 Workers are processes (``fork`` where the platform has it: the children inherit the kernels
 the parent loaded by running the first experiment; else ``spawn``, and they load the numba
-cache the parent wrote). Tasks go out in contiguous chunks, plant by plant.
+cache the parent wrote). Tasks go out in contiguous chunks, plant by plant. With a Dask
+scheduler the same chunks run on the cluster's workers (scan_cycle.sweep.cluster).
 
 Ctrl-C: the workers ignore SIGINT; the parent stops, terminates them and returns the rows
 that came back (each CSV row is written and flushed as it comes in), so the command prints
@@ -64,6 +66,7 @@ NAN = math.nan
 _VARIANTS: tuple[Variant, ...] = ()
 _INDEX = True
 _RESPONSES: OrderedDict = OrderedDict()
+_RESPONSES_LOCK = threading.Lock()
 
 
 def _init(variants: tuple[Variant, ...], index: bool, blas_threads: int | None = None) -> None:
@@ -75,16 +78,18 @@ def _init(variants: tuple[Variant, ...], index: bool, blas_threads: int | None =
 
 
 def _true_response(i: int) -> tuple[float, float, np.ndarray]:
-    """(S, Tend, the true plant's sampled unit-step response) of variant i, cached."""
-    hit = _RESPONSES.get(i)
-    if hit is None:
-        hit = plant_reference(_VARIANTS[i].config.plant)
-        _RESPONSES[i] = hit
-        if len(_RESPONSES) > _CACHE_PLANTS:
-            _RESPONSES.popitem(last=False)
-    else:
-        _RESPONSES.move_to_end(i)
-    return hit
+    """(S, Tend, the true plant's sampled unit-step response) of variant i, cached (one
+    cache per process, shared by its threads: a Dask worker may run several)."""
+    with _RESPONSES_LOCK:
+        hit = _RESPONSES.get(i)
+        if hit is None:
+            hit = plant_reference(_VARIANTS[i].config.plant)
+            _RESPONSES[i] = hit
+            if len(_RESPONSES) > _CACHE_PLANTS:
+                _RESPONSES.popitem(last=False)
+        else:
+            _RESPONSES.move_to_end(i)
+        return hit
 
 
 def model_index(i: int, K, theta, a, b) -> float:
@@ -222,12 +227,20 @@ def _shut_down(pool) -> None:
 
 
 def run_sweep(spec: SweepSpec, workers: int | None = None, progress: bool = True,
-              stream=None, start_method: str | None = None, on_row=None) -> SweepResult:
+              stream=None, start_method: str | None = None, on_row=None,
+              scheduler: str | None = None) -> SweepResult:
     """Run every experiment of spec on ``workers`` processes (default: all cores; 1 runs in
-    this process) and return the rows in task order with their summary. ``on_row(row)`` is
-    called with each row as it comes in (in any order). Ctrl-C (KeyboardInterrupt) stops the
-    sweep: the result then holds the rows that finished, ``interrupted`` set."""
+    this process), or with ``scheduler`` (an address) on that Dask distributed cluster, and
+    return the rows in task order with their summary. ``on_row(row)`` is called with each row
+    as it comes in (in any order). Ctrl-C (KeyboardInterrupt) stops the sweep: the result
+    then holds the rows that finished, ``interrupted`` set."""
     tasks = spec.tasks()
+    client = None
+    if scheduler is not None:
+        from scan_cycle.sweep.cluster import connect, worker_count
+
+        client = connect(scheduler)
+        workers = worker_count(client)
     workers = default_workers() if workers is None else workers
     if workers < 1:
         raise ConfigError(f"--workers must be at least 1, got {workers}")
@@ -243,7 +256,8 @@ def run_sweep(spec: SweepSpec, workers: int | None = None, progress: bool = True
         bar.update(1)
 
     rest = list(enumerate(tasks))[1:]
-    workers = min(workers, max(len(rest), 1))
+    if client is None:
+        workers = min(workers, max(len(rest), 1))
     interrupted = False
     try:
         # One BLAS thread: its workers in each experiment's small matrix calls
@@ -252,27 +266,37 @@ def run_sweep(spec: SweepSpec, workers: int | None = None, progress: bool = True
             # The first experiment runs here: it loads (or compiles) the kernels before any
             # worker starts, so forked workers inherit them and spawned ones find them cached.
             finished(run_task(0, tasks[0]))
-            if workers == 1:
+            if client is not None:
+                from scan_cycle.sweep.cluster import run_on_cluster
+
+                run_on_cluster(client, spec, _chunks(rest, workers), finished)
+            elif workers == 1:
                 for i, t in rest:
                     finished(run_task(i, t))
             elif rest:
-                _run_pool(spec, rest, workers, start_method, finished)
+                _run_pool(spec, _chunks(rest, workers), workers, start_method, finished)
     except KeyboardInterrupt:
         interrupted = True
     finally:
         bar.close()
+        if client is not None:
+            client.close()
     wall = time.perf_counter() - t0
     done = [r for r in rows if r is not None]
     return SweepResult(spec.source, done, summarize(done), workers, wall, len(tasks),
                        interrupted)
 
 
-def _run_pool(spec: SweepSpec, rest: list, workers: int, start_method: str | None,
-              finished) -> None:
-    """The tasks ``rest`` on a pool of ``workers`` processes; ``finished(row)`` for each row
-    as its chunk comes back. The pool is terminated on the way out, also on Ctrl-C."""
+def _chunks(rest: list, workers: int) -> list[list]:
+    """The (index, task) pairs in contiguous chunks of at most CHUNK, about 8 per worker."""
     size = max(1, min(CHUNK, len(rest) // (8 * workers)))
-    chunks = [rest[k : k + size] for k in range(0, len(rest), size)]
+    return [rest[k : k + size] for k in range(0, len(rest), size)]
+
+
+def _run_pool(spec: SweepSpec, chunks: list, workers: int, start_method: str | None,
+              finished) -> None:
+    """The chunks on a pool of ``workers`` processes; ``finished(row)`` for each row as its
+    chunk comes back. The pool is terminated on the way out, also on Ctrl-C."""
     ctx = multiprocessing.get_context(start_method or _start_method())
     pool = None
     try:
@@ -447,6 +471,12 @@ def sweep_command(args) -> int:
             check_output_path(getattr(args, option), option=f"--{option}")
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers must be at least 1, got {args.workers}")
+    if args.workers is not None and args.scheduler is not None:
+        raise ConfigError("give --workers or --scheduler, not both")
+    if args.scheduler is not None:
+        from scan_cycle.sweep.cluster import require_dask
+
+        require_dask()
     from scan_cycle.precompile import compile_for_cold_start
 
     with contextlib.ExitStack() as stack:
@@ -457,7 +487,7 @@ def sweep_command(args) -> int:
             res = SweepResult(spec.source, [], summarize([]), 0, 0.0, spec.count(), True)
         else:
             res = run_sweep(spec, args.workers, progress=not args.no_progress,
-                            on_row=None if out is None else out.add)
+                            on_row=None if out is None else out.add, scheduler=args.scheduler)
         if out is not None:
             out.finish(res.rows)
     print(format_summary(res))

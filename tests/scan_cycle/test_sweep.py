@@ -315,7 +315,7 @@ def test_cli_sweep_writes_csv_and_json(tmp_path, capsys):
     out = capsys.readouterr()
     assert "4 experiments on 2 worker(s)" in out.out
     assert "errors: 4 (output_limits 2, simulation_too_short 2)" in out.out
-    assert "sweep [" in out.err and "4/4 100%" in out.err
+    assert "sweep: 100%" in out.err and "4/4" in out.err
     with open(c, newline="") as f:
         rows = list(csv.DictReader(f))
     assert list(rows[0]) == list(sweep.COLUMNS) and len(rows) == 4
