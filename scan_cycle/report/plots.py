@@ -1,11 +1,12 @@
 """Figures of an experiment (``autotune run ... --plot DIR``), drawn with matplotlib (Agg).
 
-- ``trace.png``: pv and cv over the test, the phases shaded, the measured quantities annotated
-  (K from the pretest step, the dead time, the cycle periods);
+- ``trace.png``: pv and cv over the test, the phases shaded, the measured quantities drawn
+  (K from the pretest step, the dead time, the cycle periods) and named in a key beside it;
 - ``step_responses.png``: unit-step responses of the process and of the closed-form, refined
   and critically damped models;
-- ``nyquist.png``: the process and the models, with the two measured points
-  G(j w1) = -1/Ku1 and G(j w2) = -j w2/Ku2;
+- ``nyquist.png``: the process and the models, with the two describing-function estimates
+  G(j w1) = -1/Ku1 and G(j w2) = -j w2/Ku2 (open markers) and the refined model's -180 and
+  -90 degree points (filled);
 - ``closed_loop.png``: the new PID against the old one on the process, a setpoint step and a
   load step at the plant input (linear loop, deviation variables).
 
@@ -27,6 +28,8 @@ from scan_cycle.retune import closed_loop, pid_record
 FILES = ("trace.png", "step_responses.png", "nyquist.png", "closed_loop.png")
 _PHASE_COLORS = ("white", "0.85", "tab:blue", "tab:purple", "tab:orange", "tab:red",
                  "tab:green", "tab:olive", "tab:gray", "tab:cyan", "tab:brown", "tab:pink")
+_PHASE_ALPHA = 0.18
+_KEY_LEFT = 0.78  # the trace's keys take the figure's right side from here
 
 
 class PlotError(RuntimeError):
@@ -66,49 +69,85 @@ def frequency_response(spec: PlantSpec, w) -> np.ndarray:
     return np.polyval(spec.num, s) / np.polyval(spec.den, s) * np.exp(-spec.delay * s)
 
 
+def _cycle_bar(ax, tr, start: float, duration: float, period: float, label: str) -> None:
+    """The last whole period of a cycle phase as a bar just above its pv excursion."""
+    inside = (tr.t >= start) & (tr.t <= start + duration)
+    if not inside.any():
+        return
+    lo, hi = float(tr.pv.min()), float(tr.pv.max())
+    y = float(tr.pv[inside].max()) + 0.04 * (hi - lo)
+    end = start + duration
+    ax.plot([end - period, end], [y, y], color="tab:red", lw=1.6, marker="|", ms=8,
+            label=label)
+
+
+def phase_point(spec: PlantSpec, w: np.ndarray, lag: float) -> tuple[float, complex] | None:
+    """(w, G(j w)) where the phase of spec has fallen by lag [rad] from its value at zero
+    frequency (0, or pi for a negative gain), interpolated on the increasing grid w [rad/s];
+    None if it never does there."""
+    phase = np.unwrap(np.angle(frequency_response(spec, w)))
+    phase0 = math.pi if spec.gain < 0.0 else 0.0
+    phase += 2.0 * math.pi * round((phase0 - phase[0]) / (2.0 * math.pi))
+    fall = phase0 - phase
+    k = int(np.argmax(fall >= lag))
+    if fall[k] < lag or k == 0:
+        return None
+    wk = w[k - 1] + (lag - fall[k - 1]) / (fall[k] - fall[k - 1]) * (w[k] - w[k - 1])
+    return float(wk), complex(frequency_response(spec, [wk])[0])
+
+
 def trace_figure(x: ExperimentResult):
+    """pv and cv over the test, the phases shaded; the measured quantities are drawn on the
+    curves (K step arrow, dead-time lines, one period of each saturation relay) and named,
+    with the phases' colours, in a key to the right, so no text sits on the curves."""
     plt = pyplot()
+    from matplotlib.patches import Patch
+
     tr, r = x.trace, x.result
     m = r.measurements
-    fig, (ax, bx) = plt.subplots(2, 1, sharex=True, figsize=(10, 6))
+    fig, (ax, bx) = plt.subplots(2, 1, sharex=True, figsize=(12, 6.4))
     ax.plot(tr.t, tr.pv, "k", lw=0.8, label="pv")
     ax.plot(tr.t, tr.sp, "0.5", lw=0.8, ls="--", label="sp")
     bx.plot(tr.t, tr.cv, "tab:blue", lw=0.8, label="cv")
-    starts = {}
+    starts, phase_keys = {}, {}
     for ph in r.phases:
         i = PHASE_NAMES.index(ph["phase"])
         for axis in (ax, bx):
             axis.axvspan(ph["start_s"], ph["start_s"] + ph["duration_s"],
-                         color=_PHASE_COLORS[i], alpha=0.15, lw=0)
-        bx.text(ph["start_s"], 1.0, ph["phase"], transform=bx.get_xaxis_transform(),
-                rotation=90, va="top", ha="left", fontsize=6)
+                         color=_PHASE_COLORS[i], alpha=_PHASE_ALPHA, lw=0)
         starts[ph["phase"]] = (ph["start_s"], ph["duration_s"])
+        phase_keys.setdefault(ph["phase"], Patch(facecolor=_PHASE_COLORS[i],
+                                                 alpha=_PHASE_ALPHA, edgecolor="0.6",
+                                                 label=ph["phase"]))
     y0 = float(tr.pv[0])
     if m["K"] is not None and "gain_pretest" in starts:
         s0, dur = starts["gain_pretest"]
         dy = m["K"] * x.config.tuner.relay_amplitude
-        ax.annotate("", xy=(s0 + dur, y0 + dy), xytext=(s0 + dur, y0),
-                    arrowprops={"arrowstyle": "<->", "color": "tab:blue"})
-        ax.text(s0 + 0.5 * dur, y0 + 1.05 * dy, f"K step: dy = {dy:.4g}, K = {m['K']:.4g}",
-                fontsize=7, color="tab:blue", ha="center")
+        ax.plot([s0 + dur, s0 + dur], [y0, y0 + dy], color="tab:blue", lw=1.4, marker="_",
+                ms=10, label=f"K step: dy = {dy:.4g}, K = {m['K']:.4g}")
     if m["dead_time"] is not None and "dead_time" in starts:
         s0, _ = starts["dead_time"]
-        ax.axvline(s0, color="tab:purple", lw=0.8)
+        ax.axvline(s0, color="tab:purple", lw=0.8,
+                   label=f"dead time {m['dead_time']:.4g} s (between the lines)")
         ax.axvline(s0 + m["dead_time"], color="tab:purple", lw=0.8)
-        ax.text(s0 + m["dead_time"], y0, f" dead time {m['dead_time']:.4g} s", fontsize=7,
-                color="tab:purple", va="bottom")
-    for ph, key in (("sat_relay1", "period1"), ("sat_relay2", "period2")):
+    for ph, key, n in (("sat_relay1", "period1", 1), ("sat_relay2", "period2", 2)):
         if m[key] is not None and ph in starts:
-            s0, dur = starts[ph]
-            ax.text(s0 + 0.5 * dur, 0.02, f"T = {m[key]:.4g} s", transform=ax.get_xaxis_transform(),
-                    fontsize=7, ha="center", color="tab:red")
+            _cycle_bar(ax, tr, *starts[ph], m[key], f"period {n}: T = {m[key]:.4g} s")
+    lo, hi = ax.get_ylim()
+    ax.set_ylim(lo, hi + 0.03 * (hi - lo))  # room for the period bars
     ax.set_ylabel("pv")
     bx.set_ylabel("cv")
     bx.set_xlabel("t [s]")
     ax.set_title(f"Autotune trace: {x.config.plant.describe()}")
-    ax.legend(fontsize=7, loc="upper right")
-    bx.legend(fontsize=7, loc="upper right")
-    fig.tight_layout()
+    lines, labels = ax.get_legend_handles_labels()
+    cv_lines, cv_labels = bx.get_legend_handles_labels()
+    fig.legend(lines + cv_lines, labels + cv_labels, loc="upper left",
+               bbox_to_anchor=(_KEY_LEFT, 0.97), fontsize=7, title="signals, measured",
+               title_fontsize=7)
+    fig.legend(handles=list(phase_keys.values()), loc="lower left",
+               bbox_to_anchor=(_KEY_LEFT, 0.06), fontsize=7, title="phases (shading)",
+               title_fontsize=7)
+    fig.tight_layout(rect=(0.0, 0.0, _KEY_LEFT, 1.0))
     return fig
 
 
@@ -135,26 +174,38 @@ def nyquist_figure(x: ExperimentResult):
     plant = x.config.plant
     w_hi = 2.5 * (m["omega1"] or 1.0 / (plant.delay + lag_sum(plant)))
     w = np.logspace(-3, 0, 3000) * w_hi
-    fig, ax = plt.subplots(figsize=(6, 5.5))
+    fig, ax = plt.subplots(figsize=(10, 5.5))
     g = frequency_response(plant, w)
     ax.plot(g.real, g.imag, "k", lw=2.2, label="process")
     for label, spec, style in _models(x):
         gm = frequency_response(spec, w)
         ax.plot(gm.real, gm.imag, style, lw=1.2, label=label)
     if m["Ku1"] and m["omega1"]:
-        ax.plot([-1.0 / m["Ku1"]], [0.0], "o", color="tab:red",
-                label=f"measured w1 = {m['omega1']:.4g} rad/s")
+        ax.plot([-1.0 / m["Ku1"]], [0.0], "o", mfc="none", mec="tab:red", mew=1.5, ms=8,
+                label=f"-1/Ku1 at w1 = {m['omega1']:.4g} rad/s: describing-function estimate")
     if m["Ku2"] and m["omega2"]:
-        ax.plot([0.0], [-m["omega2"] / m["Ku2"]], "s", color="tab:green",
-                label=f"measured w2 = {m['omega2']:.4g} rad/s")
+        ax.plot([0.0], [-m["omega2"] / m["Ku2"]], "s", mfc="none", mec="tab:green", mew=1.5,
+                ms=8, label=f"-j w2/Ku2 at w2 = {m['omega2']:.4g} rad/s: "
+                            "describing-function estimate")
+    refined = x.result.model_refined
+    if refined is not None and refined.a is not None and refined.b is not None:
+        spec = sopdt(refined.K, refined.theta, a=refined.a, b=refined.b)
+        for lag, marker, color, name in ((math.pi, "o", "tab:red", "-180 deg"),
+                                         (0.5 * math.pi, "s", "tab:green", "-90 deg")):
+            hit = phase_point(spec, w, lag)
+            if hit is not None:
+                ax.plot([hit[1].real], [hit[1].imag], marker, color=color, ms=4,
+                        label=f"refined model at its {name} point, w = {hit[0]:.4g} rad/s")
     ax.axhline(0.0, color="0.6", lw=0.5)
     ax.axvline(0.0, color="0.6", lw=0.5)
     ax.set_xlabel("Re G(jw)")
     ax.set_ylabel("Im G(jw)")
-    ax.set_title("Nyquist plot: process, models and the measured points")
+    ax.set_title("Nyquist plot: process, models and the measured points\n"
+                 "(open markers: describing-function estimates; filled: refined model)",
+                 fontsize=10)
     ax.axis("equal")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     fig.tight_layout()
     return fig
 
