@@ -5,7 +5,7 @@ a message naming the parameter (``SettingsError``), never inside a scan.
 """
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -15,6 +15,35 @@ from .tuning import RULE_NAMES
 
 class SettingsError(ValueError):
     """A parameter is out of its bounds; the message is one line naming it."""
+
+
+def setting(default, unit: str, doc: str, **bounds):
+    """A settings field: its default, unit, one-line description and bounds (``above``,
+    ``minval``, ``maxval``: a number or the name of another field; ``integer``; ``choices``),
+    checked when a settings object is made (``check_settings``). A bool field is checked to
+    be a bool."""
+    return field(default=default, metadata={"unit": unit, "doc": doc, "bounds": bounds})
+
+
+def check_settings(obj) -> None:
+    """SettingsError unless every field of obj declared with ``setting`` is within its
+    bounds."""
+    for f in fields(obj):
+        if "bounds" not in f.metadata:
+            continue
+        value = getattr(obj, f.name)
+        bounds = {k: getattr(obj, v) if isinstance(v, str) else v
+                  for k, v in f.metadata["bounds"].items() if k != "choices"}
+        choices = f.metadata["bounds"].get("choices")
+        if isinstance(f.default, bool):
+            if not isinstance(value, bool):
+                raise SettingsError(f"{f.name} must be true or false")
+        elif choices is not None:
+            if value not in choices:
+                raise SettingsError(f"{f.name} must be one of {', '.join(choices)}, "
+                                    f"got {value!r}")
+        else:
+            _check(f.name, value, **bounds)
 
 
 def _check(name, value, *, above=None, minval=None, maxval=None, integer=False):
@@ -34,82 +63,73 @@ def _check(name, value, *, above=None, minval=None, maxval=None, integer=False):
 
 @dataclass(frozen=True)
 class TunerSettings:
-    """Tuner parameters; times in seconds, amplitudes in output (cv) or pv units.
+    """Tuner parameters; times in seconds, amplitudes in output (cv) or pv units. Each field
+    carries its unit, a one-line description and its bounds (``setting``; docs/config.md is
+    written from them by tools/config_doc.py)."""
 
-    pv_band: the test aborts when |pv - y0| exceeds it (0: 4 |K B| once K is known).
-    max_amplitude: largest allowed first-harmonic amplitude of the relay cycles in pv units
-    (0: 2 |K B|). setpoint_tol: allowed setpoint change during the test. stale_scans: scans
-    without a fresh pv that abort the test. max_disturbance_retries: re-centred repeats of a
-    cycle phase biased by a load step. noise_ratio_max: pv noise / |K B| above which the
-    noise_high warning recommends a larger relay amplitude. record_fit: fit the model to the
-    whole recorded test and tune from the candidate (closed form, refined, critically damped,
-    record fit) that fits the record best; false tunes from the refined model when it
-    converged, else the closed form. fit_max_iter: steps of that fit, one per scan.
-    """
-
-    sample_time: float = 0.01
-    relay_amplitude: float = 0.1
-    relay_hysteresis: float = 0.0
-    freeze_time: float = 10.0
-    steady_window: float = 1.0
-    steady_tol: float = 1e-4
-    pretest_timeout: float = 3600.0
-    dead_time_threshold: float = 1e-7
-    dead_time_timeout: float = 0.0
-    sat_slope_factor: float = 1.15
-    min_cycles: int = 4
-    max_cycles: int = 40
-    period_tol: float = 1e-4
-    amplitude_tol: float = 1e-3
-    cycle_timeout_factor: float = 10.0
-    mismatch_tol: float = 0.03
-    refine: bool = True
-    refine_max_iter: int = 30
-    refine_tol: float = 1e-5
-    tune_from_refined: bool = True
-    rule: str = "simc"
-    tau_c: float = 0.0
-    pv_band: float = 0.0
-    max_amplitude: float = 0.0
-    setpoint_tol: float = 0.0
-    stale_scans: int = 10
-    max_disturbance_retries: int = 2
-    noise_ratio_max: float = 0.05
-    record_fit: bool = True
-    fit_max_iter: int = 60
+    sample_time: float = setting(0.01, "s", "scan period h of the block", above=0.0,
+                                 maxval=60.0)
+    relay_amplitude: float = setting(0.1, "cv", "relay amplitude B around u0", above=0.0)
+    relay_hysteresis: float = setting(
+        0.0, "pv", "least relay hysteresis (with noise: at least 3 times the filtered noise)",
+        minval=0.0)
+    freeze_time: float = setting(10.0, "s", "output held at u0 before the pretest (noise "
+                                 "estimate; at least 3 scans)", minval=0.0)
+    steady_window: float = setting(1.0, "s", "least window of the pretest's steady-state test",
+                                   minval=0.0)
+    steady_tol: float = setting(1e-4, "of the step", "steady state: remaining change below "
+                                "this share of the pretest step", above=0.0, maxval=0.5)
+    pretest_timeout: float = setting(3600.0, "s", "longest pretest (no_steady_state, "
+                                     "no_response)", above=0.0)
+    dead_time_threshold: float = setting(1e-7, "of abs(K B)", "pv change that ends the "
+                                         "dead-time timer", above=0.0, maxval=0.5)
+    dead_time_timeout: float = setting(0.0, "s", "longest dead-time phase (0: the pretest's "
+                                       "duration)", minval=0.0)
+    sat_slope_factor: float = setting(1.15, "", "saturation relay slope in units of Ku",
+                                      above=1.0, maxval=10.0)
+    min_cycles: int = setting(4, "cycles", "least relay cycles before convergence",
+                              minval=2, integer=True)
+    max_cycles: int = setting(40, "cycles", "relay cycles without settling that end the test "
+                              "(not_converging)", above="min_cycles", integer=True)
+    period_tol: float = setting(1e-4, "relative", "cycle convergence: period change",
+                                above=0.0, maxval=0.5)
+    amplitude_tol: float = setting(1e-3, "relative", "cycle convergence: amplitude change",
+                                   above=0.0, maxval=0.5)
+    cycle_timeout_factor: float = setting(10.0, "pretest durations", "budget of the first "
+                                          "relay cycle phase", above=0.0)
+    mismatch_tol: float = setting(0.03, "relative", "ideal-relay amplitude mismatch above which "
+                                  "the SOPDT form does not hold (high_order)", above=0.0,
+                                  maxval=1.0)
+    refine: bool = setting(True, "", "refine the relay frequencies on the model")
+    refine_max_iter: int = setting(30, "iterations", "most refinement iterations (one per scan)",
+                                   minval=1, integer=True)
+    refine_tol: float = setting(1e-5, "relative", "refinement converged: frequency mismatch",
+                                above=0.0, maxval=0.1)
+    tune_from_refined: bool = setting(True, "", "without the record fit: tune from the refined "
+                                      "model when it converged")
+    rule: str = setting("simc", "", "tuning rule", choices=RULE_NAMES)
+    tau_c: float = setting(0.0, "s", "closed-loop time constant for simc and imc (0: the dead "
+                           "time)", minval=0.0)
+    pv_band: float = setting(0.0, "pv", "abort when abs(pv - y0) exceeds it (0: 4 abs(K B) once "
+                             "K is known)", minval=0.0)
+    max_amplitude: float = setting(0.0, "pv", "largest first-harmonic cycle amplitude (0: "
+                                   "2 abs(K B))", minval=0.0)
+    setpoint_tol: float = setting(0.0, "pv", "allowed setpoint change during the test",
+                                  minval=0.0)
+    stale_scans: int = setting(10, "scans", "scans in a row without a fresh pv that abort the "
+                               "test (stale_input)", minval=1, integer=True)
+    max_disturbance_retries: int = setting(2, "repeats", "re-centred repeats of a cycle phase "
+                                           "biased by a load step", minval=0, integer=True)
+    noise_ratio_max: float = setting(0.05, "of abs(K B)", "pv noise above which noise_high "
+                                     "recommends a larger relay amplitude", above=0.0,
+                                     maxval=1.0)
+    record_fit: bool = setting(True, "", "fit the model to the recorded test and tune from the "
+                               "candidate that fits the record best")
+    fit_max_iter: int = setting(60, "iterations", "steps of the record fit (one per scan)",
+                                minval=1, maxval=10000, integer=True)
 
     def __post_init__(self):
-        _check("sample_time", self.sample_time, above=0.0, maxval=60.0)
-        _check("relay_amplitude", self.relay_amplitude, above=0.0)
-        _check("relay_hysteresis", self.relay_hysteresis, minval=0.0)
-        _check("freeze_time", self.freeze_time, minval=0.0)
-        _check("steady_window", self.steady_window, minval=0.0)
-        _check("steady_tol", self.steady_tol, above=0.0, maxval=0.5)
-        _check("pretest_timeout", self.pretest_timeout, above=0.0)
-        _check("dead_time_threshold", self.dead_time_threshold, above=0.0, maxval=0.5)
-        _check("dead_time_timeout", self.dead_time_timeout, minval=0.0)
-        _check("sat_slope_factor", self.sat_slope_factor, above=1.0, maxval=10.0)
-        _check("min_cycles", self.min_cycles, minval=2, integer=True)
-        _check("max_cycles", self.max_cycles, above=self.min_cycles, integer=True)
-        _check("period_tol", self.period_tol, above=0.0, maxval=0.5)
-        _check("amplitude_tol", self.amplitude_tol, above=0.0, maxval=0.5)
-        _check("cycle_timeout_factor", self.cycle_timeout_factor, above=0.0)
-        _check("mismatch_tol", self.mismatch_tol, above=0.0, maxval=1.0)
-        _check("refine_max_iter", self.refine_max_iter, minval=1, integer=True)
-        _check("refine_tol", self.refine_tol, above=0.0, maxval=0.1)
-        _check("tau_c", self.tau_c, minval=0.0)
-        _check("pv_band", self.pv_band, minval=0.0)
-        _check("max_amplitude", self.max_amplitude, minval=0.0)
-        _check("setpoint_tol", self.setpoint_tol, minval=0.0)
-        _check("stale_scans", self.stale_scans, minval=1, integer=True)
-        _check("max_disturbance_retries", self.max_disturbance_retries, minval=0, integer=True)
-        _check("noise_ratio_max", self.noise_ratio_max, above=0.0, maxval=1.0)
-        _check("fit_max_iter", self.fit_max_iter, minval=1, maxval=10000, integer=True)
-        if self.rule not in RULE_NAMES:
-            raise SettingsError(f"rule must be one of {', '.join(RULE_NAMES)}, got {self.rule!r}")
-        for f in ("refine", "tune_from_refined", "record_fit"):
-            if not isinstance(getattr(self, f), bool):
-                raise SettingsError(f"{f} must be true or false")
+        check_settings(self)
 
     def to_record(self) -> np.ndarray:
         rec = new_record(TUNER_PARAMS)
@@ -123,22 +143,18 @@ class TunerSettings:
 class PidSettings:
     """PID in the ideal (ISA) form: Kp [cv per pv unit], Ti, Td, Tt [s]; output limits in cv."""
 
-    kp: float = 1.0
-    ti: float = 10.0
-    td: float = 0.0
-    deriv_filter: float = 10.0
-    tt: float = 0.0
-    out_min: float = 0.0
-    out_max: float = 100.0
+    kp: float = setting(1.0, "cv/pv", "proportional gain Kp")
+    ti: float = setting(10.0, "s", "integral time Ti (0: no integral action)", minval=0.0)
+    td: float = setting(0.0, "s", "derivative time Td (on the measurement)", minval=0.0)
+    deriv_filter: float = setting(10.0, "", "derivative filter N (time constant Td/N)",
+                                  minval=1.0)
+    tt: float = setting(0.0, "s", "anti-windup tracking time (0: sqrt(Ti Td), or Ti)",
+                        minval=0.0)
+    out_min: float = setting(0.0, "cv", "lower output limit")
+    out_max: float = setting(100.0, "cv", "upper output limit", above="out_min")
 
     def __post_init__(self):
-        _check("kp", self.kp)
-        _check("ti", self.ti, minval=0.0)
-        _check("td", self.td, minval=0.0)
-        _check("deriv_filter", self.deriv_filter, minval=1.0)
-        _check("tt", self.tt, minval=0.0)
-        _check("out_min", self.out_min)
-        _check("out_max", self.out_max, above=self.out_min)
+        check_settings(self)
 
     def to_record(self) -> np.ndarray:
         rec = new_record(PID_PARAMS)

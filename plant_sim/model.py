@@ -26,7 +26,7 @@ The state coordinates are the real Schur form of the controllable canonical real
 """
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
@@ -75,9 +75,12 @@ def _poly_str(coeffs: tuple[float, ...]) -> str:
 class PlantSpec:
     """Stable, proper plant ``num(s)/den(s) * exp(-delay s)``; coefficients highest power first."""
 
-    num: tuple[float, ...]
-    den: tuple[float, ...]
-    delay: float  # dead time, s
+    num: tuple[float, ...] = field(metadata={
+        "unit": "", "doc": "numerator coefficients in s, highest power first (with den)"})
+    den: tuple[float, ...] = field(metadata={
+        "unit": "", "doc": "denominator coefficients in s, highest power first; stable"})
+    delay: float = field(metadata={  # dead time, s
+        "unit": "s", "doc": "dead time (required; 0 for none)", "bounds": {"minval": 0.0}})
 
     @classmethod
     def from_factored(cls, gain, lags=(), leads=(), delay=0.0) -> "PlantSpec":

@@ -1,11 +1,11 @@
 """Experiment configuration: TOML (tomllib) into frozen, validated dataclasses.
 
-Sections and keys (units in the names or the comments; unknown keys are an error):
+Sections and keys (SECTIONS; every key with its unit, default and bounds in docs/config.md,
+written from the fields by tools/config_doc.py; unknown keys are an error):
 
-    [scan]      sample_time [s], max_duration [s], start_time [s], post_time [s]
-    [plant]     num, den (coefficients in s, highest power first) or gain, lags, leads
-                (time constants [s]); delay [s] (required); noise_std [pv units]; seed;
-                operating_point [cv]; load_step [cv], load_time [s]
+    [scan]      ScanConfig: sample time, duration, start and post time
+    [plant]     PlantSpec (num, den or FACTORED_FORM gain, lags, leads; delay, required)
+                and ProcessConfig (noise, seed, operating point, load step)
     [autotune]  the tuner settings (autotuner.settings.TunerSettings, except sample_time)
     [pid]       the PID settings before the test (autotuner.settings.PidSettings)
 """
@@ -15,7 +15,7 @@ import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from autotuner.settings import PidSettings, SettingsError, TunerSettings
+from autotuner.settings import PidSettings, SettingsError, TunerSettings, setting
 from plant_sim.model import PlantError, PlantSpec
 from scan_cycle.budget import over_budget
 from scan_cycle.textfile import UnreadableInput, read_text
@@ -27,21 +27,25 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class ScanConfig:
-    sample_time: float = 0.01  # s
-    max_duration: float = 20000.0  # s of simulated time at most
-    start_time: float = 1.0  # s: the tune command is given here
-    post_time: float = 0.0  # s simulated after the test ends
+    sample_time: float = setting(0.01, "s", "scan period h (of the block and the simulation)",
+                                 above=0.0, maxval=60.0)
+    max_duration: float = setting(20000.0, "s", "simulated time at most", above=0.0)
+    start_time: float = setting(1.0, "s", "the tune command is given here (before "
+                                "max_duration)", minval=0.0)
+    post_time: float = setting(0.0, "s", "simulated after the test ends", minval=0.0)
 
 
 @dataclass(frozen=True)
 class ProcessConfig:
     """The simulated process around the plant: operating point, noise and load step."""
 
-    noise_std: float = 0.0  # pv units
-    seed: int = 0
-    operating_point: float = 50.0  # cv before the test; the setpoint is the matching pv
-    load_step: float = 0.0  # cv units added to the plant input
-    load_time: float = 0.0  # s
+    noise_std: float = setting(0.0, "pv", "standard deviation of the white measurement noise",
+                               minval=0.0)
+    seed: int = setting(0, "", "seed of the noise", minval=0, integer=True)
+    operating_point: float = setting(50.0, "cv", "cv before the test (within [pid] out_min.."
+                                     "out_max); the setpoint is the matching pv", minval=0.0)
+    load_step: float = setting(0.0, "cv", "load step added to the plant input")
+    load_time: float = setting(0.0, "s", "time of the load step", minval=0.0)
 
 
 @dataclass(frozen=True)
@@ -65,12 +69,32 @@ delay = 3.0
 relay_amplitude = 0.1
 """
 
-_SECTIONS = ("scan", "plant", "autotune", "pid")
-_PLANT_FORM_KEYS = ("num", "den", "gain", "lags", "leads", "delay")
+# [plant] gain, lags, leads: the factored form, in place of PlantSpec's num and den
+FACTORED_FORM = {
+    "gain": ("pv/cv", "static gain K (with lags and leads, in place of num and den)"),
+    "lags": ("s", "time constants T of the factors 1/(T s + 1); a list"),
+    "leads": ("s", "time constants T of the factors (T s + 1); a list"),
+}
+# Each section's keys: the fields of these dataclasses (and for [plant] FACTORED_FORM), less
+# those set from another section (INHERITED). docs/config.md is written from them.
+SECTIONS = {
+    "scan": (ScanConfig,),
+    "plant": (PlantSpec, ProcessConfig),
+    "autotune": (TunerSettings,),
+    "pid": (PidSettings,),
+}
+INHERITED = {"autotune": ("sample_time",)}  # [autotune] sample_time is [scan] sample_time
+_PLANT_FORM_KEYS = (*(f.name for f in fields(PlantSpec)), *FACTORED_FORM)
 
 
 def _keys(cls) -> set[str]:
     return {f.name for f in fields(cls)}
+
+
+def _bounds(cls, key: str) -> dict:
+    """The bounds of a field declared with autotuner.settings.setting (``integer`` aside)."""
+    field_ = next(f for f in fields(cls) if f.name == key)
+    return {k: v for k, v in field_.metadata.get("bounds", {}).items() if k != "integer"}
 
 
 def _reject_unknown(section: str, table: dict, allowed: set[str]) -> None:
@@ -81,23 +105,21 @@ def _reject_unknown(section: str, table: dict, allowed: set[str]) -> None:
         )
 
 
-def _number(section: str, key: str, value, *, above=None, minval=None) -> float:
+def _number(section: str, key: str, value, *, above=None, minval=None, maxval=None) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise ConfigError(f"[{section}] {key} must be a finite number, got {value!r}")
     if above is not None and not value > above:
         raise ConfigError(f"[{section}] {key} must be greater than {above}, got {value!r}")
     if minval is not None and value < minval:
         raise ConfigError(f"[{section}] {key} must be at least {minval}, got {value!r}")
+    if maxval is not None and value > maxval:
+        raise ConfigError(f"[{section}] {key} must be at most {maxval}, got {value!r}")
     return float(value)
 
 
 def _scan(table: dict) -> ScanConfig:
     _reject_unknown("scan", table, _keys(ScanConfig))
-    positive = ("sample_time", "max_duration")
-    values = {
-        k: _number("scan", k, v, above=0.0) if k in positive else _number("scan", k, v, minval=0.0)
-        for k, v in table.items()
-    }
+    values = {k: _number("scan", k, v, **_bounds(ScanConfig, k)) for k, v in table.items()}
     scan = ScanConfig(**values)
     if scan.start_time >= scan.max_duration:
         raise ConfigError("[scan] start_time must be before max_duration")
@@ -114,7 +136,7 @@ def _plant(table: dict) -> tuple[PlantSpec, ProcessConfig]:
     _reject_unknown("plant", table, set(_PLANT_FORM_KEYS) | _keys(ProcessConfig))
     if "delay" not in table:
         raise ConfigError("[plant] delay is required (dead time in s; 0 for none)")
-    delay = _number("plant", "delay", table["delay"], minval=0.0)
+    delay = _number("plant", "delay", table["delay"], **_bounds(PlantSpec, "delay"))
     polynomial = "num" in table or "den" in table
     factored = any(k in table for k in ("gain", "lags", "leads"))
     try:
@@ -143,11 +165,13 @@ def _plant(table: dict) -> tuple[PlantSpec, ProcessConfig]:
         raise ConfigError(f"[plant] {exc}") from None
     process = {k: table[k] for k in _keys(ProcessConfig) if k in table}
     for k, v in process.items():
-        if k == "seed":
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise ConfigError(f"[plant] seed must be a whole number >= 0, got {v!r}")
+        bounds = _bounds(ProcessConfig, k)
+        if isinstance(ProcessConfig.__dataclass_fields__[k].default, int):
+            if isinstance(v, bool) or not isinstance(v, int) or v < bounds["minval"]:
+                raise ConfigError(f"[plant] {k} must be a whole number >= {bounds['minval']}, "
+                                  f"got {v!r}")
         else:
-            process[k] = _number("plant", k, v, minval=0.0 if k != "load_step" else None)
+            process[k] = _number("plant", k, v, **bounds)
     return spec, ProcessConfig(**process)
 
 
@@ -168,9 +192,9 @@ def parse_config(text: str, source: str = "<string>") -> Config:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
-    unknown = sorted(set(data) - set(_SECTIONS))
+    unknown = sorted(set(data) - set(SECTIONS))
     if unknown:
-        raise ConfigError(f"unknown section [{unknown[0]}] (allowed: {', '.join(_SECTIONS)})")
+        raise ConfigError(f"unknown section [{unknown[0]}] (allowed: {', '.join(SECTIONS)})")
     for name in data:
         if not isinstance(data[name], dict):
             raise ConfigError(f"{name} must be a [section]")
@@ -178,9 +202,8 @@ def parse_config(text: str, source: str = "<string>") -> Config:
     if "plant" not in data:
         raise ConfigError("the [plant] section is required")
     plant, process = _plant(data["plant"])
-    tuner = _settings(
-        "autotune", TunerSettings, data.get("autotune", {}), {"sample_time": scan.sample_time}
-    )
+    tuner = _settings("autotune", TunerSettings, data.get("autotune", {}),
+                      {k: getattr(scan, k) for k in INHERITED["autotune"]})
     pid = _settings("pid", PidSettings, data.get("pid", {}), {})
     if not pid.out_min <= process.operating_point <= pid.out_max:
         raise ConfigError("[plant] operating_point must lie inside [pid] out_min..out_max")
