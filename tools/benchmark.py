@@ -1,8 +1,8 @@
 """Benchmarks of the scan loop and the CLI, measured in one run on this machine.
 
-    python tools/benchmark.py [--repeat 5] [--cold 3] [--no-sweep]
+    python tools/benchmark.py [--repeat 5] [--cold 3] [--no-sweep] [--markdown [PATH]]
 
-Prints: scans per second of the jitted simulation loop with the whole function block (paper
+Measures: scans per second of the jitted simulation loop with the whole function block (paper
 plant 1 with and without the trace, and plant 4: five lags and a lead, 5 states); the jitted
 and the plain-Python loop (the same code with numba's JIT disabled, in a subprocess) timed on
 the same work, and their ratio: a whole short experiment (plant 1 at a 0.2 s scan,
@@ -19,8 +19,8 @@ same trace and result bit for bit (tests/scan_cycle/test_plain_python_parity.py)
 ratio compares the same computation.
 
 With the trace, the loop writes 17 bytes per scan into newly allocated memory, and the first
-touch of those pages is part of its time (about 0.6 ms of a plant-1 experiment on the 2-core
-development machine, whose page faults are slow); the row without the trace leaves it out.
+touch of those pages is part of its time (about 0.6 ms of a plant-1 experiment on a 2-core
+machine whose page faults are slow); the row without the trace leaves it out.
 
 The loop figures are single-threaded: this process runs with one OpenBLAS thread, because
 the worker threads that the setup's small matrix calls (expm in the discretisation) wake
@@ -47,6 +47,7 @@ CONFIGS = ROOT / "configs"
 REFERENCE_SCANS = 20_000
 SHORT_EXPERIMENT = CONFIGS / "plant1_slow_scan.toml"  # plant 1 at h = 0.2 s, ~5,500 scans
 SWEEP_SPEC = CONFIGS / "sweep_plant1_noise.toml"
+BENCHMARKS_MD = ROOT / "docs" / "benchmarks.md"
 
 
 def _loop_seconds(config: Path, max_scans: int, repeat: int) -> tuple[int, float]:
@@ -155,6 +156,8 @@ def main() -> None:
     ap.add_argument("--plain-repeat", type=int, default=2,
                     help="plain-Python runs per same-work figure (best of them)")
     ap.add_argument("--no-sweep", action="store_true", help="skip the 10,000-experiment sweep")
+    ap.add_argument("--markdown", type=Path, metavar="PATH", nargs="?", const=BENCHMARKS_MD,
+                    help="also write the table as Markdown (default path: docs/benchmarks.md)")
     ap.add_argument("--loop", nargs=3, metavar=("CONFIG", "SCANS", "REPEAT"),
                     help=argparse.SUPPRESS)  # one _loop_seconds, for the plain-Python run
     args = ap.parse_args()
@@ -175,32 +178,66 @@ def main() -> None:
         warm_wall, peak = _cli_time(caches[-1])
         warm_one, _ = _cli_time(caches[-1], one_blas_thread=True)
         sweep = None if args.no_sweep else _sweep_time(caches[-1])
-    print("| quantity | value |")
-    print("|---|---|")
-    print(f"| jitted loop, plant 1 (whole block, {n1} scans) | {rate1 / 1e6:.2f} M scans/s |")
-    print(f"| same, without the trace | {rate1_bare / 1e6:.2f} M scans/s |")
-    print(f"| jitted loop, plant 4 (5 states, {n4} scans) | {rate4 / 1e6:.2f} M scans/s |")
+    rows = [
+        (f"jitted loop, plant 1 (whole block, {n1} scans)", f"{rate1 / 1e6:.2f} M scans/s"),
+        ("same, without the trace", f"{rate1_bare / 1e6:.2f} M scans/s"),
+        (f"jitted loop, plant 4 (5 states, {n4} scans)", f"{rate4 / 1e6:.2f} M scans/s"),
+    ]
     for label, w in ((f"whole plant-1 experiment at h = 0.2 s ({short['scans']} scans)", short),
                      (f"plant 1, first {first['scans']} scans (freeze, pretest)", first)):
-        print(f"| {label}: jitted | {1e3 * w['jitted']:.2f} ms "
-              f"({w['scans'] / w['jitted'] / 1e6:.2f} M scans/s) |")
-        print(f"| same scans, plain Python | {w['plain']:.2f} s "
-              f"({w['scans'] / w['plain'] / 1e3:.1f} k scans/s) |")
-        print(f"| jitted speed / plain-Python speed, same scans | {w['ratio']:.0f} |")
-    print(f"| one whole plant-1 experiment after warm-up | {1e3 * t1:.1f} ms "
-          f"({1e3 * t1_bare:.1f} ms without the trace) |")
-    print(f"| `autotune run`, cold numba cache (median of {len(cold_walls)}) | "
-          f"{statistics.median(cold_walls):.2f} s "
-          f"({' / '.join(f'{w:.2f}' for w in cold_walls)}) |")
-    print(f"| `autotune run`, warm numba cache | {warm_wall:.2f} s |")
-    print(f"| `autotune run`, warm numba cache, one OpenBLAS thread | {warm_one:.2f} s |")
-    print(f"| `autotune run`, peak memory | {peak:.0f} MiB |")
+        rows += [
+            (f"{label}: jitted", f"{1e3 * w['jitted']:.2f} ms "
+                                 f"({w['scans'] / w['jitted'] / 1e6:.2f} M scans/s)"),
+            ("same scans, plain Python", f"{w['plain']:.2f} s "
+                                         f"({w['scans'] / w['plain'] / 1e3:.1f} k scans/s)"),
+            ("jitted speed / plain-Python speed, same scans", f"{w['ratio']:.0f}"),
+        ]
+    rows += [
+        ("one whole plant-1 experiment after warm-up",
+         f"{1e3 * t1:.1f} ms ({1e3 * t1_bare:.1f} ms without the trace)"),
+        (f"`autotune run`, cold numba cache (median of {len(cold_walls)})",
+         f"{statistics.median(cold_walls):.2f} s ({' / '.join(f'{w:.2f}' for w in cold_walls)})"),
+        ("`autotune run`, warm numba cache", f"{warm_wall:.2f} s"),
+        ("`autotune run`, warm numba cache, one OpenBLAS thread", f"{warm_one:.2f} s"),
+        ("`autotune run`, peak memory", f"{peak:.0f} MiB"),
+    ]
     if sweep is not None:
         from scan_cycle.sweep.engine import default_workers
 
-        print(f"| `autotune sweep` of 10,000 noisy plant-1 experiments ({default_workers()} "
-              f"workers, warm cache) | {sweep:.1f} s |")
+        rows.append((f"`autotune sweep` of 10,000 noisy plant-1 experiments "
+                     f"({default_workers()} workers, warm cache)", f"{sweep:.1f} s"))
+    table = "\n".join(["| quantity | value |", "|---|---|", *(f"| {q} | {v} |" for q, v in rows)])
+    print(table)
+    if args.markdown is not None:
+        args.markdown.write_text(markdown(table, sys.argv[1:]), encoding="utf-8")
+        print(f"wrote {args.markdown}")
 
+
+def _machine() -> str:
+    """CPU model and count, Python and numba versions: what the figures were measured on."""
+    import platform
+
+    import numba
+
+    from scan_cycle.sweep.engine import default_workers
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next(ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return (f"{cpu}, {default_workers()} cores available; Python {platform.python_version()}, "
+            f"numba {numba.__version__}, {platform.system()}")
+
+
+def markdown(table: str, argv: list[str]) -> str:
+    """docs/benchmarks.md: what is measured, the command and machine, and the table."""
+    what = __doc__.split("\n\n", 2)[2].strip().replace("``", "`")
+    command = " ".join(["python tools/benchmark.py", *argv])
+    return (f"# Benchmarks\n\nWritten by `{command}`; run it again to measure on another "
+            f"machine.\n\nMeasured on: {_machine()}.\n\n{table}\n\n## What is measured\n\n"
+            f"{what}\n")
 
 if __name__ == "__main__":
     main()
