@@ -81,11 +81,14 @@ def _parser() -> argparse.ArgumentParser:
     add_bus_arguments(emu)
     emu.add_argument("--realtime", action="store_true",
                      help="free-running at the sample time (default: one step per u frame)")
-    emu.add_argument("--drop-rate", type=float, default=0.0, help="share of y frames dropped")
+    emu.add_argument("--drop-rate", type=float, default=0.0, metavar="P",
+                     help="fault: share of the y frames not sent, at random, in [0, 1)")
     emu.add_argument("--latency", type=float, default=0.0, metavar="S",
-                     help="extra delay before each y frame [s]")
-    emu.add_argument("--freeze-after", type=int, metavar="STEPS", help="y frozen after STEPS")
-    emu.add_argument("--stop-after", type=int, metavar="STEPS", help="stop after STEPS")
+                     help="fault: extra delay before each y frame [s]")
+    emu.add_argument("--freeze-after", type=int, metavar="STEPS",
+                     help="fault: y stays at its value from plant step STEPS on")
+    emu.add_argument("--stop-after", type=int, metavar="STEPS",
+                     help="fault: lockstep, stop serving after STEPS plant steps")
     emu.add_argument("--timeout", type=float, default=20.0, metavar="S",
                      help="lockstep: longest wait for the controller's next frame [s] "
                           "(default 20)")
