@@ -167,6 +167,7 @@ def main() -> None:
         return
     if args.repeat < 1 or args.cold < 1 or args.plain_repeat < 1:
         ap.error("--repeat, --cold and --plain-repeat must be at least 1")
+    load_before = os.getloadavg()[0]
     rate1, t1, n1 = _experiment_rate(CONFIGS / "plant1.toml", args.repeat)
     rate1_bare, t1_bare, _ = _experiment_rate(CONFIGS / "plant1.toml", args.repeat, trace=False)
     rate4, _, n4 = _experiment_rate(CONFIGS / "plant4.toml", args.repeat)
@@ -209,7 +210,8 @@ def main() -> None:
     table = "\n".join(["| quantity | value |", "|---|---|", *(f"| {q} | {v} |" for q, v in rows)])
     print(table)
     if args.markdown is not None:
-        args.markdown.write_text(markdown(table, sys.argv[1:]), encoding="utf-8")
+        load = (load_before, os.getloadavg()[0])
+        args.markdown.write_text(markdown(table, sys.argv[1:], load), encoding="utf-8")
         print(f"wrote {args.markdown}")
 
 
@@ -231,12 +233,15 @@ def _machine() -> str:
             f"numba {numba.__version__}, {platform.system()}")
 
 
-def markdown(table: str, argv: list[str]) -> str:
-    """docs/benchmarks.md: what is measured, the command and machine, and the table."""
+def markdown(table: str, argv: list[str], load: tuple[float, float]) -> str:
+    """docs/benchmarks.md: what is measured, the command, the machine and its one-minute load
+    average before and after the run (other work on the cores slows every figure), and the
+    table."""
     what = __doc__.split("\n\n", 2)[2].strip().replace("``", "`")
     command = " ".join(["python tools/benchmark.py", *argv])
     return (f"# Benchmarks\n\nWritten by `{command}`; run it again to measure on another "
-            f"machine.\n\nMeasured on: {_machine()}.\n\n{table}\n\n## What is measured\n\n"
+            f"machine.\n\nMeasured on: {_machine()}; one-minute load average {load[0]:.1f} "
+            f"before the run, {load[1]:.1f} after it.\n\n{table}\n\n## What is measured\n\n"
             f"{what}\n")
 
 if __name__ == "__main__":
