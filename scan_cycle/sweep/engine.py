@@ -165,12 +165,21 @@ def _init_worker(variants: tuple[Variant, ...], index: bool, blas_threads: int) 
 # --- the sweep --------------------------------------------------------------------------------
 
 
+class _Bar(tqdm):
+    """tqdm without its monitor thread. That thread takes tqdm's lock every 10 s and drops a
+    bar's ``miniters`` to 1 (a line per row off a terminal); and a Ctrl-C that lands in the
+    main thread while it takes the lock leaves the lock held, so that closing the bar, which
+    joins the thread, would wait on it for ever."""
+
+    monitor_interval = 0
+
+
 def progress_bar(total: int, stream=None, enabled: bool = True) -> tqdm:
     """The sweep's progress bar (tqdm) on stream (default stderr): redrawn in place on a
     terminal (at most 10 times a second), otherwise written at every 10 % done."""
     stream = sys.stderr if stream is None else stream
     tty = hasattr(stream, "isatty") and stream.isatty()
-    return tqdm(total=total, file=stream, disable=not enabled or total == 0, desc="sweep",
+    return _Bar(total=total, file=stream, disable=not enabled or total == 0, desc="sweep",
                 unit="run", dynamic_ncols=tty, ncols=None if tty else 80,
                 mininterval=0.1 if tty else 0.0, miniters=None if tty else max(1, total // 10))
 

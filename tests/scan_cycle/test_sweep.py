@@ -237,6 +237,17 @@ def test_progress_on_a_tty_redraws_in_place():
     assert silent.getvalue() == ""
 
 
+def test_progress_starts_no_thread():
+    """No tqdm monitor thread: it would take the bar's lock beside the sweep (see _Bar)."""
+    import threading
+
+    before = set(threading.enumerate())
+    p = sweep.progress_bar(50, io.StringIO())
+    p.update(1)
+    assert set(threading.enumerate()) == before
+    p.close()
+
+
 def test_progress_cut_short_ends_its_line():
     out = _Tty()
     p = sweep.progress_bar(50, out)
