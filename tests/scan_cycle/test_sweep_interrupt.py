@@ -94,9 +94,12 @@ def test_sigint_to_the_sweep_command_keeps_the_rows_and_exits_130(tmp_path):
     spec.write_text(f'[sweep]\nplants = ["{CONFIGS / "plant1.toml"}"]\n'
                     "noise_fraction = [0.01]\nseeds = 5000\nindex = false\n")
     c, j = tmp_path / "rows.csv", tmp_path / "sweep.json"
+    # SIGINT to its default in the child: a shell without job control starts background
+    # commands with SIGINT ignored, and Python then keeps ignoring it
     p = subprocess.Popen([sys.executable, "-m", "scan_cycle.cli", "sweep", str(spec),
                           "--workers", "2", "--csv", str(c), "--json", str(j)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 300  # a cold numba cache compiles first
     landed = 0
     while landed < 40 and time.monotonic() < deadline and p.poll() is None:
