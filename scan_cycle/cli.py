@@ -81,17 +81,23 @@ def _parser() -> argparse.ArgumentParser:
     add_bus_arguments(emu)
     emu.add_argument("--realtime", action="store_true",
                      help="free-running at the sample time (default: one step per u frame)")
-    emu.add_argument("--drop-rate", type=float, default=0.0, help="share of y frames dropped")
+    emu.add_argument("--drop-rate", type=float, default=0.0, metavar="P",
+                     help="fault: share of the y frames not sent, at random, in [0, 1)")
     emu.add_argument("--latency", type=float, default=0.0, metavar="S",
-                     help="extra delay before each y frame [s]")
-    emu.add_argument("--freeze-after", type=int, metavar="STEPS", help="y frozen after STEPS")
-    emu.add_argument("--stop-after", type=int, metavar="STEPS", help="stop after STEPS")
+                     help="fault: extra delay before each y frame [s]")
+    emu.add_argument("--freeze-after", type=int, metavar="STEPS",
+                     help="fault: y stays at its value from plant step STEPS on")
+    emu.add_argument("--stop-after", type=int, metavar="STEPS",
+                     help="fault: lockstep, stop serving after STEPS plant steps")
     emu.add_argument("--timeout", type=float, default=20.0, metavar="S",
                      help="lockstep: longest wait for the controller's next frame [s] "
                           "(default 20)")
     sweep = sub.add_parser("sweep", help="many simulated experiments in parallel, one table")
     sweep.add_argument("spec", help="sweep spec TOML: plants, grid, noise levels, seeds")
     sweep.add_argument("--workers", type=int, metavar="N", help="processes (default: all cores)")
+    sweep.add_argument("--scheduler", metavar="ADDRESS",
+                       help="run on the Dask cluster of this scheduler, e.g. tcp://host:8786 "
+                            "(needs the cluster extra)")
     sweep.add_argument("--csv", metavar="PATH", help="write one row per experiment as CSV")
     sweep.add_argument("--json", metavar="PATH", help="write the rows and the summary as JSON")
     sweep.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")

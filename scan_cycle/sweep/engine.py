@@ -1,6 +1,7 @@
 """Batch sweeps: many whole simulated experiments in parallel, one row each, and a summary.
 
-    autotune sweep SPEC [--workers N] [--csv PATH] [--json PATH] [--no-progress]
+    autotune sweep SPEC [--workers N | --scheduler ADDRESS] [--csv PATH] [--json PATH]
+                        [--no-progress]
 
 The spec (scan_cycle.sweep.spec) names the plants, a grid of perturbations, noise levels and
 seeds. Each experiment is ``run_experiment(cfg, quality=False)``; the index I of the model used
@@ -11,7 +12,8 @@ empty. An experiment that ends in an error id is a row with that error name.
 
 Workers are processes (``fork`` where the platform has it: the children inherit the kernels
 the parent loaded by running the first experiment; else ``spawn``, and they load the numba
-cache the parent wrote). Tasks go out in contiguous chunks, plant by plant.
+cache the parent wrote). Tasks go out in contiguous chunks, plant by plant. With a Dask
+scheduler the same chunks run on the cluster's workers (scan_cycle.sweep.cluster).
 
 Ctrl-C: the workers ignore SIGINT; the parent stops, terminates them and returns the rows
 that came back (each CSV row is written and flushed as it comes in), so the command prints
@@ -35,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 from threadpoolctl import threadpool_limits
+from tqdm import tqdm
 
 from plant_sim.model import PlantError
 from plant_sim.quality import plant_reference, sopdt_index
@@ -63,6 +66,7 @@ NAN = math.nan
 _VARIANTS: tuple[Variant, ...] = ()
 _INDEX = True
 _RESPONSES: OrderedDict = OrderedDict()
+_RESPONSES_LOCK = threading.Lock()
 
 
 def _init(variants: tuple[Variant, ...], index: bool, blas_threads: int | None = None) -> None:
@@ -74,16 +78,18 @@ def _init(variants: tuple[Variant, ...], index: bool, blas_threads: int | None =
 
 
 def _true_response(i: int) -> tuple[float, float, np.ndarray]:
-    """(S, Tend, the true plant's sampled unit-step response) of variant i, cached."""
-    hit = _RESPONSES.get(i)
-    if hit is None:
-        hit = plant_reference(_VARIANTS[i].config.plant)
-        _RESPONSES[i] = hit
-        if len(_RESPONSES) > _CACHE_PLANTS:
-            _RESPONSES.popitem(last=False)
-    else:
-        _RESPONSES.move_to_end(i)
-    return hit
+    """(S, Tend, the true plant's sampled unit-step response) of variant i, cached (one
+    cache per process, shared by its threads: a Dask worker may run several)."""
+    with _RESPONSES_LOCK:
+        hit = _RESPONSES.get(i)
+        if hit is None:
+            hit = plant_reference(_VARIANTS[i].config.plant)
+            _RESPONSES[i] = hit
+            if len(_RESPONSES) > _CACHE_PLANTS:
+                _RESPONSES.popitem(last=False)
+        else:
+            _RESPONSES.move_to_end(i)
+        return hit
 
 
 def model_index(i: int, K, theta, a, b) -> float:
@@ -159,50 +165,23 @@ def _init_worker(variants: tuple[Variant, ...], index: bool, blas_threads: int) 
 # --- the sweep --------------------------------------------------------------------------------
 
 
-class Progress:
-    """A progress bar on a stream: redrawn in place on a terminal (at most 10 times a second),
-    otherwise one line per 10 % done."""
+class _Bar(tqdm):
+    """tqdm without its monitor thread. That thread takes tqdm's lock every 10 s and drops a
+    bar's ``miniters`` to 1 (a line per row off a terminal); and a Ctrl-C that lands in the
+    main thread while it takes the lock leaves the lock held, so that closing the bar, which
+    joins the thread, would wait on it for ever."""
 
-    def __init__(self, total: int, stream=None, enabled: bool = True):
-        self.total, self.done = total, 0
-        self.stream = sys.stderr if stream is None else stream
-        self.enabled = enabled and total > 0
-        self.tty = self.enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
-        self.t0 = time.perf_counter()
-        self._last_draw = -1.0
-        self._last_decile = 0
+    monitor_interval = 0
 
-    def update(self, n: int) -> None:
-        self.done += n
-        if not self.enabled:
-            return
-        now = time.perf_counter()
-        if self.tty:
-            if now - self._last_draw >= 0.1 or self.done == self.total:
-                self._last_draw = now
-                self.stream.write("\r" + self.line(now - self.t0))
-                if self.done == self.total:
-                    self.stream.write("\n")
-                self.stream.flush()
-        else:
-            decile = 10 * self.done // self.total
-            if decile > self._last_decile:
-                self._last_decile = decile
-                self.stream.write(self.line(now - self.t0) + "\n")
-                self.stream.flush()
 
-    def close(self) -> None:
-        """End a bar left part-way on a terminal (after Ctrl-C) with its line."""
-        if self.tty and self._last_draw >= 0.0 and self.done < self.total:
-            self.stream.write("\n")
-            self.stream.flush()
-
-    def line(self, elapsed: float) -> str:
-        frac = self.done / self.total
-        bar = "#" * int(30 * frac)
-        eta = elapsed / frac - elapsed if frac > 0 else math.nan
-        return (f"sweep [{bar:<30}] {self.done}/{self.total} {100 * frac:3.0f}% "
-                f"{elapsed:.1f} s, {eta:.0f} s left")
+def progress_bar(total: int, stream=None, enabled: bool = True) -> tqdm:
+    """The sweep's progress bar (tqdm) on stream (default stderr): redrawn in place on a
+    terminal (at most 10 times a second), otherwise written at every 10 % done."""
+    stream = sys.stderr if stream is None else stream
+    tty = hasattr(stream, "isatty") and stream.isatty()
+    return _Bar(total=total, file=stream, disable=not enabled or total == 0, desc="sweep",
+                unit="run", dynamic_ncols=tty, ncols=None if tty else 80,
+                mininterval=0.1 if tty else 0.0, miniters=None if tty else max(1, total // 10))
 
 
 @dataclass
@@ -257,16 +236,24 @@ def _shut_down(pool) -> None:
 
 
 def run_sweep(spec: SweepSpec, workers: int | None = None, progress: bool = True,
-              stream=None, start_method: str | None = None, on_row=None) -> SweepResult:
+              stream=None, start_method: str | None = None, on_row=None,
+              scheduler: str | None = None) -> SweepResult:
     """Run every experiment of spec on ``workers`` processes (default: all cores; 1 runs in
-    this process) and return the rows in task order with their summary. ``on_row(row)`` is
-    called with each row as it comes in (in any order). Ctrl-C (KeyboardInterrupt) stops the
-    sweep: the result then holds the rows that finished, ``interrupted`` set."""
+    this process), or with ``scheduler`` (an address) on that Dask distributed cluster, and
+    return the rows in task order with their summary. ``on_row(row)`` is called with each row
+    as it comes in (in any order). Ctrl-C (KeyboardInterrupt) stops the sweep: the result
+    then holds the rows that finished, ``interrupted`` set."""
     tasks = spec.tasks()
+    client = None
+    if scheduler is not None:
+        from scan_cycle.sweep.cluster import connect, worker_count
+
+        client = connect(scheduler)
+        workers = worker_count(client)
     workers = default_workers() if workers is None else workers
     if workers < 1:
         raise ConfigError(f"--workers must be at least 1, got {workers}")
-    bar = Progress(len(tasks), stream, progress)
+    bar = progress_bar(len(tasks), stream, progress)
     t0 = time.perf_counter()
     _init(spec.variants, spec.index)
     rows: list[dict | None] = [None] * len(tasks)
@@ -278,7 +265,8 @@ def run_sweep(spec: SweepSpec, workers: int | None = None, progress: bool = True
         bar.update(1)
 
     rest = list(enumerate(tasks))[1:]
-    workers = min(workers, max(len(rest), 1))
+    if client is None:
+        workers = min(workers, max(len(rest), 1))
     interrupted = False
     try:
         # One BLAS thread: its workers in each experiment's small matrix calls
@@ -287,26 +275,37 @@ def run_sweep(spec: SweepSpec, workers: int | None = None, progress: bool = True
             # The first experiment runs here: it loads (or compiles) the kernels before any
             # worker starts, so forked workers inherit them and spawned ones find them cached.
             finished(run_task(0, tasks[0]))
-            if workers == 1:
+            if client is not None:
+                from scan_cycle.sweep.cluster import run_on_cluster
+
+                run_on_cluster(client, spec, _chunks(rest, workers), finished)
+            elif workers == 1:
                 for i, t in rest:
                     finished(run_task(i, t))
             elif rest:
-                _run_pool(spec, rest, workers, start_method, finished)
+                _run_pool(spec, _chunks(rest, workers), workers, start_method, finished)
     except KeyboardInterrupt:
         interrupted = True
+    finally:
         bar.close()
+        if client is not None:
+            client.close()
     wall = time.perf_counter() - t0
     done = [r for r in rows if r is not None]
     return SweepResult(spec.source, done, summarize(done), workers, wall, len(tasks),
                        interrupted)
 
 
-def _run_pool(spec: SweepSpec, rest: list, workers: int, start_method: str | None,
-              finished) -> None:
-    """The tasks ``rest`` on a pool of ``workers`` processes; ``finished(row)`` for each row
-    as its chunk comes back. The pool is terminated on the way out, also on Ctrl-C."""
+def _chunks(rest: list, workers: int) -> list[list]:
+    """The (index, task) pairs in contiguous chunks of at most CHUNK, about 8 per worker."""
     size = max(1, min(CHUNK, len(rest) // (8 * workers)))
-    chunks = [rest[k : k + size] for k in range(0, len(rest), size)]
+    return [rest[k : k + size] for k in range(0, len(rest), size)]
+
+
+def _run_pool(spec: SweepSpec, chunks: list, workers: int, start_method: str | None,
+              finished) -> None:
+    """The chunks on a pool of ``workers`` processes; ``finished(row)`` for each row as its
+    chunk comes back. The pool is terminated on the way out, also on Ctrl-C."""
     ctx = multiprocessing.get_context(start_method or _start_method())
     pool = None
     try:
@@ -481,6 +480,12 @@ def sweep_command(args) -> int:
             check_output_path(getattr(args, option), option=f"--{option}")
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers must be at least 1, got {args.workers}")
+    if args.workers is not None and args.scheduler is not None:
+        raise ConfigError("give --workers or --scheduler, not both")
+    if args.scheduler is not None:
+        from scan_cycle.sweep.cluster import require_dask
+
+        require_dask()
     from scan_cycle.precompile import compile_for_cold_start
 
     with contextlib.ExitStack() as stack:
@@ -491,7 +496,7 @@ def sweep_command(args) -> int:
             res = SweepResult(spec.source, [], summarize([]), 0, 0.0, spec.count(), True)
         else:
             res = run_sweep(spec, args.workers, progress=not args.no_progress,
-                            on_row=None if out is None else out.add)
+                            on_row=None if out is None else out.add, scheduler=args.scheduler)
         if out is not None:
             out.finish(res.rows)
     print(format_summary(res))
