@@ -1,4 +1,10 @@
-"""Test-session setup: a numba cache keyed by the sources.
+"""Test-session setup: one BLAS thread and a numba cache keyed by the sources.
+
+The kernels and the linear algebra around them work on matrices of a few rows, where
+OpenBLAS's extra threads only spin: on a machine whose cores are busy, a batch of small expm
+calls (the exact step responses of the figures and the quality tests) takes ten times as long
+with two threads as with one. The variable is set before numpy loads, and the tests'
+subprocesses inherit it, as the ``autotune`` command limits itself (scan_cycle.cli).
 
 numba invalidates a cached kernel only when its own file changes, not when a kernel it calls
 in another module does. Keying the cache folder by a hash of every package source makes any
@@ -20,6 +26,7 @@ def _source_hash() -> str:
     return h.hexdigest()[:16]
 
 
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".numba_cache" / _source_hash()))
 
 

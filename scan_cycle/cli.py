@@ -227,8 +227,6 @@ def _tune(args) -> int:
 
 
 def _run(args) -> int:
-    from threadpoolctl import threadpool_limits
-
     from scan_cycle.experiment import run_experiment
     from scan_cycle.report.result import summary, to_json_dict
 
@@ -239,8 +237,7 @@ def _run(args) -> int:
         from scan_cycle.precompile import compile_for_cold_start
 
         compile_for_cold_start()
-    with threadpool_limits(1, user_api="blas"):  # small matrices: BLAS threads only spin
-        x = run_experiment(cfg, stepped=args.stepped)
+    x = run_experiment(cfg, stepped=args.stepped)
     d = to_json_dict(x)
     print(summary(x, d))
     _write_outputs(args, x, d)
@@ -264,9 +261,14 @@ def _command(args) -> int:
 
 
 def main(argv=None) -> int:
+    from threadpoolctl import threadpool_limits
+
     args = _parser().parse_args(argv)
     try:
-        rc = _command(args)
+        # small matrices (the kernels' records, the figures' step responses by expm): extra
+        # BLAS threads only spin, ten times slower on busy cores
+        with threadpool_limits(1, user_api="blas"):
+            rc = _command(args)
         sys.stdout.flush()  # a reader that left shows here, not as a message at exit
         return rc
     except BrokenPipeError:  # the reader of stdout left (`| head`): stop without a message

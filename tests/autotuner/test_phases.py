@@ -97,22 +97,23 @@ def state(**fields):
     return st
 
 
-def scan(fn, st, tp, pv):
+def scan(fn, st, tp, pv, h=H):
     """One scan of phase function fn, counted as the block counts it; returns the next phase."""
     st["phase_scans"] += 1
     st["tune_scans"] += 1
-    t = float(st[0]["tune_scans"]) * H
-    return int(fn(st[0], tp[0], pv, t, H))
+    t = float(st[0]["tune_scans"]) * h
+    return int(fn(st[0], tp[0], pv, t, h))
 
 
-def drive(fn, stay, st, tp, pv_of_j, max_scans, each=None):
-    """Scan fn while it returns ``stay``; pv_of_j(j) gives pv at phase scan j (1-based).
+def drive(fn, stay, st, tp, pv_of_j, max_scans, each=None, h=H):
+    """Scan fn (sample time h [s]) while it returns ``stay``; pv_of_j(j) gives pv at phase scan
+    j (1-based).
 
     Returns (next phase, j of the scan that left). ``each(j, st, pv)`` runs after every scan."""
     for _ in range(max_scans):
         j = int(st[0]["phase_scans"]) + 1
         pv = pv_of_j(j)
-        nxt = scan(fn, st, tp, pv)
+        nxt = scan(fn, st, tp, pv, h)
         if each is not None:
             each(j, st, pv)
         if nxt != stay:
@@ -247,11 +248,11 @@ def test_freeze_of_a_constant_pv_gives_no_noise():
 # --- gain_pretest -> dead_time -------------------------------------------------------------------
 
 
-def _first_order_response(y0, K, step, theta, tau, noise=None):
+def _first_order_response(y0, K, step, theta, tau, noise=None, h=H):
     """pv after an input step ``step`` at t = 0: first order with dead time (t = j h)."""
 
     def pv(j):
-        t = j * H
+        t = j * h
         e = noise[j] if noise is not None else 0.0
         if t <= theta:
             return y0 + e
@@ -393,17 +394,19 @@ def test_gain_pretest_exponential_growth_is_an_unstable_plant():
     assert st[0]["error_id"] == ErrorId.PLANT_NOT_STABLE
 
 
-@pytest.mark.parametrize("tau", [200.0, 1000.0])
-def test_gain_pretest_of_a_lag_far_longer_than_the_window_settles(tau):
+@pytest.mark.parametrize("tau, h", [(200.0, 0.05), (1000.0, 0.2)])
+def test_gain_pretest_of_a_lag_far_longer_than_the_window_settles(tau, h):
     # responds after 1 s with tau = 200 s or 1000 s: the window doubles until the response
-    # is seen to slow down, then the pretest ends at the steady state (not a ramp)
-    tp = params(steady_window=1.0, pretest_timeout=20.0 * tau)
+    # is seen to slow down, then the pretest ends at the steady state (not a ramp). The
+    # windows are in seconds, so a coarse scan (4,000 and 5,000 scans per tau) ends the
+    # pretest as h = 0.01 s does: at 9.5 tau, the window grown 32 and 128 times
+    tp = params(steady_window=1.0, pretest_timeout=20.0 * tau, sample_time=h)
     st = state(y0=0.0, step_sign=1.0, plant_sign=1.0, relay_out=B)
-    pv = _first_order_response(0.0, 1.0, B, 1.0, tau)
-    nxt, j = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, tp, pv, int(20.0 * tau / H))
+    pv = _first_order_response(0.0, 1.0, B, 1.0, tau, h=h)
+    nxt, j = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, tp, pv, int(20.0 * tau / h), h=h)
     assert nxt == Phase.DEAD_TIME, st[0]["error_id"]
     assert st[0]["K"] == pytest.approx(1.0, rel=1e-3)
-    assert j * H < 15.0 * tau
+    assert j * h < 15.0 * tau
 
 
 # --- dead_time -> relay1 ----------------------------------------------------------------------

@@ -29,8 +29,8 @@ from scan_cycle.experiment import run_experiment  # noqa: E402
 
 pytestmark = [pytest.mark.can, pytest.mark.slow]
 
-# Plant 1 at a 0.2 s scan (5,500 scans, not 104,000) where the test is about the bus, not
-# the h = 0.01 s reproduction.
+# Plant 1 at a 0.2 s scan (5,500 scans, not 104,000): the bus carries each scan alike at
+# any sample time, so every whole autotune here runs on it.
 SLOW_SCAN = Path(__file__).resolve().parents[2] / "configs" / "plant1_slow_scan.toml"
 FRAMES = protected_frames(load_dbc())
 U_ID, Y_ID, STATUS_ID = (FRAMES[n].frame_id for n in
@@ -120,11 +120,6 @@ FRAMES_BY_ID = {f.frame_id: f for f in FRAMES.values()}
 
 
 @pytest.fixture(scope="module")
-def reference():
-    return run_experiment(load_config(None), quality=False)
-
-
-@pytest.fixture(scope="module")
 def slow_scan_reference():
     return run_experiment(load_config(SLOW_SCAN), quality=False)
 
@@ -180,14 +175,14 @@ def test_frame_checker_drops_bad_length_crc_and_counter_and_counts_them():
     assert counters.received == 10
 
 
-def test_lockstep_over_the_virtual_bus_reproduces_the_simulation(reference):
-    x, io, _, _ = over_the_bus(load_config(None))
+def test_lockstep_over_the_virtual_bus_reproduces_the_simulation(slow_scan_reference):
+    x, io, _, _ = over_the_bus(load_config(SLOW_SCAN))
     assert x.result.status == "done"
-    ref, got = reference.result.model, x.result.model
+    ref, got = slow_scan_reference.result.model, x.result.model
     for key in ("K", "theta", "T1", "T2", "a", "b"):
         assert getattr(got, key) == pytest.approx(getattr(ref, key), rel=1e-9, abs=0.0), key
     assert io.counters.stale_scans == 0 and io.counters.alive_skipped == 0
-    np.testing.assert_array_equal(x.trace.cv, reference.trace.cv)
+    np.testing.assert_array_equal(x.trace.cv, slow_scan_reference.trace.cv)
 
 
 def test_unknown_ids_and_bad_frames_are_ignored_and_counted(slow_scan_reference):
@@ -414,8 +409,8 @@ def test_stuck_alive_counter_is_a_stale_input_fault():
 
 
 def test_dropped_frames_are_skipped_counters_and_held_scans():
-    cfg = load_config(None)
-    x, io, _, _ = over_the_bus(cfg, timeout_s=0.05, drop_rate=0.001, seed=3)
+    cfg = load_config(SLOW_SCAN)
+    x, io, _, _ = over_the_bus(cfg, timeout_s=0.05, drop_rate=0.005, seed=3)  # 36 of 5,513
     # every dropped frame is a skipped counter and a held (stale) scan
     assert io.counters.stale_scans >= io.counters.alive_skipped > 10
     assert x.result.status == "done"

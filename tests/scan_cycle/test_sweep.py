@@ -345,7 +345,8 @@ def test_stats_helper_percentile_matches_numpy():
 def test_worker_init_limits_blas_to_the_given_threads():
     from threadpoolctl import threadpool_info, threadpool_limits
 
-    with threadpool_limits(user_api="blas"):  # restores the counts afterwards
+    with threadpool_limits(2, user_api="blas"):  # restores the counts afterwards
+        assert all(p["num_threads"] == 2 for p in threadpool_info() if p["user_api"] == "blas")
         sweep._init((), False, 1)
         counts = [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
     assert counts and all(n == 1 for n in counts)
