@@ -1,5 +1,7 @@
 # Quick start:  make run   (set up and run the default simulated autotune)
 #               make test  (set up and run the whole test suite)
+# The set-up compiles the kernels into numba's cache (autotune precompile), so the first run
+# and the test session start warm.
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
@@ -10,6 +12,7 @@ $(BIN)/autotune: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[dev]'
+	$(BIN)/autotune precompile
 	touch $(BIN)/autotune
 
 run: $(BIN)/autotune

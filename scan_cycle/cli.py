@@ -1,5 +1,6 @@
-"""Command line: ``autotune run [CONFIG] [--json PATH] [--trace PATH]`` and
-``autotune tune RESULT.json [--rule RULE] [--tau-c X]``."""
+"""Command line: ``autotune run [CONFIG] [--json PATH] [--trace PATH]``,
+``autotune tune RESULT.json [--rule RULE] [--tau-c X]``, ``autotune precompile [CONFIG]``
+and the can, plant-emulator and sweep commands."""
 
 import argparse
 import json
@@ -89,6 +90,11 @@ def _parser() -> argparse.ArgumentParser:
     emu.add_argument("--timeout", type=float, default=20.0, metavar="S",
                      help="lockstep: longest wait for the controller's next frame [s] "
                           "(default 20)")
+    pre = sub.add_parser(
+        "precompile", help="compile the kernels into numba's cache, so the first run starts warm"
+    )
+    pre.add_argument("config", nargs="?", help="TOML config whose plant to compile for "
+                     "(default: paper plant 1)")
     sweep = sub.add_parser("sweep", help="many simulated experiments in parallel, one table")
     sweep.add_argument("spec", help="sweep spec TOML: plants, grid, noise levels, seeds")
     sweep.add_argument("--workers", type=int, metavar="N", help="processes (default: all cores)")
@@ -244,9 +250,20 @@ def _run(args) -> int:
     return 0 if d["status"] == "done" else 1
 
 
+def _precompile(args) -> int:
+    from scan_cycle.precompile import cache_dir, precompile
+
+    cfg = load_config(args.config)
+    seconds = precompile(cfg)
+    print(f"autotune: kernels ready in {seconds:.1f} s (numba cache: {cache_dir()})")
+    return 0
+
+
 def _command(args) -> int:
     if args.command == "run":
         return _run(args)
+    if args.command == "precompile":
+        return _precompile(args)
     if args.command == "tune":
         return _tune(args)
     if args.command == "can":

@@ -118,6 +118,14 @@ def _simulate(cfg: Config, setup, trace: bool):
     return fb, tr, n, time.perf_counter() - t0
 
 
+def compile_loop(cfg: Config) -> None:
+    """Compile (or load from the on-disk cache) the jitted loop for cfg's plant as
+    run_experiment calls it, running one scan of it (the kernels depend on the plant's order,
+    not on the durations)."""
+    dplant, _, u_init, sp, start_scan, post_scans, load_scan = _setup(cfg)
+    _simulate(cfg, (dplant, 1, u_init, sp, start_scan, post_scans, load_scan), trace=True)
+
+
 def run_experiment(cfg: Config, stepped: bool = False, quality: bool = True,
                    process: ProcessIO | None = None, trace: bool = True) -> ExperimentResult:
     """Run the autotune: on the simulated plant with the jitted loop or the stepped Python

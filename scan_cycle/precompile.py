@@ -10,6 +10,10 @@ cache; the loop's own compile then loads them and compiles nothing twice. After 
 the child compiles the quality index's, which run after the loop. The child starts only when
 the cache does not hold its first kernel yet, and it inherits NUMBA_CACHE_DIR. Run as
 ``python -m scan_cycle.precompile``.
+
+``precompile`` (``autotune precompile [CONFIG]``, and the set-up step of ``make``) does all
+of it ahead of a first run: the two processes, then the loop and the index I's kernels for
+the config's plant, so ``autotune run`` finds every kernel in the cache.
 """
 
 import os
@@ -132,16 +136,44 @@ def wait_for_child(child: subprocess.Popen, limit_s: float = WAIT_LIMIT_S) -> bo
     return True
 
 
-def compile_for_cold_start() -> None:
+def compile_for_cold_start() -> subprocess.Popen | None:
     """On a cold cache, have every kernel the loop calls compiled before the loop compiles:
     the record fit's and the refinement's phases by the child, the others and the block's
-    scans here. Nothing to do on a warm cache."""
+    scans here. Nothing to do on a warm cache. Returns the child, which goes on with the
+    index's kernels (None when warm)."""
     child = start_background_compile()
     if child is None:
-        return
+        return None
     for kernel, sig in parent_kernels():
         kernel.compile(sig)
     wait_for_child(child)
+    return child
+
+
+def precompile(cfg) -> float:
+    """Compile into the on-disk cache (or find there) every kernel ``autotune run`` calls for
+    the plant of cfg (a scan_cycle.config.Config): the phases and the block's scans (in two
+    processes on a cold cache), the loop, then the index I's. Returns the time taken [s]."""
+    from plant_sim.quality import plant_reference, sopdt_index
+    from scan_cycle.experiment import compile_loop
+
+    t0 = time.perf_counter()
+    child = compile_for_cold_start()
+    compile_loop(cfg)
+    if child is not None:  # its index kernels: then found in the cache, not compiled twice
+        try:
+            child.wait(WAIT_LIMIT_S)
+        except subprocess.TimeoutExpired:
+            pass
+    sopdt_index(plant_reference(cfg.plant), 1.0, 0.5, 1.0, 2.0)  # a model of this plant
+    return time.perf_counter() - t0
+
+
+def cache_dir() -> str | None:
+    """The folder of the loop's on-disk cache (None if this numba does not tell)."""
+    from scan_cycle.sim_loop import run_simulation
+
+    return getattr(getattr(run_simulation, "_cache", None), "_cache_path", None)
 
 
 def main() -> None:

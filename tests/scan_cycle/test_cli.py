@@ -98,3 +98,26 @@ def test_run_error_exits_1(tmp_path, capsys):
     assert d["status"] == "error"
     assert d["error"]["name"] == "no_steady_state"
     assert "ERROR" in capsys.readouterr().out
+
+
+def test_precompile_of_a_bad_config_exits_2_with_one_line(tmp_path, capsys):
+    path = tmp_path / "bad.toml"
+    path.write_text("[plant]\nnum = [1.0]\nden = [1.0, 1.0]\n")
+    assert main(["precompile", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("autotune: error: ") and err.count("\n") == 1
+
+
+def test_every_command_runs_on_one_blas_thread(monkeypatch):
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    import scan_cycle.cli as cli
+
+    def blas_threads():
+        return {p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"}
+
+    seen = []
+    monkeypatch.setattr(cli, "_command", lambda args: seen.append(blas_threads()) or 0)
+    with threadpool_limits(2, user_api="blas"):
+        assert main(["tune", "result.json"]) == 0
+        assert seen == [{1}] and blas_threads() == {2}  # restored after the command

@@ -1,7 +1,8 @@
 """The two-process compile of a cold start: the kernels the child and this process compile
 before the loop are the ones the simulation loop and the index I of the default plant's
-models call (same signatures), so the loop compiles none of them again; the wait for the
-child ends when its kernels are cached, when it exits, or at the time limit."""
+models call (same signatures), so the loop compiles none of them again, and after
+``autotune precompile`` a first run compiles nothing; the wait for the child ends when its
+kernels are cached, when it exits, or at the time limit."""
 
 import os
 import subprocess
@@ -18,43 +19,52 @@ ROOT = Path(__file__).resolve().parents[2]
 
 pytestmark = pytest.mark.slow
 
-_LOOP_AFTER_CHILD = """
+_COLD_START = """
 import sys
 from numba.core import event
 from scan_cycle import precompile
-precompile.main()
-for kernel, sig in precompile.parent_kernels():
-    kernel.compile(sig)
-compiled = set()
+from scan_cycle.cli import main
+from scan_cycle.sim_loop import run_simulation
+compiled, in_loop = [], [False]  # (function, while the loop compiled)
 class Listener(event.Listener):
     def on_start(self, ev):
-        compiled.add(ev.data["dispatcher"].py_func)
+        f = ev.data["dispatcher"].py_func
+        compiled.append((f, in_loop[0]))
+        in_loop[0] = in_loop[0] or f is run_simulation.py_func
     def on_end(self, ev):
-        pass
+        if ev.data["dispatcher"].py_func is run_simulation.py_func:
+            in_loop[0] = False
 event.register("numba:compile", Listener())
-from scan_cycle.config import load_config
-from scan_cycle.experiment import run_experiment
-x = run_experiment(load_config(sys.argv[1]))
-assert x.result.status == "done", x.result.status
-from plant_sim.kernel import _simulate
-from plant_sim.sopdt_response import sopdt_abs_error_trapezoid
-before = precompile.child_kernels() + precompile.parent_kernels()
-before = [k for k, _ in before] + [_simulate, sopdt_abs_error_trapezoid]
-again = [k.py_func.__qualname__ for k in before if k.py_func in compiled]
-print("compiled again:", again)
-assert not again
-assert "run_simulation" in {f.__qualname__ for f in compiled}
+assert main(sys.argv[1:]) == 0
+if sys.argv[1] == "precompile":
+    from plant_sim.kernel import _simulate
+    from plant_sim.sopdt_response import sopdt_abs_error_trapezoid
+    before = precompile.child_kernels() + precompile.parent_kernels()
+    before = [k.py_func for k, _ in before] + [_simulate.py_func, sopdt_abs_error_trapezoid.py_func]
+    assert run_simulation.py_func in {f for f, _ in compiled}
+    print("compiled again:", [f.__qualname__ for f, loop in compiled if loop and f in before])
+else:
+    print("compiled:", [f.__qualname__ for f, _ in compiled])
 """
 
 
-def test_the_loop_compiles_no_kernel_compiled_before_it(tmp_path):
+def test_precompile_compiles_each_kernel_once_and_the_first_run_nothing(tmp_path):
+    """On an empty cache, ``autotune precompile`` as a new install runs it: the loop compiles
+    none of the kernels the two processes compiled before it (same signatures); then the
+    first ``autotune run`` compiles nothing at all."""
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
-    out = subprocess.run(
-        [sys.executable, "-c", _LOOP_AFTER_CHILD, str(ROOT / "configs" / "plant1_slow_scan.toml")],
-        cwd=ROOT, env=env, capture_output=True, text=True, timeout=600,
-    )
-    assert out.returncode == 0, out.stdout + out.stderr
-    assert "compiled again: []" in out.stdout
+
+    def autotune(*args: str) -> str:
+        out = subprocess.run([sys.executable, "-c", _COLD_START, *args], cwd=ROOT, env=env,
+                             capture_output=True, text=True, timeout=600)
+        assert out.returncode == 0, out.stdout + out.stderr
+        return out.stdout
+
+    out = autotune("precompile")
+    assert "autotune: kernels ready in " in out and str(tmp_path / "cache") in out
+    assert "compiled again: []" in out
+    out = autotune("run")
+    assert "Simulated " in out and "compiled: []" in out
 
 
 def test_no_child_on_a_warm_cache():
