@@ -18,8 +18,9 @@ $(BIN)/autotune: pyproject.toml
 run: $(BIN)/autotune
 	$(BIN)/autotune run
 
+# one test process per core (pytest-xdist), each test file on one of them
 test: $(BIN)/autotune
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
 lint: $(BIN)/autotune
 	$(BIN)/ruff check .
