@@ -18,10 +18,12 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 
 def pytest_collection_modifyitems(config, items):
-    """vcan-marked tests need a SocketCAN vcan0; without one they are skipped here and run
-    in a VM by tools/vcan_vm.py (which .ci/run calls)."""
+    """cold_compile tests first: with one process per core (make test) their files then run
+    beside the rest, not after it. vcan-marked tests need a SocketCAN vcan0; without one they
+    are skipped here and run in a VM by tools/vcan_vm.py (which .ci/run calls)."""
     import pytest
 
+    items.sort(key=lambda item: "cold_compile" not in item.keywords)  # stable
     if Path("/sys/class/net/vcan0").exists():
         return
     skip = pytest.mark.skip(reason="no vcan0 here: run python tools/vcan_vm.py")

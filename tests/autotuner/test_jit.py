@@ -66,6 +66,7 @@ print("phase_tune compiled" if "phase_tune" in compiled else "phase_tune loaded"
 
 
 @pytest.mark.slow
+@pytest.mark.cold_compile
 def test_a_caller_compiles_again_when_a_callee_in_another_file_changes(tmp_path):
     # phase_tune (phases.py) calls the tuning rules (tuning.py); only tuning.py is edited
     tree = _tree(tmp_path / "src")

@@ -48,6 +48,7 @@ else:
 """
 
 
+@pytest.mark.cold_compile
 def test_precompile_compiles_each_kernel_once_and_the_first_run_nothing(tmp_path):
     """On an empty cache, ``autotune precompile`` as a new install runs it: the loop compiles
     none of the kernels the two processes compiled before it (same signatures); then the
