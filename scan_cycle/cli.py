@@ -1,5 +1,6 @@
-"""Command line: ``autotune run [CONFIG] [--json PATH] [--trace PATH]`` and
-``autotune tune RESULT.json [--rule RULE] [--tau-c X]``."""
+"""Command line: ``autotune run [CONFIG] [--json PATH] [--trace PATH]``,
+``autotune tune RESULT.json [--rule RULE] [--tau-c X]``, ``autotune precompile [CONFIG]``
+and the can, plant-emulator and sweep commands."""
 
 import argparse
 import json
@@ -92,6 +93,11 @@ def _parser() -> argparse.ArgumentParser:
     emu.add_argument("--timeout", type=float, default=20.0, metavar="S",
                      help="lockstep: longest wait for the controller's next frame [s] "
                           "(default 20)")
+    pre = sub.add_parser(
+        "precompile", help="compile the kernels into numba's cache, so the first run starts warm"
+    )
+    pre.add_argument("config", nargs="?", help="TOML config whose plant to compile for "
+                     "(default: paper plant 1)")
     sweep = sub.add_parser("sweep", help="many simulated experiments in parallel, one table")
     sweep.add_argument("spec", help="sweep spec TOML: plants, grid, noise levels, seeds")
     sweep.add_argument("--workers", type=int, metavar="N", help="processes (default: all cores)")
@@ -233,8 +239,6 @@ def _tune(args) -> int:
 
 
 def _run(args) -> int:
-    from threadpoolctl import threadpool_limits
-
     from scan_cycle.experiment import run_experiment
     from scan_cycle.report.result import summary, to_json_dict
 
@@ -245,17 +249,27 @@ def _run(args) -> int:
         from scan_cycle.precompile import compile_for_cold_start
 
         compile_for_cold_start()
-    with threadpool_limits(1, user_api="blas"):  # small matrices: BLAS threads only spin
-        x = run_experiment(cfg, stepped=args.stepped)
+    x = run_experiment(cfg, stepped=args.stepped)
     d = to_json_dict(x)
     print(summary(x, d))
     _write_outputs(args, x, d)
     return 0 if d["status"] == "done" else 1
 
 
+def _precompile(args) -> int:
+    from scan_cycle.precompile import cache_dir, precompile
+
+    cfg = load_config(args.config)
+    seconds = precompile(cfg)
+    print(f"autotune: kernels ready in {seconds:.1f} s (numba cache: {cache_dir()})")
+    return 0
+
+
 def _command(args) -> int:
     if args.command == "run":
         return _run(args)
+    if args.command == "precompile":
+        return _precompile(args)
     if args.command == "tune":
         return _tune(args)
     if args.command == "can":
@@ -270,9 +284,14 @@ def _command(args) -> int:
 
 
 def main(argv=None) -> int:
+    from threadpoolctl import threadpool_limits
+
     args = _parser().parse_args(argv)
     try:
-        rc = _command(args)
+        # small matrices (the kernels' records, the figures' step responses by expm): extra
+        # BLAS threads only spin, ten times slower on busy cores
+        with threadpool_limits(1, user_api="blas"):
+            rc = _command(args)
         sys.stdout.flush()  # a reader that left shows here, not as a message at exit
         return rc
     except BrokenPipeError:  # the reader of stdout left (`| head`): stop without a message
