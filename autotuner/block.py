@@ -20,7 +20,16 @@ import math
 
 import numpy as np
 
-from .enums import N_CANDIDATES, N_PHASES, ErrorId, Mode, ModelForm, Phase, WarningBit
+from .enums import (
+    N_CANDIDATES,
+    N_PHASES,
+    PROFILE_NAMES,
+    ErrorId,
+    Mode,
+    ModelForm,
+    Phase,
+    WarningBit,
+)
 from .identify import THETA_CRITICAL_CAP, THETA_LIMIT_CYCLE
 from .jit import inline, jit
 from .oe_fit import oe_record_reset, oe_record_sample
@@ -37,7 +46,7 @@ def _params_valid(tp, pp):
     ok = ok and tp.period_tol > 0.0 and tp.amplitude_tol > 0.0 and tp.sat_slope_factor > 1.0
     ok = ok and tp.dead_time_threshold > 0.0 and tp.cycle_timeout_factor > 0.0
     ok = ok and 0 <= tp.rule < len(RULE_NAMES) and tp.refine_max_iter >= 1 and tp.refine_tol > 0.0
-    ok = ok and tp.mismatch_tol > 0.0
+    ok = ok and tp.mismatch_tol > 0.0 and 0 <= tp.profile < len(PROFILE_NAMES)
     ok = ok and math.isfinite(tp.sample_time + tp.relay_amplitude + tp.relay_hysteresis)
     ok = ok and math.isfinite(tp.steady_tol + tp.period_tol + tp.amplitude_tol)
     ok = ok and math.isfinite(tp.sat_slope_factor + tp.refine_tol + tp.mismatch_tol)
@@ -114,6 +123,8 @@ def _start_test(st, tp, pp, ps, mode_request, sp):
     st.hysteresis = tp.relay_hysteresis
     st.relay_out = 0.0
     st.plant_sign = 1.0
+    st.max_excursion = 0.0
+    st.pretest_excursion = 0.0
     st.phase = Phase.FREEZE
     st.phase_start[Phase.FREEZE] = 0.0
     oe_record_reset(st.oe_info)
@@ -198,6 +209,11 @@ def _after_phase(st, tp, pp, ps, pv, sp, h, current, nxt):
     st.cv = clip(st.u0 + st.u_bias + st.relay_out, pp.out_min, pp.out_max)
     if current <= Phase.SAT_RELAY2:  # the experiment: the output this scan and its pv
         oe_record_sample(st.oe_u, st.oe_y, st.oe_info, st.cv - st.u0, pv)
+        if current >= Phase.GAIN_PRETEST:  # the process upset, from y0 (known after freeze)
+            excursion = abs(pv - st.y0)
+            st.max_excursion = max(st.max_excursion, excursion)
+            if current == Phase.GAIN_PRETEST:
+                st.pretest_excursion = max(st.pretest_excursion, excursion)
     pid_track(pp, ps, sp, pv, h, st.cv)
 
 

@@ -29,7 +29,11 @@ SS_SCALE = 10  # window length in use / the window asked for (doubles while no s
 SS_R_LAST = 11  # ratio of window changes at the last doubling (0: none yet)
 SS_FLAT = 12  # successive doublings whose slowing did not grow (no time constant in sight)
 SS_GROW = 13  # successive windows whose change grew by more than GROWTH (unstable)
-STEADY_SLOTS = 14
+SS_FINAL_LAST = 14  # the final value extrapolated at the window before (NaN: none)
+STEADY_SLOTS = 15
+PREDICT_AGREEMENT = 0.1
+"""An extrapolated final value counts when two successive ones agree to this share of tol:
+the value the change would still make settles an order of magnitude inside it."""
 
 SLOW_RATIO = 0.9
 """Ratio of successive window changes above which no slowing shows: the window doubles."""
@@ -93,6 +97,7 @@ LC_SLOTS = 5
 def steady_reset(m):
     for i in range(m.shape[0]):
         m[i] = 0.0
+    m[SS_FINAL_LAST] = np.nan
 
 
 @inline
@@ -114,10 +119,11 @@ def _double_window(m, r):
     m[SS_R_LAST] = r
     m[SS_SCALE] *= 2.0
     m[SS_COUNT] = 0.0  # three windows of the new length before the next verdict
+    m[SS_FINAL_LAST] = np.nan
 
 
 @inline
-def steady_update(m, y, window, y_start, tol, noise, max_window=0.0):
+def steady_update(m, y, window, y_start, tol, noise, max_window=0.0, predict=0.0):
     """Feed one sample; returns 1 when y is steady. ``window`` in samples (>= 1); ``noise`` is
     the standard deviation of y's noise (0 when noise-free): changes between window means
     that it explains count as steady, only changes well above it are extrapolated, and with
@@ -127,7 +133,12 @@ def steady_update(m, y, window, y_start, tol, noise, max_window=0.0):
     SLOW_RATIO, or grow) doubles the window, up to ``max_window`` samples (0: never), so a lag
     far longer than the window is still seen to slow down (see _double_window for what the
     doublings tell of an integrating or unstable process). The final value estimate is left
-    in m[SS_FINAL]."""
+    in m[SS_FINAL].
+
+    ``predict`` > 0 (a share of the step) also counts as steady a response whose final value
+    is known before it gets there: the geometric extrapolation of two successive windows
+    agrees to PREDICT_AGREEMENT tol (of the step) while the change still to come is at most ``predict``: the
+    return value is then 2."""
     if m[SS_SCALE] < 1.0:
         m[SS_SCALE] = 1.0
     n_window = window * m[SS_SCALE]
@@ -151,14 +162,20 @@ def steady_update(m, y, window, y_start, tol, noise, max_window=0.0):
     m[SS_RAMP] = m[SS_RAMP] + 1.0 if growing else 0.0
     remaining = d2
     m[SS_RATIO] = 0.0
+    final_last = m[SS_FINAL_LAST]
+    m[SS_FINAL_LAST] = np.nan
     if d1 != 0.0 and abs(d1) > 10.0 * noise_floor:
         r = d2 / d1
         if 0.0 <= r < 0.95:
             remaining = d2 * r / (1.0 - r)
             m[SS_RATIO] = r
+            m[SS_FINAL_LAST] = mean + remaining
     m[SS_REMAINING] = remaining
     m[SS_FINAL] = mean + remaining
     step = abs(m[SS_FINAL] - y_start)
+    if predict > 0.0 and m[SS_RATIO] > 0.0 and abs(remaining) <= predict * step:
+        if abs(m[SS_FINAL] - final_last) <= max(PREDICT_AGREEMENT * tol * step, noise_floor):
+            return 2
     settled = abs(d2) + abs(remaining) <= max(tol * step, noise_floor)
     if step > 0.0 and settled and abs(d1) <= max(tol * step, 2.0 * noise_floor) + abs(remaining):
         return 1

@@ -50,6 +50,16 @@ PHASE_NAMES = (
 N_PHASES = len(PHASE_NAMES)
 
 
+class _Profile(NamedTuple):
+    SHORT: int = 0  # each cycle phase ends once its cycles are known well enough; no
+    # saturation relays (the refinement and the record fit hold their information)
+    PAPER: int = 1  # the paper's sequence: cycles converged to period_tol, saturation relays
+
+
+Profile = _Profile()
+PROFILE_NAMES = ("short", "paper")
+
+
 class _ErrorId(NamedTuple):
     NONE: int = 0
     PARAMETER_INVALID: int = 1

@@ -146,4 +146,4 @@ class FunctionBlock:
 
     def result(self) -> TuneResult:
         return read_result(self.state, self.tuner.rule, self.tuner.tune_from_refined,
-                           self.tuner.record_fit)
+                           self.tuner.record_fit, self.tuner.profile)

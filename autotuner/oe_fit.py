@@ -46,7 +46,8 @@ FIT_SST = 7  # sum of squares of pv about its mean [pv^2]
 FIT_LAMBDA = 8  # Levenberg-Marquardt damping
 FIT_ITER = 9  # steps taken
 FIT_DONE = 10  # 1 once converged or out of steps
-FIT_SLOTS = 11
+FIT_THETA_MIN = 11  # lower bound of the dead time [s]
+FIT_SLOTS = 12
 
 LM_LAMBDA0 = 1e-3
 LM_UP = 4.0
@@ -225,18 +226,20 @@ def oe_sst(ybuf, info):
 
 
 @jit
-def oe_fit_start(fit, theta, a, b, ubuf, ybuf, info, h, drift, gain):
-    """Start a fit from (theta, a, b), the gain fitted too or held at a finite ``gain``;
-    returns 0 when the record or the start is unusable (the fit is then marked done with an
-    infinite residual)."""
+def oe_fit_start(fit, theta, a, b, ubuf, ybuf, info, h, drift, gain, theta_min=0.0):
+    """Start a fit from (theta, a, b), the gain fitted too or held at a finite ``gain``, the
+    dead time kept at theta_min [s] or above; returns 0 when the record or the start is
+    unusable (the fit is then marked done with an infinite residual)."""
     n = int(info[OE_COUNT])
     fit[FIT_ITER] = 0.0
     fit[FIT_LAMBDA] = LM_LAMBDA0
     fit[FIT_SST] = oe_sst(ybuf, info)
     fit[FIT_SSE] = math.inf
     fit[FIT_DONE] = 1.0
+    fit[FIT_THETA_MIN] = max(0.0, theta_min)
     if n < MIN_BLOCKS or not (theta >= 0.0 and a > 0.0 and b > 0.0):
         return 0
+    theta = max(theta, fit[FIT_THETA_MIN])
     x = np.empty(n)
     r = np.empty(n)
     sse, K, y0, rate = oe_residual(theta, a, b, ubuf, ybuf, info, h, drift, gain, x, r)
@@ -323,7 +326,7 @@ def oe_fit_step(fit, ubuf, ybuf, info, h, drift, gain, max_iter):
     if not _solve3(m, g, dp):
         fit[FIT_DONE] = 1.0
         return 1
-    theta = max(0.0, p[0] + dp[0])
+    theta = max(fit[FIT_THETA_MIN], p[0] + dp[0])
     lna = p[1] + max(-2.0, min(2.0, dp[1]))  # at most a factor e^2 per step
     lnb = p[2] + max(-2.0, min(2.0, dp[2]))
     sse, K, y0, rate = oe_residual(theta, math.exp(lna), math.exp(lnb), ubuf, ybuf, info, h,

@@ -10,10 +10,13 @@ It writes its own fields, sets ``st.relay_out`` (the relay's contribution to the
 import math
 
 from .detectors import (
+    CY_A_HIST,
     CY_A_LAST,
     CY_AMPLITUDE,
     CY_CONVERGED,
+    CY_HISTORY,
     CY_N,
+    CY_P_HIST,
     CY_P_LAST,
     CY_PERIOD,
     CY_T_UP,
@@ -35,7 +38,7 @@ from .detectors import (
     steady_reset,
     steady_update,
 )
-from .enums import N_CANDIDATES, Candidate, ErrorId, ModelForm, Phase, WarningBit
+from .enums import N_CANDIDATES, Candidate, ErrorId, ModelForm, Phase, Profile, WarningBit
 from .identify import (
     THETA_CRITICAL_CAP,
     THETA_LIMIT_CYCLE,
@@ -126,6 +129,17 @@ moves its mean relay output by B/n, half the bias test's DISTURBANCE_BIAS at 20 
 10 it reads the sampling as a load step); and the relay switches up to one scan late, 5 % of
 the period at 20 scans (a pattern detectors.QUANTUM allows)."""
 SAMPLE_TIME_SLACK = 1.01
+PREDICT_SHARE = 0.05
+"""Short profile: the pretest may end while up to this share of the step is still to come,
+once the extrapolated final value has stopped moving (autotuner.detectors.steady_update)."""
+SHORT_CYCLES = 2
+"""Short profile, noise-free: fewest cycles a relay phase measures. The first starts from the
+state the previous phase left and is a transient; the results are the means of the others."""
+SHORT_CYCLES_NOISY = 6
+"""The same with noise: more cycles average the noise of their periods and amplitudes."""
+SHORT_PERIOD_TOL = 0.2
+"""Short profile, noise-free: the newest two periods agree to this (relative), else the phase
+measures more cycles (the refinement and the record fit take the rest)."""
 """The diagnosis needs h above this many times the largest sample time the measurements
 support: they are measured, and a hair's difference (T2 = 0.999 s at h = 0.1 s) is no
 finding."""
@@ -211,8 +225,10 @@ def phase_gain_pretest(st, tp, pv, t, h):
             return Phase.GAIN_PRETEST
         st.response_scans = st.phase_scans
     window = max(tp.steady_window / h, float(st.response_scans))
+    # noise-free only: the extrapolation amplifies the noise of the window changes
+    predict = PREDICT_SHARE if tp.profile == Profile.SHORT and st.noise_std == 0.0 else 0.0
     steady = steady_update(st.steady, pv, window, st.y0, tp.steady_tol, st.noise_std,
-                           MAX_WINDOW_SHARE * tp.pretest_timeout / h)
+                           MAX_WINDOW_SHARE * tp.pretest_timeout / h, predict)
     window *= st.steady[SS_SCALE]  # the window in use
     if st.steady[SS_GROW] >= SIGNATURE_DOUBLINGS:
         return _fail(st, ErrorId.PLANT_NOT_STABLE)
@@ -224,6 +240,7 @@ def phase_gain_pretest(st, tp, pv, t, h):
         return _fail(st, ErrorId.NO_STEADY_STATE)
     if steady == 0:
         return Phase.GAIN_PRETEST
+    st.pretest_predicted = 1 if steady == 2 else 0
     dy = st.steady[SS_FINAL] - st.y0
     st.K = dy / (st.step_sign * tp.relay_amplitude)
     st.K_pretest = st.K
@@ -294,6 +311,10 @@ def phase_dead_time(st, tp, pv, t, h):
         if j < _filter_n(st) or deviation <= threshold:
             return Phase.DEAD_TIME
         st.dead_time = max(0.0, (j - 1) * h - _filter_delay(st, h))
+        if st.pretest_predicted == 1 and st.noise_std == 0.0:
+            # the settling the timer continues was extrapolated, not seen: the delay of the
+            # rising step, which left rest, is the measurement
+            st.dead_time = (st.response_scans - 1) * h
         st.hold_scans = 2 * j
     if j < st.hold_scans:
         return Phase.DEAD_TIME
@@ -379,6 +400,34 @@ def _cycle(st, tp, s, e, s_cross, t, h, eps, cross_noise, limit):
 
 
 @inline
+def _short_settled(st, tp, cycles_before):
+    """Short profile: 1 on the scan the phase has measured its cycles (SHORT_CYCLES, or
+    SHORT_CYCLES_NOISY with noise; noise-free the newest two periods within SHORT_PERIOD_TOL).
+    The period and first-harmonic amplitude, the means of all but the first cycle, are left
+    in the detector's result slots."""
+    c = st.cycle
+    if tp.profile != Profile.SHORT or c[CY_N] == cycles_before:
+        return 0
+    needed = SHORT_CYCLES if st.noise_std == 0.0 else SHORT_CYCLES_NOISY
+    if c[CY_N] < needed:
+        return 0
+    if st.noise_std == 0.0:
+        newest = c[CY_P_HIST]
+        if abs(newest - c[CY_P_HIST + 1]) > SHORT_PERIOD_TOL * newest:
+            return 0
+    k = min(int(c[CY_N]) - 1, CY_HISTORY)
+    period = 0.0
+    amplitude = 0.0
+    for i in range(k):
+        period += c[CY_P_HIST + i]
+        amplitude += c[CY_A_HIST + i]
+    c[CY_PERIOD] = period / k
+    c[CY_AMPLITUDE] = amplitude / k
+    c[CY_CONVERGED] = 1.0
+    return 1
+
+
+@inline
 def _start_cycles(st):
     cycle_reset(st.cycle)
     st.relay_sum = 0.0
@@ -396,9 +445,11 @@ def phase_relay1(st, tp, pv, t, h):
     switched = previous != 0.0 and st.relay_out != previous
     lc_delay_update(st.lc, -st.plant_sign * s_f, switched, st.tune_scans, h)
     limit = tp.cycle_timeout_factor * st.pretest_duration
+    cycles_before = st.cycle[CY_N]
     fault = _cycle(st, tp, s, s, s_f, t, h, st.hysteresis, _filtered_noise(st), limit)
     if fault != 0:
         return _fail(st, fault)
+    short = _short_settled(st, tp, cycles_before)
     if st.cycle[CY_CONVERGED] == 1.0:
         st.amplitude1 = st.cycle[CY_AMPLITUDE]
         st.Ku1 = ultimate_gain(tp.relay_amplitude, st.amplitude1)
@@ -408,6 +459,9 @@ def phase_relay1(st, tp, pv, t, h):
         lc = st.lc[LC_DELAY] - _filter_delay(st, h)
         st.limit_cycle_delay = lc if lc > 0.0 else math.nan  # noise can fake a reversal
         _start_cycles(st)
+        if short == 1:  # no saturation relay: w1 from the relay period (the refinement
+            st.period1 = st.period1_relay  # corrects it in the relay loop)
+            return _start_second_experiment(st, tp)
         return Phase.SAT_RELAY1
     return Phase.RELAY1
 
@@ -443,11 +497,23 @@ def phase_sat_relay1(st, tp, pv, t, h):
     st.slope1 = _keep_saturating(st, tp, cycles_before, st.slope1)
     if st.cycle[CY_CONVERGED] == 1.0:
         st.period1 = st.cycle[CY_PERIOD]
-        st.omega1 = 2.0 * math.pi / st.period1
-        _start_cycles(st)
-        st.integrator = 0.0
-        return Phase.RELAY2
+        return _start_second_experiment(st, tp)
     return Phase.SAT_RELAY1
+
+
+@inline
+def _start_second_experiment(st, tp):
+    """w1 from period1; the second experiment starts from where the first left the loop.
+    The first loop's cycle goes on for a while and integrates to a ripple of A1 P1 / (2 pi)
+    on z: in the short profile, the relay's first switch waits until z leaves that band, so
+    the ripple does not start a cycle at the first experiment's period."""
+    st.omega1 = 2.0 * math.pi / st.period1
+    _start_cycles(st)
+    st.integrator = 0.0
+    st.ripple_band = 0.0
+    if tp.profile == Profile.SHORT:
+        st.ripple_band = st.amplitude1 * st.period1_relay / (2.0 * math.pi)
+    return Phase.RELAY2
 
 
 @inline
@@ -465,16 +531,22 @@ def _integral_noise(st, h):
 @jit
 def phase_relay2(st, tp, pv, t, h):
     """Ideal relay on the integrated error (loop phase -90 deg lower): Ku2 of G/s. With noise
-    the relay and the crossings get a hysteresis of 3 times the integrated noise."""
+    the relay and the crossings get a hysteresis of 3 times the integrated noise; until its
+    first switch, also the ripple band (_start_second_experiment)."""
     z = _integrated_error(st, pv, h)
     noise = _integral_noise(st, h)
-    eps = 3.0 * noise
-    st.relay_out = ideal_relay(z, st.relay_out, tp.relay_amplitude, eps)
+    eps = max(3.0 * noise, st.ripple_band)
+    previous = st.relay_out
+    st.relay_out = ideal_relay(z, previous, tp.relay_amplitude, eps)
+    if st.relay_out != previous:
+        st.ripple_band = 0.0
     limit = CYCLE_BUDGET * (tp.max_cycles + 2) * SECOND_PERIOD_RATIO * st.period1_relay
     limit = max(limit, tp.cycle_timeout_factor * st.pretest_duration)
+    cycles_before = st.cycle[CY_N]
     fault = _cycle(st, tp, z, _error_signal(st, pv), z, t, h, eps, noise, limit)
     if fault != 0:
         return _fail(st, fault)
+    short = _short_settled(st, tp, cycles_before)
     if st.cycle[CY_CONVERGED] == 1.0:
         st.amplitude2 = st.cycle[CY_AMPLITUDE]
         st.Ku2 = ultimate_gain(tp.relay_amplitude, st.amplitude2)
@@ -482,6 +554,9 @@ def phase_relay2(st, tp, pv, t, h):
         st.slope2 = tp.sat_slope_factor * st.Ku2
         st.slope_steps = 0
         _start_cycles(st)
+        if short == 1:  # no saturation relay (see relay 1)
+            st.period2 = st.period2_relay
+            return _end_experiment(st)
         return Phase.SAT_RELAY2
     return Phase.RELAY2
 
@@ -501,10 +576,15 @@ def phase_sat_relay2(st, tp, pv, t, h):
     st.slope2 = _keep_saturating(st, tp, cycles_before, st.slope2)
     if st.cycle[CY_CONVERGED] == 1.0:
         st.period2 = st.cycle[CY_PERIOD]
-        st.omega2 = 2.0 * math.pi / st.period2
-        st.relay_out = 0.0
-        return Phase.COMPUTE
+        return _end_experiment(st)
     return Phase.SAT_RELAY2
+
+
+@inline
+def _end_experiment(st):
+    st.omega2 = 2.0 * math.pi / st.period2
+    st.relay_out = 0.0
+    return Phase.COMPUTE
 
 
 @inline
@@ -717,20 +797,33 @@ def phase_refine(st, tp, pv, t, h):
                 st.theta_move = move
                 return _refine_again(st, tp)
         st.theta_move = math.inf  # the frequencies move, and the dead time with them
-    p1, _ = model_cycle(
-        st.K, st.rtheta, a, b, h, Loop.SATURATION, st.slope1, B, 0.0, st.filter_scans,
-        st.period1, tp, st,
-    )
-    p2, _ = model_cycle(
-        st.K, st.rtheta, a, b, h, Loop.SATURATION_INTEGRAL, st.slope2, B, 0.0, st.filter_scans,
-        st.period2, tp, st,
-    )
+    if tp.profile == Profile.SHORT:  # the ideal-relay cycles (no saturation relays ran)
+        p1, _ = model_cycle(
+            st.K, st.rtheta, a, b, h, Loop.RELAY, 0.0, B, st.hysteresis, st.filter_scans,
+            st.period1, tp, st,
+        )
+        p2, _ = model_cycle(
+            st.K, st.rtheta, a, b, h, Loop.RELAY_INTEGRAL, 0.0, B, 3.0 * _integral_noise(st, h),
+            st.filter_scans, st.period2, tp, st,
+        )
+    else:
+        p1, _ = model_cycle(
+            st.K, st.rtheta, a, b, h, Loop.SATURATION, st.slope1, B, 0.0, st.filter_scans,
+            st.period1, tp, st,
+        )
+        p2, _ = model_cycle(
+            st.K, st.rtheta, a, b, h, Loop.SATURATION_INTEGRAL, st.slope2, B, 0.0,
+            st.filter_scans, st.period2, tp, st,
+        )
     if not (p1 > 0.0 and p2 > 0.0):
         return _after_refine(tp)
     w1_model = 2.0 * math.pi / p1
     w2_model = 2.0 * math.pi / p2
     mismatch = max(abs(w1_model / st.omega1 - 1.0), abs(w2_model / st.omega2 - 1.0))
-    if mismatch <= tp.refine_tol:
+    tol = tp.refine_tol
+    if tp.profile == Profile.SHORT:  # an ideal relay switches on scans: its period moves in
+        tol = max(tol, h / st.period1_relay)  # steps of about a scan as the model changes
+    if mismatch <= tol:
         st.refined = 1
         st.ra = a
         st.rb = b
@@ -803,19 +896,33 @@ def _fit_start(st, h):
     return theta, a, b
 
 
+@inline
+def _theta_floor(st):
+    """Least dead time a model may have [s]: noise-free, the timer saw no response before
+    the measured dead time, so a model that answers sooner (a lead or a fast lag fitted in
+    its place) would be tuned for a loop faster than the process; 0 with noise (the timer is
+    late by the noise threshold)."""
+    return st.dead_time if st.noise_std == 0.0 and st.dead_time > 0.0 else 0.0
+
+
 @jit
 def phase_fit(st, tp, pv, t, h):
     """The model fitted to the whole recorded test (output error, one Levenberg-Marquardt
     step per scan), then the candidate that fits the record best is chosen for tuning."""
     st.relay_out = 0.0
     fit = st.oe_fit
+    # noise-free the pretest's gain is held; with noise the record's many samples measure it
+    # better than the pretest's last windows
+    gain = st.K if st.noise_std == 0.0 else math.nan
     if st.phase_scans == 1:
         st.fitted = 0
         fit[FIT_SST] = oe_sst(st.oe_y, st.oe_info)  # the scores' reference
         theta, a, b = _fit_start(st, h)
-        if oe_fit_start(fit, theta, a, b, st.oe_u, st.oe_y, st.oe_info, h, False, st.K) == 1:
+        theta_min = _theta_floor(st)
+        if oe_fit_start(fit, theta, a, b, st.oe_u, st.oe_y, st.oe_info, h, False, gain,
+                        theta_min) == 1:
             return Phase.FIT
-    elif oe_fit_step(fit, st.oe_u, st.oe_y, st.oe_info, h, False, st.K, tp.fit_max_iter) == 0:
+    elif oe_fit_step(fit, st.oe_u, st.oe_y, st.oe_info, h, False, gain, tp.fit_max_iter) == 0:
         return Phase.FIT
     if fit[FIT_DONE] == 1.0 and fit[FIT_SSE] < math.inf:
         K = fit[FIT_K]
@@ -826,9 +933,10 @@ def phase_fit(st, tp, pv, t, h):
             st.fitted = 1
     best = -math.inf
     st.model_used = -1
+    floor = _theta_floor(st)
     for i in range(N_CANDIDATES):
         f = _score(st, i, h)
-        if f > best:
+        if f > best and not _candidate(st, i)[1] < floor:
             best = f
             st.model_used = i
     if st.model_used < 0:  # nothing scored (no record): the refined model, else the closed form

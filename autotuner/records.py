@@ -67,6 +67,7 @@ TUNER_PARAMS = np.dtype(
         ("noise_ratio_max", "f8"),  # noise / |K B| above which noise_high is warned
         ("record_fit", "i8"),  # 1: fit the model to the whole record, tune from the best fit
         ("fit_max_iter", "i8"),  # Levenberg-Marquardt steps of that fit (one per scan)
+        ("profile", "i8"),  # test sequence (autotuner.enums.Profile)
     ]
 )
 
@@ -121,6 +122,7 @@ TUNER_STATE = np.dtype(
         ("cycle", "f8", (CYCLE_SLOTS,)),
         ("response_scans", "i8"),  # scans from the pretest step to the first response
         ("pretest_duration", "f8"),
+        ("pretest_predicted", "i8"),  # 1: the pretest ended on its extrapolated final value
         ("record", "f8", (RECORD_BLOCKS,)),  # pv of the pretest (autotuner.step_fit)
         ("record_info", "f8", (REC_SLOTS,)),
         ("record_scans", "i8"),  # scans recorded
@@ -137,6 +139,7 @@ TUNER_STATE = np.dtype(
         ("edge_rate", "f8"),  # decay rate of that settling [1/s]
         ("relay_out", "f8"),  # last relay contribution to the output
         ("integrator", "f8"),  # integral of the error in the second experiment [pv*s]
+        ("ripple_band", "f8"),  # hysteresis until the second experiment's first switch [pv*s]
         ("slope", "f8"),  # saturation relay slope of the phase
         ("lc", "f8", (LC_SLOTS,)),
         # measurements
@@ -202,6 +205,8 @@ TUNER_STATE = np.dtype(
         ("cand_fit", "f8", (N_CANDIDATES,)),  # each candidate's fit on the record [%]
         ("model_used", "i8"),  # the candidate tuned from (autotuner.enums.Candidate)
         ("slope_steps", "i8"),  # raises of the saturation relay's slope in the phase
+        ("max_excursion", "f8"),  # largest |pv - y0| since the pretest step [pv units]
+        ("pretest_excursion", "f8"),  # the same over the gain pretest [pv units]
         # diagnosis
         ("recommended_sample_time", "f8"),  # largest h the measurements support [s] (NaN: ok)
     ]

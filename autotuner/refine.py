@@ -35,11 +35,12 @@ class _Loop(NamedTuple):
     RELAY: int = 0  # ideal relay on the error (first experiment, relay part)
     SATURATION: int = 1  # saturation relay on the error
     SATURATION_INTEGRAL: int = 2  # saturation relay on the integrated error (second experiment)
+    RELAY_INTEGRAL: int = 3  # ideal relay on the integrated error (second experiment)
 
 
 Loop = _Loop()
 """The experiment's loops; constants of a NamedTuple are plain int64 in jitted code, so one
-compiled model_cycle serves all three (a literal int would compile one per value)."""
+compiled model_cycle serves all four (a literal int would compile one per value)."""
 
 
 @jit
@@ -108,7 +109,9 @@ def model_cycle(
     moving_average_reset(ma)
     ma_ring = work.model_ma_ring
     sign = 1.0 if K > 0.0 else -1.0
-    if loop == Loop.SATURATION_INTEGRAL:
+    integral = loop == Loop.SATURATION_INTEGRAL or loop == Loop.RELAY_INTEGRAL
+    saturation = loop == Loop.SATURATION or loop == Loop.SATURATION_INTEGRAL
+    if integral:
         filter_scans = 1
     z = 0.0
     relay = 0.0
@@ -119,7 +122,7 @@ def model_cycle(
     for k in range(max_scans):
         y = c0 * x0  # c = [K, 0], no feedthrough
         s = -sign * y
-        if loop == Loop.SATURATION_INTEGRAL:
+        if integral:
             z += s * h
             s = z
         s_f = moving_average(ma, ma_ring, s, filter_scans)
@@ -132,7 +135,7 @@ def model_cycle(
             0.0, 0.0,
         )
         if ended == 1:  # the cycle count and the convergence change only here
-            if loop != Loop.RELAY and not saturating:
+            if saturation and not saturating:
                 saturating = True
                 cycle_reset(cyc)
             elif cyc[CY_CONVERGED] == 1.0:

@@ -89,14 +89,15 @@ class TuneResult:
     theta_source: str | None  # where the closed-form and refined models' dead time came from
     refine_iterations: int
     pid: dict | None  # the new settings; None unless the test is done
-    phases: list  # [{phase, start_s, duration_s}]
+    phases: list  # [{phase, start_s, duration_s, ultimate_periods}]
+    test: dict  # {profile, skipped_phases, ultimate_period_s, ultimate_periods, pv excursions}
 
     def to_dict(self) -> dict:
         return asdict(self)
 
 
 def read_result(state: np.ndarray, rule: str, tune_from_refined: bool,
-                record_fit: bool = True) -> TuneResult:
+                record_fit: bool = True, profile: str = "short") -> TuneResult:
     """Read a block state record (after a test) into a TuneResult.
 
     Only a test that is done hands back models and settings: after a fault (or while busy)
@@ -136,6 +137,8 @@ def read_result(state: np.ndarray, rule: str, tune_from_refined: bool,
             ("load_compensation", "u_bias"),
             ("recommended_relay_amplitude", "recommended_amplitude"),
             ("recommended_sample_time", "recommended_sample_time"),
+            ("max_pv_excursion", "max_excursion"),
+            ("pretest_pv_excursion", "pretest_excursion"),
         )
     }
     done = status == "done"
@@ -168,11 +171,30 @@ def read_result(state: np.ndarray, rule: str, tune_from_refined: bool,
             "Ti": _num(st["new_ti"]),
             "Td": _num(st["new_td"]),
         }
+    # the test's length in ultimate periods: Tu from the first experiment (its saturation
+    # relay, or the relay cycle when that phase was skipped or not reached)
+    tu = next((float(st[f]) for f in ("period1", "period1_relay")
+               if math.isfinite(st[f]) and st[f] > 0.0), None)
     phases = []
     for i, name in enumerate(PHASE_NAMES):
         start, end = float(st["phase_start"][i]), float(st["phase_end"][i])
         if i != Phase.IDLE and math.isfinite(start) and math.isfinite(end):
-            phases.append({"phase": name, "start_s": start, "duration_s": end - start})
+            duration = end - start
+            periods = duration / tu if tu else None
+            phases.append({"phase": name, "start_s": start, "duration_s": duration,
+                           "ultimate_periods": periods})
+    ran = {ph["phase"] for ph in phases}
+    skipped = [n for n in ("sat_relay1", "sat_relay2") if n not in ran and done]
+    length = sum(ph["duration_s"] for ph in phases)
+    test = {
+        "profile": profile,
+        "skipped_phases": skipped,
+        "duration_s": length,
+        "ultimate_period_s": tu,
+        "ultimate_periods": length / tu if tu else None,
+        "max_pv_excursion": m["max_pv_excursion"],
+        "pretest_pv_excursion": m["pretest_pv_excursion"],
+    }
     return TuneResult(
         status=status,
         error=error,
@@ -189,4 +211,5 @@ def read_result(state: np.ndarray, rule: str, tune_from_refined: bool,
         refine_iterations=int(st["refine_iter"]),
         pid=pid,
         phases=phases,
+        test=test,
     )

@@ -9,6 +9,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from .enums import PROFILE_NAMES
 from .records import PID_PARAMS, TUNER_PARAMS, new_record
 from .tuning import RULE_NAMES
 
@@ -45,6 +46,9 @@ class TunerSettings:
     whole recorded test and tune from the candidate (closed form, refined, critically damped,
     record fit) that fits the record best; false tunes from the refined model when it
     converged, else the closed form. fit_max_iter: steps of that fit, one per scan.
+    profile: "short" ends each relay phase once its cycles are known well enough and skips
+    the saturation relays (the refinement matches the ideal-relay cycles, the record fit the
+    whole test); "paper" runs the paper's sequence, each cycle phase converged to period_tol.
     """
 
     sample_time: float = 0.01
@@ -77,6 +81,7 @@ class TunerSettings:
     noise_ratio_max: float = 0.05
     record_fit: bool = True
     fit_max_iter: int = 60
+    profile: str = "short"
 
     def __post_init__(self):
         _check("sample_time", self.sample_time, above=0.0, maxval=60.0)
@@ -107,6 +112,10 @@ class TunerSettings:
         _check("fit_max_iter", self.fit_max_iter, minval=1, maxval=10000, integer=True)
         if self.rule not in RULE_NAMES:
             raise SettingsError(f"rule must be one of {', '.join(RULE_NAMES)}, got {self.rule!r}")
+        if self.profile not in PROFILE_NAMES:
+            raise SettingsError(
+                f"profile must be one of {', '.join(PROFILE_NAMES)}, got {self.profile!r}"
+            )
         for f in ("refine", "tune_from_refined", "record_fit"):
             if not isinstance(getattr(self, f), bool):
                 raise SettingsError(f"{f} must be true or false")
@@ -115,7 +124,11 @@ class TunerSettings:
         rec = new_record(TUNER_PARAMS)
         for f in fields(self):
             value = getattr(self, f.name)
-            rec[f.name] = RULE_NAMES.index(value) if f.name == "rule" else value
+            if f.name == "rule":
+                value = RULE_NAMES.index(value)
+            elif f.name == "profile":
+                value = PROFILE_NAMES.index(value)
+            rec[f.name] = value
         return rec
 
 

@@ -27,6 +27,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from plant_sim.family import FAMILIES, FamilyError, plant_family  # noqa: E402
+from autotuner.enums import PROFILE_NAMES  # noqa: E402
 from scan_cycle.sweep.family import COLUMNS, NOISE_FRACTIONS, run_family  # noqa: E402
 
 DONE_TARGET = {0.0: 99.0, "noisy": 97.0}  # % of plants done, noise-free / with noise
@@ -254,6 +255,8 @@ def parse_args(argv=None):
     p.add_argument("--seed", type=int, default=1, help="the family's seed (default 1)")
     p.add_argument("--noise", type=_fractions, default=NOISE_FRACTIONS,
                    help="noise levels as fractions of |K B| (default 0,0.01)")
+    p.add_argument("--profile", choices=PROFILE_NAMES, default="short",
+                   help="the test profile ([autotune] profile, default short)")
     p.add_argument("--csv", help="write one row per plant and noise level")
     p.add_argument("--markdown", help="write the tables as Markdown")
     p.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
@@ -274,9 +277,11 @@ def main(argv=None) -> int:
     from scan_cycle.precompile import compile_for_cold_start
 
     compile_for_cold_start()
-    rows, wall = run_family(plants, args.noise, args.workers, not args.no_progress)
+    rows, wall = run_family(plants, args.noise, args.workers, not args.no_progress,
+                            args.profile)
     summary = summarize(rows)
-    head = (f"{len(plants)} plants x {len(args.noise)} noise levels, seed {args.seed}, on "
+    head = (f"{len(plants)} plants x {len(args.noise)} noise levels, seed {args.seed}, "
+            f"{args.profile} profile, on "
             f"{args.workers} worker(s) in {wall:.1f} s")
     print(head)
     print(format_text(summary))

@@ -53,6 +53,7 @@ def to_json_dict(x: ExperimentResult) -> dict:
             "duration_s": x.scans * h,
             "wall_time_s": x.wall_time_s,
             "config": cfg.source,
+            **r.test,
         },
     }
 
@@ -130,26 +131,44 @@ def summary(x: ExperimentResult, d: dict | None = None) -> str:
         if w["name"] == "noise_high":
             lines.append(f"  recommended relay amplitude: "
                          f"{_f(d['measurements']['recommended_relay_amplitude'])}")
+    skipped = d["experiment"]["skipped_phases"]
+
+    def saturation(n: int) -> str:
+        if f"sat_relay{n}" in skipped:
+            return f" saturation relay not run: w{n} {_f(m[f'omega{n}'])} rad/s from the relay"
+        return (f" saturation relay: period {_f(m[f'period{n}'])} s"
+                f"  w{n} {_f(m[f'omega{n}'])} rad/s")
+
     lines += [
         "Measurements:",
         f"  K {_f(m['K'])} (pretest {_f(m['K_pretest'])})   dead time {_f(m['dead_time'])} s"
         f"   limit-cycle delay {_f(m['limit_cycle_delay'])} s   noise {_f(m['noise_std'])}",
         f"  relay 1: A {_f(m['amplitude1'])}  Ku1 {_f(m['Ku1'])}  "
-        f"period {_f(m['period1_relay'])} s;"
-        f" saturation relay: period {_f(m['period1'])} s  w1 {_f(m['omega1'])} rad/s",
+        f"period {_f(m['period1_relay'])} s;" + saturation(1),
         f"  relay 2: A {_f(m['amplitude2'])}  Ku2 {_f(m['Ku2'])}  "
-        f"period {_f(m['period2_relay'])} s;"
-        f" saturation relay: period {_f(m['period2'])} s  w2 {_f(m['omega2'])} rad/s",
+        f"period {_f(m['period2_relay'])} s;" + saturation(2),
     ]
     lines += _models_lines(x, d)
     lines += summary_lines(d["validation"])
     lines += _pid_lines(d["pid"])
     lines.append("Timeline:")
     for ph in d["phases"]:
+        periods = ph["ultimate_periods"]
+        tu = "" if periods is None else f"  ({periods:.2f} Tu)"
         lines.append(
             f"  {ph['phase']:<13} start {ph['start_s']:9.2f} s   duration {ph['duration_s']:8.2f} s"
+            + tu
         )
     e = d["experiment"]
+    if e["skipped_phases"]:
+        lines.append(f"  ({e['profile']} profile: {', '.join(e['skipped_phases'])} not run:"
+                     " the refinement and the record fit hold what they measure)")
+    if e["ultimate_periods"] is not None:
+        lines.append(
+            f"Test {e['duration_s']:.2f} s = {e['ultimate_periods']:.2f} ultimate periods"
+            f" (Tu {e['ultimate_period_s']:.4g} s, {e['profile']} profile); largest pv excursion"
+            f" {_f(e['max_pv_excursion'], '.4g')}, in the pretest {_f(e['pretest_pv_excursion'], '.4g')}"
+        )
     lines.append(
         f"Simulated {e['duration_s']:.2f} s in {e['scans']} scans of {e['sample_time']} s"
         f" ({e['wall_time_s']:.3f} s wall)"

@@ -32,16 +32,17 @@ COLUMNS = (
 )
 
 
-def family_config(fp: FamilyPlant, noise_fraction: float = 0.0) -> Config:
+def family_config(fp: FamilyPlant, noise_fraction: float = 0.0, profile: str = "short") -> Config:
     """The experiment of plant fp as a user would set it up (plant_sim.family), with white
-    measurement noise of noise_fraction |K B| [pv units] from the plant's noise seed."""
+    measurement noise of noise_fraction |K B| [pv units] from the plant's noise seed, and the
+    test profile ([autotune] profile)."""
     h = fp.sample_time
     scan = ScanConfig(sample_time=h, max_duration=fp.max_duration, start_time=fp.start_time)
     process = ProcessConfig(noise_std=noise_fraction * fp.kb, seed=fp.seed,
                             operating_point=fp.operating_point)
     tuner = TunerSettings(sample_time=h, relay_amplitude=fp.relay_amplitude,
                           freeze_time=fp.freeze_time, steady_window=fp.steady_window,
-                          pretest_timeout=fp.pretest_timeout)
+                          pretest_timeout=fp.pretest_timeout, profile=profile)
     # the loop's settings before the test: a cautious PI with the plant's sign
     pid = PidSettings(kp=0.5 / fp.gain, ti=fp.tar, deriv_filter=DERIV_FILTER,
                       out_min=fp.out_min, out_max=fp.out_max)
@@ -60,7 +61,8 @@ def duration_of_test(result) -> float:
     return max(p["start_s"] + p["duration_s"] for p in result.phases) - start
 
 
-def plant_rows(fp: FamilyPlant, noise_fractions=NOISE_FRACTIONS) -> list[dict]:
+def plant_rows(fp: FamilyPlant, noise_fractions=NOISE_FRACTIONS,
+               profile: str = "short") -> list[dict]:
     """One row per noise level (fractions of |K B|) for plant fp (never raises for a bad
     run: a crash is a row with error ``exception: ...``)."""
     reference = ar_reference(fp.plant)
@@ -71,7 +73,7 @@ def plant_rows(fp: FamilyPlant, noise_fractions=NOISE_FRACTIONS) -> list[dict]:
     tu, tu_source = ultimate_period(fp.plant, fp.sample_time)
     rows = []
     for frac in noise_fractions:
-        cfg = family_config(fp, frac)
+        cfg = family_config(fp, frac, profile)
         row = dict.fromkeys(COLUMNS, NAN)
         row.update(plant=fp.name, family=fp.family, shape=fp.shape, noise_fraction=frac,
                    noise_std=cfg.process.noise_std, seed=fp.seed, K_true=fp.gain, Tar=fp.tar,
@@ -120,21 +122,23 @@ def plant_rows(fp: FamilyPlant, noise_fractions=NOISE_FRACTIONS) -> list[dict]:
 
 
 _NOISE: tuple = NOISE_FRACTIONS
+_PROFILE = "short"
 
 
-def _init(noise: tuple) -> None:
-    global _NOISE
+def _init(noise: tuple, profile: str) -> None:
+    global _NOISE, _PROFILE
     _NOISE = noise
+    _PROFILE = profile
     threadpool_limits(1, user_api="blas")
 
 
 def _task(item):
     i, fp = item
-    return i, plant_rows(fp, _NOISE)
+    return i, plant_rows(fp, _NOISE, _PROFILE)
 
 
 def run_family(plants: list, noise=NOISE_FRACTIONS, workers: int = 1,
-               progress: bool = True) -> tuple[list[dict], float]:
+               progress: bool = True, profile: str = "short") -> tuple[list[dict], float]:
     """plant_rows of every plant on ``workers`` processes: (the rows in plant order, noise
     level by noise level within a plant; wall time [s]). The first plant runs here, so forked
     workers inherit its compiled kernels; progress goes to stderr every tenth of the plants."""
@@ -150,14 +154,14 @@ def run_family(plants: list, noise=NOISE_FRACTIONS, workers: int = 1,
 
     items = list(enumerate(plants))
     with threadpool_limits(1, user_api="blas"):
-        _init(tuple(noise))
+        _init(tuple(noise), profile)
         for item in items[:1] if workers > 1 else items:
             results[item[0]] = _task(item)[1]
             report()
         if workers > 1 and len(items) > 1:
             method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
             ctx = multiprocessing.get_context(method)
-            with ctx.Pool(workers, initializer=_init, initargs=(tuple(noise),)) as pool:
+            with ctx.Pool(workers, initializer=_init, initargs=(tuple(noise), profile)) as pool:
                 for i, rows in pool.imap_unordered(_task, items[1:]):
                     results[i] = rows
                     report()

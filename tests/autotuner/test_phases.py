@@ -23,6 +23,7 @@ from autotuner.detectors import (
     MA_SLOTS,
     NOISY_HALF,
     SS_COUNT,
+    SS_FINAL_LAST,
     SS_SCALE,
     cycle_reset,
     moving_average,
@@ -78,8 +79,11 @@ B = 0.1
 
 
 def params(**kw):
+    """Tuner parameters; the paper profile unless told (its sequence runs every phase: the
+    short profile's transitions are tested with profile="short")."""
     kw.setdefault("sample_time", H)
     kw.setdefault("relay_amplitude", B)
+    kw.setdefault("profile", "paper")
     return TunerSettings(**kw).to_record()
 
 
@@ -175,7 +179,8 @@ def test_freeze_holds_then_steps_the_relay_with_y0_the_mean(step_sign):
     d = np.diff(pvs)
     assert s["noise_std"] == pytest.approx(math.sqrt(np.sum(d * d) / (2.0 * 99)), rel=1e-12)
     assert s["relay_out"] == step_sign * B
-    assert np.all(s["steady"] == 0.0)
+    assert np.all(s["steady"][:SS_FINAL_LAST] == 0.0)  # reset: no extrapolation yet
+    assert math.isnan(s["steady"][SS_FINAL_LAST])
     assert s["response_scans"] == 0
     # pv is recorded from the first freeze scan; the step comes after the last one
     assert s["record_scans"] == 100 and s["record_info"][REC_COUNT] == 100
@@ -1823,3 +1828,126 @@ def test_run_phase_dispatches_and_rejects_idle():
     st = state(phase=Phase.IDLE)
     assert scan(run_phase, st, tp, 1.0) == Phase.IDLE
     assert st[0]["error_id"] == ErrorId.PARAMETER_INVALID
+
+
+# --- the short profile's transitions ------------------------------------------------------
+
+
+def test_short_relay1_goes_to_relay2_after_two_agreeing_cycles():
+    tp = params(profile="short")
+    st = _cycle_state()
+    nxt, j = drive(phase_relay1, Phase.RELAY1, st, tp, _sine_pv(), 50_000)
+    assert nxt == Phase.RELAY2  # no saturation relay
+    s = st[0]
+    assert s["error_id"] == ErrorId.NONE
+    # two full cycles after the first accepted crossing (at t = PERIOD): the second's
+    # period and amplitude
+    assert j * H <= 3.0 * PERIOD + 2.0 * H
+    assert s["period1_relay"] == pytest.approx(PERIOD, abs=1e-3 * H)
+    assert s["amplitude1"] == pytest.approx(AMP, rel=1e-3)
+    assert s["period1"] == s["period1_relay"]
+    assert s["omega1"] == pytest.approx(2.0 * math.pi / s["period1"], rel=1e-14)
+    # the second experiment starts from here: integrator cleared, the first cycle's ripple
+    # band on its first switch
+    assert s["integrator"] == 0.0
+    assert s["ripple_band"] == pytest.approx(s["amplitude1"] * PERIOD / (2.0 * math.pi),
+                                             rel=1e-3)
+    # the paper profile on the same cycles measures longer and goes to the saturation relay
+    st_paper = _cycle_state()
+    nxt_paper, j_paper = drive(phase_relay1, Phase.RELAY1, st_paper, params(), _sine_pv(),
+                               50_000)
+    assert nxt_paper == Phase.SAT_RELAY1 and j_paper > j
+
+
+def test_short_relay1_waits_while_the_cycles_disagree():
+    # the period grows to 1.6 PERIOD a quarter into the third cycle: the second cycle
+    # (1.45 PERIOD) disagrees with the first by more than SHORT_PERIOD_TOL, the third agrees
+    # with the second
+    tp = params(profile="short")
+    st = _cycle_state()
+    t_switch = 2.25 * PERIOD
+
+    def pv(j):
+        t = j * H
+        if t < t_switch:
+            return Y0 - AMP * math.sin(W * t)
+        return Y0 - AMP * math.sin(W * t_switch + W / 1.6 * (t - t_switch))
+
+    nxt, j = drive(phase_relay1, Phase.RELAY1, st, tp, pv, 50_000)
+    assert nxt == Phase.RELAY2
+    assert st[0]["period1_relay"] == pytest.approx((1.45 + 1.6) / 2.0 * PERIOD, rel=0.01)
+    assert j * H == pytest.approx((2.0 + 1.45 + 1.6) * PERIOD, abs=2.0 * H)
+
+
+def test_short_relay2_goes_to_compute_with_w2_from_the_relay():
+    tp = params(profile="short")
+    st = _cycle_state(integrator=0.0)
+    nxt, j = drive(phase_relay2, Phase.RELAY2, st, tp, _integral_sine_pv(), 50_000)
+    assert nxt == Phase.COMPUTE
+    s = st[0]
+    assert s["period2_relay"] == pytest.approx(PERIOD, abs=1e-3 * H)
+    assert s["period2"] == s["period2_relay"]
+    assert s["omega2"] == pytest.approx(2.0 * math.pi / PERIOD, rel=1e-6)
+    assert s["relay_out"] == 0.0
+    assert j * H < 3.5 * PERIOD
+
+
+def test_short_relay2_holds_its_first_switch_inside_the_ripple_band():
+    # z = 0.01 sin(w t), inside the band of 0.02: the relay holds its output; without the
+    # band it switches on z's sign
+    tp = params(profile="short")
+    pv = _integral_sine_pv(amplitude=0.01)
+    for band, switches in ((0.02, False), (0.0, True)):
+        st = _cycle_state(integrator=0.0, relay_out=B, ripple_band=band)
+        outputs = set()
+        for _ in range(int(3 * PERIOD / H)):
+            scan(phase_relay2, st, tp, pv(int(st[0]["phase_scans"]) + 1))
+            outputs.add(float(st[0]["relay_out"]))
+        if switches:
+            assert {B, -B} <= outputs and st[0]["ripple_band"] == 0.0
+        else:
+            assert outputs == {B} and st[0]["ripple_band"] == band
+
+
+def test_short_gain_pretest_ends_on_the_extrapolated_final_value():
+    y0, theta, tau, K = 1.0, 2.0, 4.0, 2.5
+    kw = dict(steady_window=1.0, steady_tol=1e-4, pretest_timeout=3600.0)
+    runs = {}
+    for profile in ("short", "paper"):
+        st = state(y0=y0, step_sign=1.0, plant_sign=1.0, relay_out=B, record_scans=1000,
+                   step_scan=999)
+        pv = _first_order_response(y0, K, B, theta, tau)
+        nxt, j = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, params(profile=profile, **kw),
+                       pv, 200_000)
+        assert nxt == Phase.DEAD_TIME
+        runs[profile] = (st[0], j)
+    short, j_short = runs["short"]
+    paper, j_paper = runs["paper"]
+    assert short["pretest_predicted"] == 1 and paper["pretest_predicted"] == 0
+    assert j_short < 0.75 * j_paper
+    # an exponential's geometric extrapolation is exact
+    assert short["K"] == pytest.approx(K, rel=1e-6)
+
+
+def test_short_gain_pretest_does_not_extrapolate_noise():
+    y0, theta, tau, K = 1.0, 2.0, 4.0, 2.5
+    noise = white(200_000, 0.002, 3)
+    st = state(y0=y0, step_sign=1.0, plant_sign=1.0, relay_out=B, record_scans=1000,
+               step_scan=999, noise_std=0.002)
+    pv = _first_order_response(y0, K, B, theta, tau, noise)
+    nxt, _ = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, params(profile="short"), pv,
+                   200_000)
+    assert nxt == Phase.DEAD_TIME
+    assert st[0]["pretest_predicted"] == 0
+
+
+def test_dead_time_after_an_extrapolated_pretest_is_the_rising_step_delay():
+    # the settling at the falling edge was extrapolated: the timer may fire on its error;
+    # noise-free the delay of the rising step (response_scans - 1 scans) is the dead time
+    st = _dead_time_state(pretest_predicted=1, response_scans=201)
+    tp = params(profile="short")
+    nxt, _, j_found, _ = _drive_dead_time(
+        st, tp, lambda j: st[0]["edge_y"] - (1e-3 if j > 5 else 0.0))
+    assert nxt == Phase.RELAY1
+    assert j_found == 6  # the timer fired on the deviation; its reading is replaced
+    assert st[0]["dead_time"] == pytest.approx(2.0, abs=1e-12)
