@@ -359,6 +359,25 @@ def oe_model_sse(K, theta, a, b, ubuf, ybuf, info, h, drift):
     return sse
 
 
+@jit
+def oe_segment_sse(K, y0, theta, a, b, ubuf, ybuf, info, h, end_scan):
+    """Residual sum of squares [pv^2] of the model with gain K and rest value y0 over the
+    record's blocks before scan end_scan (counted from the record's start); inf without
+    one."""
+    n = int(info[OE_COUNT])
+    decim = info[OE_DECIM]
+    m = min(n, int(end_scan / decim))
+    if m < 1 or not (math.isfinite(K) and theta >= 0.0 and a > 0.0 and b > 0.0):
+        return math.inf
+    x = np.empty(n)
+    oe_response(theta, a, b, decim * h, 0.5 * (decim - 1.0) * h, ubuf, n, x)
+    s = 0.0
+    for j in range(m):
+        r = ybuf[j] - y0 - K * x[j]
+        s += r * r
+    return s
+
+
 @inline
 def fit_percent(sse, sst):
     """100 (1 - ||e|| / ||y - mean y||) [%]: 100 is a perfect fit, 0 no better than the mean."""

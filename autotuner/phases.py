@@ -58,10 +58,12 @@ from .oe_fit import (
     FIT_SSE,
     FIT_SST,
     FIT_THETA,
+    FIT_Y0,
     fit_percent,
     oe_fit_start,
     oe_fit_step,
     oe_model_sse,
+    oe_segment_sse,
     oe_sst,
 )
 from .refine import Loop, model_cycle
@@ -908,29 +910,47 @@ def _theta_floor(st):
 @jit
 def phase_fit(st, tp, pv, t, h):
     """The model fitted to the whole recorded test (output error, one Levenberg-Marquardt
-    step per scan), then the candidate that fits the record best is chosen for tuning."""
+    step per scan), then the candidate that fits the record best is chosen for tuning.
+
+    The fit holds the pretest's gain (not the noisy pretest refit's, which depends on the
+    closed form's a and b). With noise a second fit, from the first's result, fits the gain
+    too, and replaces it when it fits the freeze and the pretest (where the record shows the
+    static response) better: a noisy pretest of a slow process can end before the settling
+    is seen, while a gain fitted to a high-order process trades the static gain for the
+    shape of the cycles."""
     st.relay_out = 0.0
     fit = st.oe_fit
-    # noise-free the pretest's gain is held; with noise the record's many samples measure it
-    # better than the pretest's last windows
-    gain = st.K if st.noise_std == 0.0 else math.nan
+    gain = st.K_pretest if st.fit_stage == 0 else math.nan
     if st.phase_scans == 1:
         st.fitted = 0
+        st.fit_stage = 0
+        gain = st.K_pretest
         fit[FIT_SST] = oe_sst(st.oe_y, st.oe_info)  # the scores' reference
         theta, a, b = _fit_start(st, h)
-        theta_min = _theta_floor(st)
         if oe_fit_start(fit, theta, a, b, st.oe_u, st.oe_y, st.oe_info, h, False, gain,
-                        theta_min) == 1:
+                        _theta_floor(st)) == 1:
             return Phase.FIT
     elif oe_fit_step(fit, st.oe_u, st.oe_y, st.oe_info, h, False, gain, tp.fit_max_iter) == 0:
         return Phase.FIT
     if fit[FIT_DONE] == 1.0 and fit[FIT_SSE] < math.inf:
         K = fit[FIT_K]
         a, b = math.exp(fit[FIT_LNA]), math.exp(fit[FIT_LNB])
-        if K * st.plant_sign > 0.0 and fit[FIT_THETA] >= 0.0:
+        held = st.fit_stage == 0
+        # the gain is static: judged on the freeze and the pretest, before the falling edge
+        pretest_sse = oe_segment_sse(K, fit[FIT_Y0], fit[FIT_THETA], a, b, st.oe_u, st.oe_y,
+                                     st.oe_info, h, st.edge_scan)
+        better = held or pretest_sse < st.fit_sse_held
+        if better and K * st.plant_sign > 0.0 and fit[FIT_THETA] >= 0.0:
             st.fK, st.ftheta, st.fa, st.fb = K, fit[FIT_THETA], a, b
             st.fform = model_form(a, b)
             st.fitted = 1
+            if held:
+                st.fit_sse_held = pretest_sse
+    if st.fit_stage == 0 and st.noise_std > 0.0 and st.fitted == 1:
+        st.fit_stage = 1
+        if oe_fit_start(fit, st.ftheta, st.fa, st.fb, st.oe_u, st.oe_y, st.oe_info, h, False,
+                        math.nan, _theta_floor(st)) == 1:
+            return Phase.FIT
     best = -math.inf
     st.model_used = -1
     floor = _theta_floor(st)

@@ -202,6 +202,8 @@ TUNER_STATE = np.dtype(
         ("fb", "f8"),
         ("fform", "i8"),
         ("fitted", "i8"),  # 1: the record fit gave a model
+        ("fit_stage", "i8"),  # 0: the fit with the pretest's gain, 1: with the gain fitted
+        ("fit_sse_held", "f8"),  # that fit's residual over the freeze and pretest [pv^2]
         ("cand_fit", "f8", (N_CANDIDATES,)),  # each candidate's fit on the record [%]
         ("model_used", "i8"),  # the candidate tuned from (autotuner.enums.Candidate)
         ("slope_steps", "i8"),  # raises of the saturation relay's slope in the phase

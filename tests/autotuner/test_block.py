@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from autotuner.block import scan_step
-from autotuner.enums import ErrorId, Mode, Phase, WarningBit
+from autotuner.enums import Candidate, ErrorId, Mode, Phase, WarningBit
+from autotuner.identify import time_constants
 from autotuner.records import PID_STATE, TUNER_STATE, new_record
 from autotuner.result import THETA_SOURCES
 from autotuner.settings import PidSettings, TunerSettings
@@ -413,14 +414,24 @@ def run_plant(gain=2.0, lags=(10.0, 2.0), delay=3.0, u_init=1.0, out_min=-10.0, 
 _RUNS = {}
 
 
-def plant1_run():
-    if "p1" not in _RUNS:
-        _RUNS["p1"] = run_plant()
-    return _RUNS["p1"]
+def plant1_run(profile="short"):
+    """Plant 1 with the default settings (the short profile), or in the paper profile."""
+    if profile not in _RUNS:
+        _RUNS[profile] = run_plant(tuner=TunerSettings(sample_time=H, relay_amplitude=B,
+                                                       profile=profile))
+    return _RUNS[profile]
 
 
-def test_plant1_test_completes_in_auto_with_the_new_settings():
-    blk, n, pv, cv, ph = plant1_run()
+SHORT_ORDER = [Phase.IDLE, Phase.FREEZE, Phase.GAIN_PRETEST, Phase.DEAD_TIME, Phase.RELAY1,
+               Phase.RELAY2, Phase.COMPUTE, Phase.REFINE, Phase.FIT, Phase.TUNE, Phase.IDLE]
+PAPER_ORDER = [Phase.IDLE, Phase.FREEZE, Phase.GAIN_PRETEST, Phase.DEAD_TIME, Phase.RELAY1,
+               Phase.SAT_RELAY1, Phase.RELAY2, Phase.SAT_RELAY2, Phase.COMPUTE, Phase.REFINE,
+               Phase.FIT, Phase.TUNE, Phase.IDLE]
+
+
+@pytest.mark.parametrize("profile, expected", [("short", SHORT_ORDER), ("paper", PAPER_ORDER)])
+def test_plant1_test_completes_in_auto_with_the_new_settings(profile, expected):
+    blk, n, pv, cv, ph = plant1_run(profile)
     s = blk.s
     assert s["done"] == 1 and s["error"] == 0 and s["error_id"] == ErrorId.NONE
     assert s["busy"] == 0 and s["mode"] == Mode.AUTO and s["phase"] == Phase.IDLE
@@ -428,17 +439,30 @@ def test_plant1_test_completes_in_auto_with_the_new_settings():
     assert blk.pid() == (s["new_kp"], s["new_ti"], s["new_td"])
     assert (s["old_kp"], s["old_ti"], s["old_td"]) == (0.5, 10.0, 0.0)
     assert blk.pid() != (0.5, 10.0, 0.0)
-    # every phase was run, in order
+    # every phase of the profile was run, in order
     order = [p for i, p in enumerate(ph) if i == 0 or ph[i - 1] != p]
-    assert order == [Phase.IDLE, Phase.FREEZE, Phase.GAIN_PRETEST, Phase.DEAD_TIME,
-                     Phase.RELAY1, Phase.SAT_RELAY1, Phase.RELAY2, Phase.SAT_RELAY2,
-                     Phase.COMPUTE, Phase.REFINE, Phase.FIT, Phase.TUNE, Phase.IDLE]
-    for p in range(Phase.FREEZE, Phase.TUNE + 1):
+    assert order == expected
+    for p in expected[1:-1]:
         assert s["phase_end"][p] >= s["phase_start"][p] >= 0.0
 
 
-def test_plant1_identification_is_accurate():
+def test_plant1_short_profile_identification_is_accurate():
     s = plant1_run()[0].s
+    assert s["K"] == pytest.approx(2.0, rel=1e-6)
+    assert s["dead_time"] == pytest.approx(3.0, abs=1e-9)
+    assert s["pretest_predicted"] == 1
+    # the relay periods' frequencies (describing-function estimates, no saturation relay)
+    assert s["omega1"] == pytest.approx(0.387816, rel=3e-3)
+    assert s["omega2"] == pytest.approx(0.131322, rel=0.05)
+    # the record fit tunes: exact
+    assert s["model_used"] == Candidate.RECORD_FIT
+    assert (s["fK"], s["ftheta"]) == (pytest.approx(2.0, rel=1e-5), pytest.approx(3.0, abs=1e-3))
+    assert (s["fa"], s["fb"]) == (pytest.approx(20.0, rel=1e-3), pytest.approx(12.0, rel=1e-3))
+    assert blk_pid(s) == pytest.approx((1.0, 12.0, 20.0 / 12.0), rel=1e-3)
+
+
+def test_plant1_identification_is_accurate():
+    s = plant1_run("paper")[0].s
     assert s["K"] == pytest.approx(2.0, rel=1e-6)
     assert s["dead_time"] == pytest.approx(3.0, abs=1e-9)
     assert s["omega1"] == pytest.approx(0.387816, rel=3e-3)
@@ -499,7 +523,8 @@ def test_plant1_at_a_sample_time_of_20_ms_completes():
     s = blk.s
     assert s["error_id"] == ErrorId.NONE and s["done"] == 1
     assert s["dead_time"] == pytest.approx(3.0, abs=0.021)
-    assert s["rT1"] == pytest.approx(10.0, rel=5e-3)
+    assert s["model_used"] == Candidate.RECORD_FIT
+    assert time_constants(s["fa"], s["fb"])[0] == pytest.approx(10.0, rel=5e-3)
 
 
 _NOISY = {}
@@ -617,7 +642,8 @@ def test_high_order_warning_says_what_theta_source_says(gain, lags, delay, h):
     # the warning claims the dead time follows the limit-cycle rule: it is raised exactly
     # when theta_source says so (it used to follow the mismatch alone, also when the rule
     # kept the pretest dead time)
-    blk, *_ = run_plant(gain=gain, lags=lags, delay=delay, h=h, n_max=400_000)
+    tuner = TunerSettings(sample_time=h, relay_amplitude=B, profile="paper")
+    blk, *_ = run_plant(gain=gain, lags=lags, delay=delay, h=h, n_max=400_000, tuner=tuner)
     s = blk.s
     assert s["done"] == 1, ErrorId._fields[s["error_id"]]
     assert s["high_order"] == 1  # the relay-cycle amplitude mismatch was seen in all three

@@ -41,8 +41,10 @@ scan_inputs = st.tuples(
 
 @lru_cache(maxsize=1)
 def phase_snapshots():
-    """Block records at the first scan of each phase of a real test on paper plant 1."""
-    tp = TunerSettings(sample_time=H, relay_amplitude=0.1, refine_max_iter=3).to_record()
+    """Block records at the first scan of each phase of a real test on paper plant 1 (the
+    paper profile: it runs every phase)."""
+    tp = TunerSettings(sample_time=H, relay_amplitude=0.1, refine_max_iter=3,
+                       profile="paper").to_record()
     pp = PidSettings(kp=0.5, ti=10.0, out_min=-10.0, out_max=10.0).to_record()
     s = new_record(TUNER_STATE)
     ps = new_record(PID_STATE)
