@@ -1,14 +1,19 @@
-"""Run the simulated autotune on the paper's five plants and print the accuracy table.
+"""Run the simulated autotune on the paper's five plants and print the accuracy and length table.
 
-    python tools/paper_plants.py
+    python tools/paper_plants.py [--profile short|paper|both]
 
-Columns: measured K and dead time, T1/T2 (or a/b for high-order plants) of the closed-form
-and refined models with their relative errors, and the index I (docs/method.md 8) of the model
-used for tuning next to the paper's.
+Per profile and plant: the test length in seconds and in ultimate periods (Tu measured by the
+block, per phase in the JSON), the phases the profile skipped, K, the dead time and T1/T2 of
+the model used for tuning with their errors (a/b for the high-order plants 3 and 4), the index
+I (docs/method.md 8) of that model next to the paper's, and the largest pv excursion against
+the pretest step |K B|.
 """
 
+import argparse
+import dataclasses
 from pathlib import Path
 
+from autotuner.enums import PROFILE_NAMES
 from scan_cycle.config import load_config
 from scan_cycle.experiment import run_experiment
 
@@ -21,26 +26,44 @@ def _err(value, true):
     return f"{100 * (value / true - 1):+.3f} %"
 
 
-def main() -> None:
-    print("| plant | K | theta [s] | closed form | refined | theta from | I (ours) | I (paper) |")
-    print("|---|---|---|---|---|---|---|---|")
-    for n in range(1, 6):
-        x = run_experiment(load_config(CONFIGS / f"plant{n}.toml"))
-        r = x.result
-        m, c, f = r.model, r.model_closed_form, r.model_refined
-        if n in TRUE:
-            K, theta, T1, T2 = TRUE[n]
-            k = f"{m.K:.6g} ({_err(m.K, K)})"
-            th = f"{m.theta:.4g} ({m.theta - theta:+.4f})"
-            closed = f"T1 {c.T1:.5g} ({_err(c.T1, T1)}), T2 {c.T2:.5g} ({_err(c.T2, T2)})"
-            refined = f"T1 {f.T1:.5g} ({_err(f.T1, T1)}), T2 {f.T2:.5g} ({_err(f.T2, T2)})"
-        else:
-            k, th = f"{m.K:.6g}", f"{m.theta:.4g}"
-            closed = f"a {c.a:.5g}, b {c.b:.5g}"
-            refined = f"a {f.a:.5g}, b {f.b:.5g}" if f else "n/a"
-        print(f"| {n} | {k} | {th} | {closed} | {refined} | {r.theta_source} | "
-              f"{x.quality['model']:.3g} | {PAPER_INDEX[n]} |")
+def row(n: int, profile: str) -> str:
+    """One Markdown table row: plant n's autotune in the given profile."""
+    cfg = load_config(CONFIGS / f"plant{n}.toml")
+    cfg = dataclasses.replace(cfg, tuner=dataclasses.replace(cfg.tuner, profile=profile))
+    x = run_experiment(cfg, trace=False)
+    r = x.result
+    if r.status != "done":
+        return f"| {profile} | {n} | {r.status}: {r.error and r.error['name']} |" + " |" * 8
+    m, test = r.model, r.test
+    if n in TRUE:
+        K, theta, T1, T2 = TRUE[n]
+        k = f"{m.K:.6g} ({_err(m.K, K)})"
+        th = f"{m.theta:.4g} ({m.theta - theta:+.4f})"
+        shape = f"T1 {m.T1:.5g} ({_err(m.T1, T1)}), T2 {m.T2:.5g} ({_err(m.T2, T2)})"
+    else:
+        k, th = f"{m.K:.6g}", f"{m.theta:.4g}"
+        shape = f"a {m.a:.5g}, b {m.b:.5g}"
+    kb = abs(r.measurements["K_pretest"] * cfg.tuner.relay_amplitude)
+    skipped = ", ".join(test["skipped_phases"]) or "-"
+    return (f"| {profile} | {n} | {test['duration_s']:.1f} | {test['ultimate_periods']:.1f} | "
+            f"{skipped} | {k} | {th} | {shape} | {x.quality['model']:.3g} | {PAPER_INDEX[n]} | "
+            f"{test['max_pv_excursion'] / kb:.3f} |")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--profile", choices=(*PROFILE_NAMES, "both"), default="both",
+                   help="the test profile to run (default both)")
+    args = p.parse_args(argv)
+    profiles = PROFILE_NAMES if args.profile == "both" else (args.profile,)
+    print("| profile | plant | test [s] | test [Tu] | skipped | K | theta [s] | model | "
+          "I (ours) | I (paper) | max excursion / KB |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for profile in profiles:
+        for n in range(1, 6):
+            print(row(n, profile), flush=True)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
