@@ -326,7 +326,13 @@ def oe_fit_step(fit, ubuf, ybuf, info, h, drift, gain, max_iter):
     if not _solve3(m, g, dp):
         fit[FIT_DONE] = 1.0
         return 1
-    theta = max(fit[FIT_THETA_MIN], p[0] + dp[0])
+    theta = p[0] + dp[0]
+    if theta < fit[FIT_THETA_MIN]:  # on the bound: the step of ln a and ln b with theta there
+        det = m[1, 1] * m[2, 2] - m[1, 2] * m[1, 2]
+        if abs(det) > 0.0 and math.isfinite(det):
+            dp[1] = (m[2, 2] * g[1] - m[1, 2] * g[2]) / det
+            dp[2] = (m[1, 1] * g[2] - m[1, 2] * g[1]) / det
+        theta = fit[FIT_THETA_MIN]
     lna = p[1] + max(-2.0, min(2.0, dp[1]))  # at most a factor e^2 per step
     lnb = p[2] + max(-2.0, min(2.0, dp[2]))
     sse, K, y0, rate = oe_residual(theta, math.exp(lna), math.exp(lnb), ubuf, ybuf, info, h,

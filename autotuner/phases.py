@@ -376,6 +376,10 @@ def _cycle(st, tp, s, e, s_cross, t, h, eps, cross_noise, limit):
     )
     st.relay_sum += st.relay_out
     st.relay_count += 1.0
+    if ended == 1:  # the mean relay output over the cycle that ended [cv]
+        st.cycle_bias = st.relay_sum / st.relay_count
+        st.relay_sum = 0.0
+        st.relay_count = 0.0
     kb = abs(st.K_pretest * tp.relay_amplitude)
     if abs(e) > DISTURBANCE_EXCURSION * kb + 6.0 * st.noise_std:
         return ErrorId.LOAD_DISTURBANCE
@@ -389,9 +393,7 @@ def _cycle(st, tp, s, e, s_cross, t, h, eps, cross_noise, limit):
         max_amp = tp.max_amplitude if tp.max_amplitude > 0.0 else 2.0 * kb + 3.0 * st.noise_std
         if c[CY_A_LAST] > max_amp:
             return ErrorId.AMPLITUDE_TOO_LARGE
-        bias = st.relay_sum / st.relay_count
-        st.relay_sum = 0.0
-        st.relay_count = 0.0
+        bias = st.cycle_bias
         if c[CY_N] >= 3.0 and abs(bias) > DISTURBANCE_BIAS * tp.relay_amplitude:
             if st.disturbance_retries >= tp.max_disturbance_retries:
                 return _named(st, h, ErrorId.LOAD_DISTURBANCE)
@@ -404,9 +406,10 @@ def _cycle(st, tp, s, e, s_cross, t, h, eps, cross_noise, limit):
 @inline
 def _short_settled(st, tp, cycles_before):
     """Short profile: 1 on the scan the phase has measured its cycles (SHORT_CYCLES, or
-    SHORT_CYCLES_NOISY with noise; noise-free the newest two periods within SHORT_PERIOD_TOL).
-    The period and first-harmonic amplitude, the means of all but the first cycle, are left
-    in the detector's result slots."""
+    SHORT_CYCLES_NOISY with noise; noise-free the newest two periods within SHORT_PERIOD_TOL),
+    -1 when the last cycle's mean relay output is off zero by more than DISTURBANCE_BIAS B (a
+    load step). The period and first-harmonic amplitude, the means of all but the first
+    cycle, are left in the detector's result slots."""
     c = st.cycle
     if tp.profile != Profile.SHORT or c[CY_N] == cycles_before:
         return 0
@@ -417,6 +420,8 @@ def _short_settled(st, tp, cycles_before):
         newest = c[CY_P_HIST]
         if abs(newest - c[CY_P_HIST + 1]) > SHORT_PERIOD_TOL * newest:
             return 0
+    if abs(st.cycle_bias) > DISTURBANCE_BIAS * tp.relay_amplitude:
+        return -1  # a load step biases the duty cycle: these cycles are not the process's
     k = min(int(c[CY_N]) - 1, CY_HISTORY)
     period = 0.0
     amplitude = 0.0
@@ -549,6 +554,8 @@ def phase_relay2(st, tp, pv, t, h):
     if fault != 0:
         return _fail(st, fault)
     short = _short_settled(st, tp, cycles_before)
+    if short == -1:  # the first experiment re-centres the relay; here it is too late
+        return _fail(st, _named(st, h, ErrorId.LOAD_DISTURBANCE))
     if st.cycle[CY_CONVERGED] == 1.0:
         st.amplitude2 = st.cycle[CY_AMPLITUDE]
         st.Ku2 = ultimate_gain(tp.relay_amplitude, st.amplitude2)

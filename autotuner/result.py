@@ -90,7 +90,8 @@ class TuneResult:
     refine_iterations: int
     pid: dict | None  # the new settings; None unless the test is done
     phases: list  # [{phase, start_s, duration_s, ultimate_periods}]
-    test: dict  # {profile, skipped_phases, ultimate_period_s, ultimate_periods, pv excursions}
+    test: dict  # {profile, skipped_phases, test_duration_s, ultimate_period_s, ultimate_periods,
+    # max_pv_excursion, pretest_pv_excursion}
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -189,7 +190,7 @@ def read_result(state: np.ndarray, rule: str, tune_from_refined: bool,
     test = {
         "profile": profile,
         "skipped_phases": skipped,
-        "duration_s": length,
+        "test_duration_s": length,
         "ultimate_period_s": tu,
         "ultimate_periods": length / tu if tu else None,
         "max_pv_excursion": m["max_pv_excursion"],

@@ -116,6 +116,11 @@ class TunerSettings:
             raise SettingsError(
                 f"profile must be one of {', '.join(PROFILE_NAMES)}, got {self.profile!r}"
             )
+        if self.profile == "short" and self.record_fit is False:
+            raise SettingsError(
+                'profile = "short" needs record_fit = true (the record fit holds what the '
+                'skipped saturation relays measure); use profile = "paper" without it'
+            )
         for f in ("refine", "tune_from_refined", "record_fit"):
             if not isinstance(getattr(self, f), bool):
                 raise SettingsError(f"{f} must be true or false")

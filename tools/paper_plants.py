@@ -45,7 +45,7 @@ def row(n: int, profile: str) -> str:
         shape = f"a {m.a:.5g}, b {m.b:.5g}"
     kb = abs(r.measurements["K_pretest"] * cfg.tuner.relay_amplitude)
     skipped = ", ".join(test["skipped_phases"]) or "-"
-    return (f"| {profile} | {n} | {test['duration_s']:.1f} | {test['ultimate_periods']:.1f} | "
+    return (f"| {profile} | {n} | {test['test_duration_s']:.1f} | {test['ultimate_periods']:.1f} | "
             f"{skipped} | {k} | {th} | {shape} | {x.quality['model']:.3g} | {PAPER_INDEX[n]} | "
             f"{test['max_pv_excursion'] / kb:.3f} |")
 

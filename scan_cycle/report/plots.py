@@ -97,7 +97,9 @@ def trace_figure(x: ExperimentResult):
         ax.axvline(s0 + m["dead_time"], color="tab:purple", lw=0.8)
         ax.text(s0 + m["dead_time"], y0, f" dead time {m['dead_time']:.4g} s", fontsize=7,
                 color="tab:purple", va="bottom")
-    for ph, key in (("sat_relay1", "period1"), ("sat_relay2", "period2")):
+    for n, key in ((1, "period1"), (2, "period2")):
+        # the saturation relay's period, or the relay's when the profile skipped it
+        ph = f"sat_relay{n}" if f"sat_relay{n}" in starts else f"relay{n}"
         if m[key] is not None and ph in starts:
             s0, dur = starts[ph]
             ax.text(s0 + 0.5 * dur, 0.02, f"T = {m[key]:.4g} s", transform=ax.get_xaxis_transform(),

@@ -165,7 +165,7 @@ def summary(x: ExperimentResult, d: dict | None = None) -> str:
                      " the refinement and the record fit hold what they measure)")
     if e["ultimate_periods"] is not None:
         lines.append(
-            f"Test {e['duration_s']:.2f} s = {e['ultimate_periods']:.2f} ultimate periods"
+            f"Test {e['test_duration_s']:.2f} s = {e['ultimate_periods']:.2f} ultimate periods"
             f" (Tu {e['ultimate_period_s']:.4g} s, {e['profile']} profile); largest pv excursion"
             f" {_f(e['max_pv_excursion'], '.4g')}, in the pretest {_f(e['pretest_pv_excursion'], '.4g')}"
         )

@@ -1597,6 +1597,8 @@ def _oe_state(plant, n, **fields):
     from autotuner.oe_fit import oe_record_sample
     from plant_sim.quality import sopdt
 
+    if "K" in fields:  # the pretest measured the gain in use
+        fields.setdefault("K_pretest", fields["K"])
     st = state(**fields)
     s = st[0]
     oe_record_reset(s["oe_info"])

@@ -428,13 +428,16 @@ def test_two_percent_frame_loss_keeps_the_time_base(seed):
     the plant's: within the 1 %-noise tolerances (K 1 %, T1 and T2 5 %)."""
     cfg = load_config(SLOW_SCAN)
     x, io, _, _ = over_the_bus(cfg, timeout_s=0.05, drop_rate=0.02, seed=seed)
-    assert io.counters.alive_skipped > 50 and io.counters.stale_scans >= 100
+    scans = len(x.trace)
+    assert io.counters.alive_skipped > 0.01 * scans  # 2 % of the frames each way lost
+    assert io.counters.stale_scans >= io.counters.alive_skipped
     r = x.result
     assert r.status == "done", r.error
     assert r.model.K == pytest.approx(2.0, rel=0.01)
     assert r.model.T1 == pytest.approx(10.0, rel=0.05)
     assert r.model.T2 == pytest.approx(2.0, rel=0.05)
-    assert len(x.trace) < 5600  # as many scans as without loss (5,477)
+    # as many scans as without loss
+    assert scans < 1.02 * run_experiment(cfg, quality=False, trace=False).scans
 
 
 # --- the commands ----------------------------------------------------------------------

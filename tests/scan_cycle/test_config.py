@@ -60,6 +60,14 @@ BAD = [
         "[plant]\nnum = [1.0]\nden = [1.0, 1.0]\ndelay = 1.0\n[autotune]\nrule = 'magic'\n",
         "rule must be one of",
     ),
+    (
+        "[plant]\nnum = [1.0]\nden = [1.0, 1.0]\ndelay = 1.0\n[autotune]\nprofile = 'fast'\n",
+        "profile must be one of short, paper",
+    ),
+    (
+        "[plant]\nnum = [1.0]\nden = [1.0, 1.0]\ndelay = 1.0\n[autotune]\nrecord_fit = false\n",
+        'profile = "short" needs record_fit = true',
+    ),
     ("[plant]\nnum = [1.0]\nden = [1.0, 1.0]\ndelay = 1.0\n[tuning]\n", "unknown section [tuning]"),
     ("[plant]\nnum = 'x'\nden = [1.0, 1.0]\ndelay = 1.0\n", "num must be a list"),
     ("[plant\n", "not valid TOML"),

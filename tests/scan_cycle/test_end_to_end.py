@@ -1,4 +1,6 @@
-"""The whole simulated experiment on the paper's five plants (h = 0.01 s, no noise).
+"""The whole simulated experiment on the paper's five plants (h = 0.01 s, no noise), in the
+paper profile (every phase of the paper's sequence; the default short profile's targets are in
+test_profiles.py).
 
 Targets: K within 0.1 % and theta within 0.005 s (plants 1, 2, 5); T1, T2 of the refined
 model within 0.5 % (plants 1, 2) and 1 % (plant 5), of the closed form within 1.5 % and 5 %;
@@ -6,6 +8,7 @@ index I of the model used for tuning at most a tenth of the paper's (plants 1, 2
 worse than the paper's (plants 3, 4).
 """
 
+import dataclasses
 from pathlib import Path
 
 import pytest
@@ -29,7 +32,9 @@ def runs():
 
 def experiment(runs, n):
     if n not in runs:
-        runs[n] = run_experiment(load_config(CONFIGS / f"plant{n}.toml"))
+        cfg = load_config(CONFIGS / f"plant{n}.toml")
+        cfg = dataclasses.replace(cfg, tuner=dataclasses.replace(cfg.tuner, profile="paper"))
+        runs[n] = run_experiment(cfg)
     return runs[n]
 
 

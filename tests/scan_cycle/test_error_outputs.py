@@ -110,10 +110,12 @@ def test_can_status_of_a_faulty_test_carries_no_model(stale_in_refine):
 
 
 def test_cli_run_of_a_config_that_aborts_writes_json_report_and_plots(tmp_path, capsys):
-    # plant 1 at a 5 s scan: the dead time (3 s) is shorter than one scan
+    # plant 1 at a 5 s scan in the paper profile: the dead time (3 s) is shorter than one
+    # scan, its cycles never agree to period_tol
     pytest.importorskip("matplotlib")
     cfg = tmp_path / "coarse.toml"
-    cfg.write_text(PLANT1_02.replace("sample_time = 0.2", "sample_time = 5.0"))
+    cfg.write_text(PLANT1_02.replace("sample_time = 0.2", "sample_time = 5.0")
+                   + 'profile = "paper"\n')
     j, rep, plots = tmp_path / "r.json", tmp_path / "r.md", tmp_path / "plots"
     assert main(["run", str(cfg), "--json", str(j), "--report", str(rep),
                  "--plot", str(plots)]) == 1

@@ -59,7 +59,7 @@ def test_a_trace_grown_in_small_chunks_gives_the_same_run(monkeypatch):
     whole = run_experiment(cfg, quality=False)
     monkeypatch.setattr(experiment, "TRACE_SCANS", 1000)
     chunked = run_experiment(cfg, quality=False)
-    assert chunked.scans == whole.scans > 1000 * 64
+    assert chunked.scans == whole.scans > 1000 * 32  # the trace doubled 5 times or more
     for name in ("pv", "cv", "phase"):
         assert np.array_equal(getattr(chunked.trace, name), getattr(whole.trace, name))
     assert chunked.result.to_dict() == whole.result.to_dict()

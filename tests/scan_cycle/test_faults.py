@@ -45,6 +45,9 @@ class Faulty:
         self.sim.write(cv + (self.load if self.active else 0.0))
 
 
+PAPER = TunerSettings(sample_time=H, relay_amplitude=0.1, profile="paper")  # every phase
+
+
 def run(tuner=None, max_scans=300_000, sp=None, mode=lambda fb, k: Mode.AUTO,
         abort=lambda fb, k: False, plant=PLANT1, **fault):
     """A whole test from a loop settled at U0 (setpoint K*U0); returns the block, the PID
@@ -86,7 +89,7 @@ def test_pv_not_finite():
 
 
 def test_abort_command():
-    fb, before, cvs = run(abort=lambda fb, k: fb.phase == Phase.SAT_RELAY1)
+    fb, before, cvs = run(abort=lambda fb, k: fb.phase == Phase.RELAY2)
     assert_aborted(fb, before, cvs, ErrorId.ABORTED)
 
 
@@ -137,14 +140,15 @@ def test_no_response():
 def test_no_oscillation_when_the_sensor_freezes():
     # the sensor keeps sending its last value (fresh frames, frozen reading)
     frozen = {}
-    fb, before, cvs = run(when=in_phase(Phase.SAT_RELAY1, 40.0),
+    fb, before, cvs = run(when=in_phase(Phase.RELAY1, 30.0),
                           pv=lambda y: frozen.setdefault("y", y))
     assert_aborted(fb, before, cvs, ErrorId.NO_OSCILLATION)
 
 
 def test_not_converging():
+    # (the paper profile: its cycles must agree to period_tol)
     tuner = TunerSettings(sample_time=H, relay_amplitude=0.1, period_tol=1e-15,
-                          amplitude_tol=1e-15, max_cycles=8)
+                          amplitude_tol=1e-15, max_cycles=8, profile="paper")
     fb, before, cvs = run(tuner)
     assert_aborted(fb, before, cvs, ErrorId.NOT_CONVERGING)
 
@@ -180,8 +184,21 @@ def test_load_step_of_5_percent_in_the_first_limit_cycle():
     assert_aborted(fb, before, cvs, ErrorId.LOAD_DISTURBANCE)
 
 
+def test_short_profile_load_step_in_the_second_experiment_is_a_load_disturbance():
+    # the duty cycle of the cycles it would measure is biased: no model from them
+    fb, before, cvs = run(when=in_phase(Phase.RELAY2, 20.0), load=0.03)
+    assert_aborted(fb, before, cvs, ErrorId.LOAD_DISTURBANCE)
+
+
+def test_short_profile_load_step_in_the_first_experiment_is_compensated_and_warned():
+    fb, before, cvs = run(when=in_phase(Phase.RELAY1, 20.0), load=0.03)
+    assert fb.done, fb.error_message
+    assert fb.state[0]["warnings"] & WarningBit.DISTURBANCE_HANDLED
+    assert abs(fb.state[0]["u_bias"] + 0.03) <= 0.1 * 0.1 * 1.05
+
+
 def test_small_load_step_is_compensated_and_warned():
-    fb, before, cvs = run(when=in_phase(Phase.RELAY1, 40.0), load=0.03)
+    fb, before, cvs = run(PAPER, when=in_phase(Phase.RELAY1, 40.0), load=0.03)
     r = fb.result()
     assert fb.done, fb.error_message
     assert fb.state[0]["warnings"] & WarningBit.DISTURBANCE_HANDLED
@@ -193,7 +210,8 @@ def test_small_load_step_is_compensated_and_warned():
 
 def test_measurements_inconsistent_on_a_dead_time_dominant_first_order_process():
     plant = PlantSpec.from_factored(1.0, (1.0,), delay=5.0)  # e^-5s / (s + 1): a < 0
-    tuner = TunerSettings(sample_time=H, relay_amplitude=0.1, record_fit=False)
+    tuner = TunerSettings(sample_time=H, relay_amplitude=0.1, record_fit=False,
+                          profile="paper")
     fb, before, cvs = run(tuner, plant=plant)
     assert_aborted(fb, before, cvs, ErrorId.MEASUREMENTS_INCONSISTENT)
 
@@ -244,7 +262,7 @@ def test_abort_in_every_phase_hands_back_no_model(phase):
     # the abort command's rising edge on the first scan of the phase: u0 and the old PID
     # settings back, no model and no settings in the result or the state (compute, refine,
     # fit and tune had models in the state already), and what was measured kept for diagnosis
-    fb, before, cvs = run(abort=lambda fb, k: fb.phase == phase)
+    fb, before, cvs = run(PAPER, abort=lambda fb, k: fb.phase == phase)
     assert_aborted(fb, before, cvs, ErrorId.ABORTED)
     s = fb.state[0]
     assert math.isfinite(s["phase_start"][phase]) and math.isfinite(s["phase_end"][phase])

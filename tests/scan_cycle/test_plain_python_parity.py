@@ -39,10 +39,13 @@ delay = 3.0
 {noise}
 [autotune]
 relay_amplitude = 0.1
+{profile}
 """
 CONFIGS = {
-    "noise-free": PLANT1_COARSE.format(noise=""),
-    "noisy": PLANT1_COARSE.format(noise="noise_std = 0.002\nseed = 3"),
+    # the paper profile runs every phase (the saturation relays too), the default short
+    # profile its own transitions and the noisy path
+    "noise-free": PLANT1_COARSE.format(noise="", profile='profile = "paper"'),
+    "noisy": PLANT1_COARSE.format(noise="noise_std = 0.002\nseed = 3", profile=""),
 }
 
 _PLAIN = """
@@ -85,7 +88,7 @@ def test_plain_python_experiment_equals_the_jitted_one_bit_for_bit(plain_python,
     x = run_experiment(parse_config(CONFIGS[name]), quality=False)
     assert x.result.status == "done"
     assert x.result.model_refined is not None and x.result.model_record_fit is not None
-    assert scans == x.scans > 5000
+    assert scans == x.scans > 1000
     jitted = np.stack([x.trace.pv, x.trace.cv, x.trace.phase])
     np.testing.assert_array_equal(trace, jitted)  # every scan, exactly
     # the model, the measurements, the PID and the timeline, exactly (JSON keeps every bit)

@@ -36,7 +36,7 @@ def experiment(runs, n, profile="short"):
     if (n, profile) not in runs:
         cfg = load_config(CONFIGS / f"plant{n}.toml")
         cfg = dataclasses.replace(cfg, tuner=dataclasses.replace(cfg.tuner, profile=profile))
-        runs[n, profile] = run_experiment(cfg, trace=False)
+        runs[n, profile] = run_experiment(cfg)
     return runs[n, profile]
 
 
@@ -111,3 +111,18 @@ def test_pv_excursion_stays_within_the_pretest_step(runs, n):
     excursion = r.test["max_pv_excursion"]
     assert 0.0 < r.test["pretest_pv_excursion"] <= excursion
     assert excursion <= kb * (1.0 + 1e-6)
+
+
+def test_a_model_never_answers_before_the_measured_dead_time():
+    # lhp_zero-19 of the plant family, (2.65 s + 1) e^-2.03 s / ((14.5 s + 1)(8.3 s + 1))
+    # over its gain: its best step approximation has a dead time of 0.28 s, and a PID tuned
+    # from that model is unstable on the process. The record fit keeps the measured dead time
+    # as its floor.
+    from plant_sim.family import plant_family
+    from scan_cycle.sweep.family import plant_rows
+
+    fp = next(p for p in plant_family(1) if p.name == "lhp_zero-19")
+    (row,) = plant_rows(fp, (0.0,))
+    assert row["status"] == "done", row["error"]
+    assert row["theta"] >= 0.98 * fp.plant.delay
+    assert row["stable"] is True and row["Ms"] <= 2.0

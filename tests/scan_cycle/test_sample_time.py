@@ -36,9 +36,10 @@ def test_plant1_at_5_s_is_a_coarse_sample_time_not_a_load_disturbance():
     # the dead time (3 s) is below one scan (pv moves by the first scan after the relay
     # edge) and a relay cycle is 4 scans: one scan more on one side is B/4 of a cycle's mean
     # relay output, which the bias test took for a load step (load_disturbance)
+    # (the paper profile: its cycle phases wait for cycles that agree to period_tol)
     text = (CONFIGS / "plant1.toml").read_text().replace("sample_time = 0.01",
                                                           "sample_time = 5.0")
-    x = run_experiment(parse_config(text))
+    x = run_experiment(parse_config(text + 'profile = "paper"\n'))
     r = x.result
     assert r.error["name"] == "sample_time_too_coarse"
     assert r.phases[-1]["phase"] == "sat_relay1"
@@ -58,10 +59,26 @@ def test_plant1_at_5_s_is_a_coarse_sample_time_not_a_load_disturbance():
 ])
 def test_a_relay_experiment_the_sample_time_spoils_ends_in_sample_time_too_coarse(
         plant, h, before):
-    r = experiment(plant, h).result
+    # the paper profile's cycle phases wait for cycles that agree to period_tol, which a
+    # sampling pattern of a few scans per cycle never gives
+    r = experiment(plant, h, 'profile = "paper"\n').result
     assert r.status == "error" and r.error["name"] == "sample_time_too_coarse", before
     assert 0.0 < r.measurements["recommended_sample_time"] < h
     assert r.model is None and r.pid is None
+
+
+@pytest.mark.parametrize("plant, h", [
+    ("plant1", 5.0), ("lag_dominant", 2.0), ("lag_dominant", 5.0), ("delay_dominant", 5.0),
+])
+def test_the_short_profile_at_a_coarse_sample_time_fits_the_model_and_warns(plant, h):
+    # the short profile takes two cycles that agree to 20 % and fits the whole record at
+    # the same sample time (exact hold): the model is the plant's, the sampling is warned
+    x = experiment(plant, h)
+    r = x.result
+    assert r.status == "done", r.error
+    assert "sample_time_too_coarse" in warning_names(r)
+    assert 0.0 < r.measurements["recommended_sample_time"] < h
+    assert (r.model.T1, r.model.T2) == pytest.approx(PLANTS[plant][1], rel=0.01)
 
 
 @pytest.mark.parametrize("plant, h, recommended", [
@@ -87,7 +104,7 @@ def test_a_usable_model_at_a_coarse_sample_time_warns_and_recommends_one(plant, 
 def test_without_the_record_fit_an_unrefined_closed_form_at_a_coarse_sample_time_is_no_model():
     # plant 1 at 1 s: the refinement does not converge, and the closed form, which misses the
     # hold's half-scan delay, was 31 % (T1) and 80 % (T2) off
-    r = experiment("plant1", 1.0, "record_fit = false\n").result
+    r = experiment("plant1", 1.0, 'record_fit = false\nprofile = "paper"\n').result
     assert r.status == "error" and r.error["name"] == "sample_time_too_coarse"
     assert r.measurements["recommended_sample_time"] == pytest.approx(0.3)
     assert r.model is None

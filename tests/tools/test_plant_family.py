@@ -111,7 +111,7 @@ def test_command_on_two_plants_writes_csv_and_markdown(tmp_path, capsys):
     assert pf.main([*argv, "--workers", "2", "--csv", str(csv_path),
                     "--markdown", str(md_path)]) == 0
     out = capsys.readouterr().out
-    assert "2 plants x 1 noise levels, seed 1, on 2 worker(s)" in out
+    assert "2 plants x 1 noise levels, seed 1, short profile, on 2 worker(s)" in out
     assert "| sopdt |" in md_path.read_text() and "sopdt " in out
     with open(csv_path, newline="") as f:
         rows = list(csv.DictReader(f))
