@@ -136,9 +136,9 @@ def steady_update(m, y, window, y_start, tol, noise, max_window=0.0, predict=0.0
     in m[SS_FINAL].
 
     ``predict`` > 0 (a share of the step) also counts as steady a response whose final value
-    is known before it gets there: the geometric extrapolation of two successive windows
-    agrees to PREDICT_AGREEMENT tol (of the step) while the change still to come is at most ``predict``: the
-    return value is then 2."""
+    is known before it gets there: the geometric extrapolations of two successive windows
+    agree to PREDICT_AGREEMENT tol (of the step) while the change still to come is at most
+    ``predict``; the return value is then 2."""
     if m[SS_SCALE] < 1.0:
         m[SS_SCALE] = 1.0
     n_window = window * m[SS_SCALE]

@@ -26,8 +26,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from plant_sim.family import FAMILIES, FamilyError, plant_family  # noqa: E402
 from autotuner.enums import PROFILE_NAMES  # noqa: E402
+from plant_sim.family import FAMILIES, FamilyError, plant_family  # noqa: E402
 from scan_cycle.sweep.family import COLUMNS, NOISE_FRACTIONS, run_family  # noqa: E402
 
 DONE_TARGET = {0.0: 99.0, "noisy": 97.0}  # % of plants done, noise-free / with noise

@@ -166,8 +166,9 @@ def summary(x: ExperimentResult, d: dict | None = None) -> str:
     if e["ultimate_periods"] is not None:
         lines.append(
             f"Test {e['test_duration_s']:.2f} s = {e['ultimate_periods']:.2f} ultimate periods"
-            f" (Tu {e['ultimate_period_s']:.4g} s, {e['profile']} profile); largest pv excursion"
-            f" {_f(e['max_pv_excursion'], '.4g')}, in the pretest {_f(e['pretest_pv_excursion'], '.4g')}"
+            f" (Tu {e['ultimate_period_s']:.4g} s, {e['profile']} profile); largest pv"
+            f" excursion {_f(e['max_pv_excursion'], '.4g')},"
+            f" in the pretest {_f(e['pretest_pv_excursion'], '.4g')}"
         )
     lines.append(
         f"Simulated {e['duration_s']:.2f} s in {e['scans']} scans of {e['sample_time']} s"
