@@ -67,6 +67,7 @@ TUNER_PARAMS = np.dtype(
         ("noise_ratio_max", "f8"),  # noise / |K B| above which noise_high is warned
         ("record_fit", "i8"),  # 1: fit the model to the whole record, tune from the best fit
         ("fit_max_iter", "i8"),  # Levenberg-Marquardt steps of that fit (one per scan)
+        ("profile", "i8"),  # test sequence (autotuner.enums.Profile)
     ]
 )
 
@@ -96,6 +97,7 @@ TUNER_STATE = np.dtype(
         ("u_bias", "f8"),  # relay centre shift that compensates a load step [cv]
         ("relay_sum", "f8"),  # sum and count of the relay output over the running cycle
         ("relay_count", "f8"),
+        ("cycle_bias", "f8"),  # mean relay output over the last cycle [cv]
         ("stale_count", "i8"),
         ("pv_good", "f8"),  # last fresh pv of the test [pv units]
         ("pv_slope", "f8"),  # its change per scan over the last fresh pair [pv units]
@@ -121,6 +123,7 @@ TUNER_STATE = np.dtype(
         ("cycle", "f8", (CYCLE_SLOTS,)),
         ("response_scans", "i8"),  # scans from the pretest step to the first response
         ("pretest_duration", "f8"),
+        ("pretest_predicted", "i8"),  # 1: the pretest ended on its extrapolated final value
         ("record", "f8", (RECORD_BLOCKS,)),  # pv of the pretest (autotuner.step_fit)
         ("record_info", "f8", (REC_SLOTS,)),
         ("record_scans", "i8"),  # scans recorded
@@ -137,6 +140,7 @@ TUNER_STATE = np.dtype(
         ("edge_rate", "f8"),  # decay rate of that settling [1/s]
         ("relay_out", "f8"),  # last relay contribution to the output
         ("integrator", "f8"),  # integral of the error in the second experiment [pv*s]
+        ("ripple_band", "f8"),  # hysteresis until the second experiment's first switch [pv*s]
         ("slope", "f8"),  # saturation relay slope of the phase
         ("lc", "f8", (LC_SLOTS,)),
         # measurements
@@ -199,9 +203,13 @@ TUNER_STATE = np.dtype(
         ("fb", "f8"),
         ("fform", "i8"),
         ("fitted", "i8"),  # 1: the record fit gave a model
+        ("fit_stage", "i8"),  # 0: the fit with the pretest's gain, 1: with the gain fitted
+        ("fit_sse_held", "f8"),  # that fit's residual over the freeze and pretest [pv^2]
         ("cand_fit", "f8", (N_CANDIDATES,)),  # each candidate's fit on the record [%]
         ("model_used", "i8"),  # the candidate tuned from (autotuner.enums.Candidate)
         ("slope_steps", "i8"),  # raises of the saturation relay's slope in the phase
+        ("max_excursion", "f8"),  # largest |pv - y0| since the pretest step [pv units]
+        ("pretest_excursion", "f8"),  # the same over the gain pretest [pv units]
         # diagnosis
         ("recommended_sample_time", "f8"),  # largest h the measurements support [s] (NaN: ok)
     ]

@@ -9,6 +9,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from .enums import PROFILE_NAMES
 from .records import PID_PARAMS, TUNER_PARAMS, new_record
 from .tuning import RULE_NAMES
 
@@ -127,15 +128,27 @@ class TunerSettings:
                                "candidate that fits the record best")
     fit_max_iter: int = setting(60, "iterations", "steps of the record fit (one per scan)",
                                 minval=1, maxval=10000, integer=True)
+    profile: str = setting("short", "", "test sequence: short ends each phase once what it "
+                           "feeds is known and skips the saturation relays (needs record_fit);"
+                           " paper runs the paper's converged sequence", choices=PROFILE_NAMES)
 
     def __post_init__(self):
         check_settings(self)
+        if self.profile == "short" and self.record_fit is False:
+            raise SettingsError(
+                'profile = "short" needs record_fit = true (the record fit holds what the '
+                'skipped saturation relays measure); use profile = "paper" without it'
+            )
 
     def to_record(self) -> np.ndarray:
         rec = new_record(TUNER_PARAMS)
         for f in fields(self):
             value = getattr(self, f.name)
-            rec[f.name] = RULE_NAMES.index(value) if f.name == "rule" else value
+            if f.name == "rule":
+                value = RULE_NAMES.index(value)
+            elif f.name == "profile":
+                value = PROFILE_NAMES.index(value)
+            rec[f.name] = value
         return rec
 
 

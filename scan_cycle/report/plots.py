@@ -98,7 +98,7 @@ def phase_point(spec: PlantSpec, w: np.ndarray, lag: float) -> tuple[float, comp
 
 def trace_figure(x: ExperimentResult):
     """pv and cv over the test, the phases shaded; the measured quantities are drawn on the
-    curves (K step arrow, dead-time lines, one period of each saturation relay) and named,
+    curves (K step arrow, dead-time lines, one period of each experiment (its saturation relay, or its relay)) and named,
     with the phases' colours, in a key to the right, so no text sits on the curves."""
     plt = pyplot()
     from matplotlib.patches import Patch
@@ -130,7 +130,9 @@ def trace_figure(x: ExperimentResult):
         ax.axvline(s0, color="tab:purple", lw=0.8,
                    label=f"dead time {m['dead_time']:.4g} s (between the lines)")
         ax.axvline(s0 + m["dead_time"], color="tab:purple", lw=0.8)
-    for ph, key, n in (("sat_relay1", "period1", 1), ("sat_relay2", "period2", 2)):
+    for n, key in ((1, "period1"), (2, "period2")):
+        # the saturation relay's period, or the relay's when the profile skipped it
+        ph = f"sat_relay{n}" if f"sat_relay{n}" in starts else f"relay{n}"
         if m[key] is not None and ph in starts:
             _cycle_bar(ax, tr, *starts[ph], m[key], f"period {n}: T = {m[key]:.4g} s")
     lo, hi = ax.get_ylim()
