@@ -98,8 +98,9 @@ def phase_point(spec: PlantSpec, w: np.ndarray, lag: float) -> tuple[float, comp
 
 def trace_figure(x: ExperimentResult):
     """pv and cv over the test, the phases shaded; the measured quantities are drawn on the
-    curves (K step arrow, dead-time lines, one period of each experiment (its saturation relay, or its relay)) and named,
-    with the phases' colours, in a key to the right, so no text sits on the curves."""
+    curves (K step arrow, dead-time lines, one period of each experiment: its saturation
+    relay's, or its relay's when the profile skipped it) and named, with the phases'
+    colours, in a key to the right, so no text sits on the curves."""
     plt = pyplot()
     from matplotlib.patches import Patch
 
