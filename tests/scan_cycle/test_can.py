@@ -410,7 +410,7 @@ def test_stuck_alive_counter_is_a_stale_input_fault():
 
 def test_dropped_frames_are_skipped_counters_and_held_scans():
     cfg = load_config(SLOW_SCAN)
-    x, io, _, _ = over_the_bus(cfg, timeout_s=0.05, drop_rate=0.005, seed=3)  # 36 of 5,513
+    x, io, _, _ = over_the_bus(cfg, timeout_s=0.05, drop_rate=0.02, seed=3)  # of ~1,250
     # every dropped frame is a skipped counter and a held (stale) scan
     assert io.counters.stale_scans >= io.counters.alive_skipped > 10
     assert x.result.status == "done"
