@@ -9,6 +9,7 @@ from scan_cycle.atomic import atomic_path
 from scan_cycle.can.adapter import FIRST_FRAME_S, CanProcessIO, require_can
 from scan_cycle.can.frames import load_dbc, protected_frames
 from scan_cycle.config import Config
+from scan_cycle.session import run_realtime, warm_up
 from scan_cycle.stepped import ProcessFault
 
 FORBIDDEN_INTERFACES = {"udp_multicast"}  # sends through the default route, off the machine
@@ -47,14 +48,6 @@ def open_bus(interface: str, channel: str, receive: tuple[str, ...] = ()):
                        can_filters=filters or None)
     except (can.CanError, OSError, ValueError, ImportError) as exc:
         raise BusError(f"cannot open {interface} bus on {channel!r}: {exc}") from None
-
-
-def warm_up(cfg: Config) -> None:
-    """Compile (or load from the cache) the block's kernels before any peer waits on us."""
-    from autotuner.function_block import FunctionBlock
-
-    sp = cfg.plant.gain * cfg.process.operating_point
-    FunctionBlock(cfg.tuner, cfg.pid).scan(sp, sp)
 
 
 def _open_log(stack: contextlib.ExitStack, path: str):
@@ -135,45 +128,13 @@ def run_emulator(cfg: Config, interface: str, channel: str,
 
 def run_realtime_session(cfg: Config, controller_bus, duration_s: float | None = None,
                          start_s: float | None = None, wait_s: float = FIRST_FRAME_S):
-    """The block at the scan period against the bus in real time (monotonic clock, absolute
-    deadlines) from the plant's first frame (NoPeer after wait_s [s]) until the test has
-    ended (or duration_s, or a bus error: io_fault); returns (ExperimentResult, Timing,
-    adapter counters). The index I is against the configured plant."""
-    import numpy as np
-
-    from autotuner.function_block import FunctionBlock
-    from scan_cycle.experiment import ExperimentResult, model_quality
-    from scan_cycle.realtime import run_fixed_period
-    from scan_cycle.stepped import step_once
-    from scan_cycle.trace import Trace
-
-    h = cfg.scan.sample_time
-    u0 = cfg.process.operating_point
-    sp = cfg.plant.gain * u0
+    """The block at the scan period against the bus in real time (scan_cycle.session) from
+    the plant's first frame (NoPeer after wait_s [s]) until the test has ended (or
+    duration_s, or a bus error: io_fault); returns (ExperimentResult, Timing, adapter
+    counters). The index I is against the configured plant."""
     warm_up(cfg)
-    fb = FunctionBlock(cfg.tuner, cfg.pid)
-    fb.settle(u0, sp)
-    io = CanProcessIO(controller_bus, lockstep=False, timeout_s=0.5 * h)
-    io.block = fb
+    io = CanProcessIO(controller_bus, lockstep=False, timeout_s=0.5 * cfg.scan.sample_time)
     if not io.wait_for_plant(wait_s):
         raise NoPeer(f"no plant answered within {wait_s:g} s")
-    start_scan = int(round((cfg.scan.start_time if start_s is None else start_s) / h))
-    n = int(round((cfg.scan.max_duration if duration_s is None else duration_s) / h))
-    pv, cv, ph = np.empty(n), np.empty(n), np.empty(n, dtype=np.int8)
-    io_ok = [True]
-
-    def scan(k):
-        pv[k], cv[k], io_ok[0] = step_once(fb, io, k, sp, u0, start_scan)
-        ph[k] = fb.phase
-
-    def ended():
-        if not io_ok[0]:
-            return True
-        return duration_s is None and io.counters.sent > start_scan + 1 and not fb.busy
-
-    timing = run_fixed_period(scan, h, n, stop=ended)
-    k = timing.scans
-    trace = Trace.from_arrays(h, sp, pv[:k], cv[:k], ph[:k])
-    result = fb.result()
-    x = ExperimentResult(cfg, result, trace, model_quality(cfg.plant, result), k * h, k)
+    x, timing = run_realtime(cfg, io, duration_s, start_s)
     return x, timing, io.counters

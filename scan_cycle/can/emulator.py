@@ -5,17 +5,14 @@ tests); the emulator compiles its kernels, sends y[0] and then y[k+1] after each
 the controller's TunerStatus frame. Start the controller first: y[0] goes to whoever is on
 the bus. Real-time clock: free running at its own period on the newest u received. Received
 frames pass the E2E checks of scan_cycle.can.frames (a frame that fails is dropped and
-counted); a bus error ends the run with ``counters.fault`` set. Faults: noise (config), a
-frame drop rate, extra latency before each y frame, a frozen output, a stuck alive counter,
-a stop.
+counted); a bus error ends the run with ``counters.fault`` set. Faults: those of
+scan_cycle.emulated_plant (noise, a frame drop rate, extra latency before each y frame, a
+frozen output, a stop) and a stuck alive counter.
 """
 
 import time
 
-import numpy as np
-
-from plant_sim.kernel import advance, output
-from plant_sim.model import DiscretePlant, PlantState
+from plant_sim.model import DiscretePlant
 from scan_cycle.can.frames import (
     ALIVE_MODULO,
     BusCounters,
@@ -24,6 +21,7 @@ from scan_cycle.can.frames import (
     protected_frames,
     require_can,
 )
+from scan_cycle.emulated_plant import EmulatedPlant
 from scan_cycle.stepped import ProcessFault
 
 
@@ -34,48 +32,29 @@ class PlantEmulator:
                  stuck_counter_after: int | None = None, seed: int = 0):
         self.can, _ = require_can()
         self.bus = bus
-        self.plant = plant
-        self.state = plant.new_state(u_init)
-        self.noise = np.zeros(0) if noise is None else noise
+        self.sim = EmulatedPlant(plant, u_init, noise, drop_rate, freeze_after, stop_after,
+                                 latency_s, seed)
         frames = protected_frames(db or load_dbc())
         self._meas = frames["PlantMeasurement"]
         self.counters = BusCounters()
         self._rx = FrameChecker(frames, ("ControllerOutput", "TunerStatus"),
                                 ("ControllerOutput",), self.counters)
-        self.drop_rate = drop_rate
-        self.freeze_after = freeze_after
-        self.stop_after = stop_after
-        self.latency_s = latency_s
         self.stuck_counter_after = stuck_counter_after
-        self.rng = np.random.default_rng(seed)
-        self.k = 0
         self.alive = 0
-        self.frozen_y = None
         self.ended = None  # why run_lockstep stopped: status, timeout, stop, max_steps, fault
 
-    def warm_up(self) -> None:
-        """Compile (or load) the plant kernels on a copy of the state, before any frame."""
-        s = self.state
-        copy = PlantState(s.x.copy(), s.ring.copy(), s.head.copy())
-        output(self.plant, copy)
-        advance(self.plant, copy, float(s.ring[s.head[0]]))
-
-    def output(self) -> float:
-        y = output(self.plant, self.state)
-        if self.k < self.noise.shape[0]:
-            y += self.noise[self.k]
-        if self.freeze_after is not None and self.k >= self.freeze_after:
-            self.frozen_y = y if self.frozen_y is None else self.frozen_y
-            return self.frozen_y
-        return y
+    @property
+    def k(self) -> int:
+        """Plant steps made."""
+        return self.sim.k
 
     def send_y(self) -> None:
-        data = self._meas.encode({"Y": self.output()}, self.alive)
+        data = self._meas.encode({"Y": self.sim.output()}, self.alive)
         if self.stuck_counter_after is None or self.k < self.stuck_counter_after:
             self.alive = (self.alive + 1) % ALIVE_MODULO
-        if self.latency_s > 0.0:
-            time.sleep(self.latency_s)
-        if self.drop_rate > 0.0 and self.rng.random() < self.drop_rate:
+        if self.sim.latency_s > 0.0:
+            time.sleep(self.sim.latency_s)
+        if self.sim.dropped():
             return
         msg = self.can.Message(arbitration_id=self._meas.frame_id, data=data, is_fd=True,
                                is_extended_id=False)
@@ -110,18 +89,14 @@ class PlantEmulator:
             if time.monotonic() >= deadline:
                 return None
 
-    def step(self, u: float) -> None:
-        advance(self.plant, self.state, u)
-        self.k += 1
-
     def run_realtime(self, period: float, n_steps: int, stop=lambda: False):
         """Free-running at its own period: each step takes the newest u received (u_init
         until the first), steps the plant and sends y. Returns the loop's Timing; a bus error
         ends the run (counters.fault)."""
         from scan_cycle.realtime import run_fixed_period
 
-        u = {"value": float(self.state.ring[self.state.head[0]])}
-        self.warm_up()  # before the clock runs
+        u = {"value": self.sim.u_last}
+        self.sim.warm_up()  # before the clock runs
 
         def tick(_k):
             try:
@@ -129,7 +104,7 @@ class PlantEmulator:
                     got = self._rx.check(msg)
                     if got is not None and got[0] == "ControllerOutput":
                         u["value"] = float(got[1]["U"])
-                self.step(u["value"])
+                self.sim.step(u["value"])
                 self.send_y()
             except ProcessFault:
                 pass  # counters.fault ends the loop
@@ -141,12 +116,12 @@ class PlantEmulator:
         """Serve until max_steps plant steps, the controller's TunerStatus frame (the test
         has ended), the stop fault, a bus error, or no controller frame for timeout_s [s].
         Returns the steps made; ``ended`` says why it stopped."""
-        self.warm_up()
+        self.sim.warm_up()
         self.ended = "max_steps"
         try:
             self.send_y()
             while self.k < max_steps:
-                if self.stop_after is not None and self.k >= self.stop_after:
+                if self.sim.stopped:
                     self.ended = "stop"
                     break
                 got = self.next_frame(timeout_s)
@@ -157,7 +132,7 @@ class PlantEmulator:
                 if name == "TunerStatus":
                     self.ended = "status"
                     break
-                self.step(float(signals["U"]))
+                self.sim.step(float(signals["U"]))
                 self.send_y()
         except ProcessFault:
             self.ended = "fault"

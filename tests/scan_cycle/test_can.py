@@ -14,7 +14,7 @@ can = pytest.importorskip("can")
 
 from autotuner.enums import ErrorId  # noqa: E402
 from plant_sim.model import discretize  # noqa: E402
-from scan_cycle.can import emulator as emulator_module  # noqa: E402
+from scan_cycle import emulated_plant as emulator_module  # noqa: E402
 from scan_cycle.can.adapter import CanProcessIO, load_dbc  # noqa: E402
 from scan_cycle.can.cli import warm_up  # noqa: E402
 from scan_cycle.can.emulator import PlantEmulator  # noqa: E402
