@@ -20,7 +20,8 @@ USER_ERRORS = {
     "scan_cycle.retune": "RetuneError",
     "scan_cycle.report.plots": "PlotError",
     "scan_cycle.can.cli": "BusError",
-    "scan_cycle.can.adapter": "CanUnavailable",
+    "scan_cycle.can.frames": "CanUnavailable",
+    "scan_cycle.opcua.adapter": "OpcUaError",
 }
 
 
@@ -77,15 +78,45 @@ def _parser() -> argparse.ArgumentParser:
                      help="longest wait for the plant's first frame [s] (default 120)")
     bus.add_argument("--timeout", type=float, default=1.0, metavar="S",
                      help="lockstep: longest wait for each scan's measurement [s] (default 1)")
-    emu = sub.add_parser("plant-emulator", help="serve the configured plant on a CAN bus")
+    ua = sub.add_parser("opcua", help="autotune through an OPC UA server (lockstep or real "
+                                      "time)")
+    ua.add_argument("config", nargs="?", help="TOML config (see configs/), [opcua] section")
+    ua.add_argument("--endpoint", metavar="URL",
+                    help="server URL (default: [opcua] endpoint, opc.tcp://127.0.0.1:4840)")
+    for name in ("pv", "cv", "sp"):
+        ua.add_argument(f"--{name}", metavar="NODE", help=f"node id of {name} (default: "
+                        f"[opcua] {name})")
+    ua.add_argument("--json", metavar="PATH", help="write the result as JSON")
+    ua.add_argument("--trace", metavar="PATH", help="write the trace as CSV")
+    ua.add_argument("--plot", metavar="DIR", help="write PNG figures to DIR (plot extra)")
+    clock = ua.add_mutually_exclusive_group()
+    clock.add_argument("--realtime", action="store_true",
+                       help="scan at the sample time on the monotonic clock")
+    clock.add_argument("--lockstep", action="store_true",
+                       help="one scan per plant step, counted on the step node (default)")
+    ua.add_argument("--wait", type=float, default=None, metavar="S",
+                    help="longest wait for the server to answer [s] (default 120)")
+    emu = sub.add_parser("plant-emulator",
+                         help="serve the configured plant on a CAN bus or as an OPC UA server")
     add_bus_arguments(emu)
-    emu.add_argument("--realtime", action="store_true",
-                     help="free-running at the sample time (default: one step per u frame)")
+    emu.add_argument("--opcua-server", nargs="?", const="", metavar="URL",
+                     help="serve as an OPC UA server at URL instead (default: [opcua] "
+                          "endpoint, opc.tcp://127.0.0.1:4840)")
+    emu_clock = emu.add_mutually_exclusive_group()
+    emu_clock.add_argument("--realtime", action="store_true",
+                           help="free-running at the sample time (default: lockstep)")
+    emu_clock.add_argument("--lockstep", action="store_true",
+                           help="one plant step per u frame or cv write (default)")
     emu.add_argument("--drop-rate", type=float, default=0.0, help="share of y frames dropped")
     emu.add_argument("--latency", type=float, default=0.0, metavar="S",
                      help="extra delay before each y frame [s]")
     emu.add_argument("--freeze-after", type=int, metavar="STEPS", help="y frozen after STEPS")
-    emu.add_argument("--stop-after", type=int, metavar="STEPS", help="stop after STEPS")
+    emu.add_argument("--stop-after", type=int, metavar="STEPS",
+                     help="stop after STEPS (OPC UA: the server shuts down)")
+    emu.add_argument("--bad-status-after", type=int, metavar="STEPS",
+                     help="OPC UA: pv's status Bad from step STEPS on")
+    emu.add_argument("--wrong-type-after", type=int, metavar="STEPS",
+                     help="OPC UA: pv a String from step STEPS on")
     emu.add_argument("--timeout", type=float, default=20.0, metavar="S",
                      help="lockstep: longest wait for the controller's next frame [s] "
                           "(default 20)")
@@ -187,11 +218,70 @@ def _write_outputs(args, x, d: dict) -> None:
         print(f"wrote {write_report(x, args.report)}")
 
 
+def _opcua(args) -> int:
+    from scan_cycle.opcua.cli import FIRST_ANSWER_S, run_opcua, settings_of
+    from scan_cycle.report.result import summary, to_json_dict
+
+    cfg = load_config(args.config)
+    settings = settings_of(cfg, args.endpoint, pv=args.pv, cv=args.cv, sp=args.sp)
+    _check_outputs(args, cfg)
+    _require_plotting(args)
+    wait_s = FIRST_ANSWER_S if args.wait is None else args.wait
+    if not wait_s > 0.0:
+        raise ConfigError("--wait must be > 0")
+    x, io, timing = run_opcua(cfg, settings, args.realtime, wait_s)
+    c = io.counters
+    d = to_json_dict(x)
+    print(summary(x, d))
+    print(f"OPC UA: {c.reads} reads, {c.writes} cv writes, {c.stale_scans} stale scans "
+          f"({c.late_steps} late steps, {c.bad_status} bad status)")
+    d["opcua"] = {"endpoint": settings.endpoint, "security_policy": settings.security_policy,
+                  "security_mode": settings.security_mode, "user": settings.user or None,
+                  "clock": "realtime" if args.realtime else "lockstep", **c.__dict__}
+    if timing is not None:
+        d["timing"] = timing.to_dict()
+        print(f"Timing: lateness p50 {1e3 * timing.lateness_p50:.3f} ms, p99 "
+              f"{1e3 * timing.lateness_p99:.3f} ms, max {1e3 * timing.lateness_max:.3f} ms, "
+              f"{timing.overruns} overruns")
+    _write_outputs(args, x, d)
+    if c.fault:
+        print(f"autotune: error: {c.fault}", file=sys.stderr)
+        return 1
+    return 0 if d["status"] == "done" else 1
+
+
+def _opcua_emulator(args) -> int:
+    from scan_cycle.opcua.cli import run_plant_server, settings_of
+
+    cfg = load_config(args.config)
+    settings = settings_of(cfg, args.opcua_server or None)
+    em = run_plant_server(cfg, settings, realtime=args.realtime, timeout_s=args.timeout,
+                          bad_status_after=args.bad_status_after,
+                          wrong_type_after=args.wrong_type_after, drop_rate=args.drop_rate,
+                          latency_s=args.latency, freeze_after=args.freeze_after,
+                          stop_after=args.stop_after)
+    if em.fault:
+        print(f"autotune: error: plant emulator: {em.fault}", file=sys.stderr)
+        return 2
+    print(f"plant emulator: {em.k} steps served at {em.endpoint}; {em.writes} cv writes, "
+          f"ended by {em.ended}")
+    if em.ended == "timeout":
+        what = "no controller answered" if em.writes == 0 else "no cv write"
+        print(f"autotune: error: plant emulator: {what} for {args.timeout:g} s after "
+              f"{em.k} steps", file=sys.stderr)
+        return 2 if em.writes == 0 else 1
+    return 1 if em.ended == "stop" else 0
+
+
 def _emulator(args) -> int:
     from scan_cycle.can.cli import run_emulator
 
     if not 0.0 <= args.drop_rate < 1.0 or args.latency < 0.0 or not args.timeout > 0.0:
         raise ConfigError("--drop-rate must be in [0, 1), --latency >= 0 and --timeout > 0")
+    if args.opcua_server is not None:
+        return _opcua_emulator(args)
+    if args.bad_status_after is not None or args.wrong_type_after is not None:
+        raise ConfigError("--bad-status-after and --wrong-type-after need --opcua-server")
     em = run_emulator(load_config(args.config), args.interface, args.channel,
                       timeout_s=args.timeout, realtime=args.realtime,
                       drop_rate=args.drop_rate, latency_s=args.latency,
@@ -254,6 +344,8 @@ def _command(args) -> int:
         return _tune(args)
     if args.command == "can":
         return _can(args)
+    if args.command == "opcua":
+        return _opcua(args)
     if args.command == "plant-emulator":
         return _emulator(args)
     if args.command == "sweep":

@@ -8,6 +8,7 @@ Sections and keys (units in the names or the comments; unknown keys are an error
                 operating_point [cv]; load_step [cv], load_time [s]
     [autotune]  the tuner settings (autotuner.settings.TunerSettings, except sample_time)
     [pid]       the PID settings before the test (autotuner.settings.PidSettings)
+    [opcua]     the OPC UA server, nodes and security (scan_cycle.opcua.settings)
 """
 
 import math
@@ -18,6 +19,7 @@ from pathlib import Path
 from autotuner.settings import PidSettings, SettingsError, TunerSettings
 from plant_sim.model import PlantError, PlantSpec
 from scan_cycle.budget import over_budget
+from scan_cycle.opcua.settings import OpcUaConfig, parse_opcua
 from scan_cycle.textfile import UnreadableInput, read_text
 
 
@@ -52,6 +54,7 @@ class Config:
     tuner: TunerSettings
     pid: PidSettings
     source: str = field(default="built-in default")
+    opcua: OpcUaConfig = field(default_factory=OpcUaConfig)
 
 
 DEFAULT_TOML = """
@@ -65,7 +68,7 @@ delay = 3.0
 relay_amplitude = 0.1
 """
 
-_SECTIONS = ("scan", "plant", "autotune", "pid")
+_SECTIONS = ("scan", "plant", "autotune", "pid", "opcua")
 _PLANT_FORM_KEYS = ("num", "den", "gain", "lags", "leads", "delay")
 
 
@@ -185,7 +188,9 @@ def parse_config(text: str, source: str = "<string>") -> Config:
     if not pid.out_min <= process.operating_point <= pid.out_max:
         raise ConfigError("[plant] operating_point must lie inside [pid] out_min..out_max")
     check_size(scan, plant)
-    return Config(scan, plant, process, tuner, pid, source)
+    base = Path(source).parent if Path(source).is_file() else Path(".")
+    opcua = parse_opcua(data.get("opcua", {}), base, ConfigError)
+    return Config(scan, plant, process, tuner, pid, source, opcua)
 
 
 def check_size(scan: ScanConfig, plant: PlantSpec, figures: bool = False) -> None:
