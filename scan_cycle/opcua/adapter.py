@@ -9,7 +9,7 @@ step count moved since the last one (every good pv without a step node).
 
 Faults, as the block's abort needs them: a pv whose status is not Good is not fresh (held
 scans; too many in a row are the block's stale_input); a lost connection, a request
-without answer within ``timeout``, a refused write or a value of the wrong type raise
+without answer within ``request_timeout``, a refused write or a value of the wrong type raise
 ProcessFault (the stepped loop ends the test with io_fault), kept in ``counters.fault``.
 The client writes cv and the status node only: any other node is refused before a request
 goes out (WriteRefused).
@@ -145,7 +145,7 @@ class OpcUaProcessIO:
 
     def _new_client(self):
         s = self.settings
-        client = self._client_cls(s.endpoint, timeout=s.timeout)
+        client = self._client_cls(s.endpoint, timeout=s.request_timeout)
         if s.user:
             client.set_user(s.user)
             client.set_password(s.password)

@@ -34,9 +34,9 @@ FIRST_WRITE_S = 120.0  # lockstep: the longest wait for the controller's first c
 
 
 class OpcUaPlantEmulator:
-    """Serve ``sim`` at ``endpoint`` until the controller's status (lockstep), max_steps, no
-    cv write for timeout_s [s] (lockstep; first_wait_s [s] for the first one), the stop
-    fault, or ``stop()``. ``ended`` says
+    """Serve ``sim`` at ``endpoint`` until the controller's status (lockstep), max_steps
+    (real time), no cv write for timeout_s [s] (lockstep; first_wait_s [s] for the first
+    one), the stop fault, or ``stop()``. ``ended`` says
     why it stopped; ``ready`` is set once the server listens."""
 
     def __init__(self, sim: EmulatedPlant, settings: OpcUaConfig, endpoint: str,
@@ -82,12 +82,12 @@ class OpcUaPlantEmulator:
 
     # --- the measurement ---------------------------------------------------------------------
 
-    def _publish(self) -> None:
-        """y[k] and k on pv and step (one snapshot), unless this measurement is dropped."""
+    def _measure(self, droppable: bool = True):
+        """The snapshot (pv, step) of y[k] and k, or None when this measurement is dropped."""
         ua, k = self.ua, self.sim.k
         y = self.sim.output()
-        if self.sim.dropped():
-            return
+        if droppable and self.sim.dropped():
+            return None
         if self.wrong_type_after is not None and k >= self.wrong_type_after:
             pv = ua.DataValue(ua.Variant(f"{y:g}", ua.VariantType.String))
         elif self.bad_status_after is not None and k >= self.bad_status_after:
@@ -95,7 +95,12 @@ class OpcUaPlantEmulator:
                               StatusCode=ua.StatusCode(ua.StatusCodes.BadSensorFailure))
         else:
             pv = ua.DataValue(ua.Variant(y, ua.VariantType.Double))
-        self._snapshot = (pv, ua.DataValue(ua.Variant(k, ua.VariantType.UInt32)))
+        return pv, ua.DataValue(ua.Variant(k, ua.VariantType.UInt32))
+
+    def _show(self, snapshot) -> None:
+        """Put a measurement on the nodes (one assignment: a Read sees all of it or none)."""
+        if snapshot is not None:
+            self._snapshot = snapshot
 
     def _serve_snapshot(self, index: int):
         return lambda _nodeid, _attr: self._snapshot[index]
@@ -105,10 +110,11 @@ class OpcUaPlantEmulator:
         if self.sim.stopped:
             return
         self.sim.step(u)
+        snapshot = self._measure()
         if self.sim.latency_s > 0.0:
-            loop.call_later(self.sim.latency_s, self._publish)
+            loop.call_later(self.sim.latency_s, self._show, snapshot)
         else:
-            self._publish()
+            self._show(snapshot)
 
     # --- the server --------------------------------------------------------------------------
 
@@ -127,7 +133,7 @@ class OpcUaPlantEmulator:
         async def variable(name, value, vtype):
             return await plant.add_variable(ua.NodeId(name, idx), name, ua.Variant(value, vtype))
 
-        self._publish()
+        self._show(self._measure(droppable=False))  # y[0]: what the nodes start with
         pv = await variable("pv", self._snapshot[0].Value.Value, ua.VariantType.Double)
         step = await variable("step", 0, ua.VariantType.UInt32)
         await variable("sp", self.setpoint, ua.VariantType.Double)
@@ -174,7 +180,7 @@ class OpcUaPlantEmulator:
                 return "status"
             if self.sim.stopped:
                 return "stop"
-            if self.sim.k >= max_steps:
+            if realtime and self.sim.k >= max_steps:
                 return "max_steps"
             if self._stop.is_set():
                 return "stopped"
@@ -191,7 +197,7 @@ class OpcUaPlantEmulator:
         def tick(_k):
             if not self.sim.stopped:
                 self.sim.step(self._u)
-                self._publish()
+                self._show(self._measure())
 
         run_fixed_period(tick, period, max_steps, stop=self._stop.is_set)
 
@@ -210,7 +216,7 @@ class OpcUaPlantEmulator:
             server.set_security_policy([policy])
             await server.load_certificate(s.server_certificate)
             await server.load_private_key(s.server_private_key)
-            server.set_application_uri(_uri_of(s.server_certificate) or APPLICATION_URI)
+            await server.set_application_uri(_uri_of(s.server_certificate) or APPLICATION_URI)
             trusted = _der(s.certificate)
 
             async def validate(cert, _app):

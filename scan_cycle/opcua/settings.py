@@ -14,8 +14,8 @@ Keys (all optional; paths are relative to the config file's folder):
                         ("" = none: real time only, every good pv is fresh); "ns=2;s=step"
     status              node id (Int32) the client writes once when the test has ended: the
                         block's error id, or -1 when it is done ("" = none); "ns=2;s=status"
-    timeout             s: longest wait for one request's answer, and in lockstep for each
-                        scan's step (default 1.0)
+    timeout             s: lockstep: longest wait for each scan's step count (default 1.0)
+    request_timeout     s: longest wait for the answer to one request (default 4.0)
     security_policy     "None" or "Basic256Sha256" (default "None")
     security_mode       "None", "Sign" or "SignAndEncrypt" (default "SignAndEncrypt" with a
                         policy, "None" without)
@@ -47,6 +47,7 @@ class OpcUaConfig:
     step: str = "ns=2;s=step"
     status: str = "ns=2;s=status"
     timeout: float = 1.0  # s
+    request_timeout: float = 4.0  # s
     security_policy: str = "None"
     security_mode: str = "None"
     certificate: str = ""
@@ -69,9 +70,9 @@ def parse_opcua(table: dict, base: Path, error) -> OpcUaConfig:
         raise error(f"unknown key [opcua] {unknown[0]} (allowed: {', '.join(sorted(allowed))})")
     values = {}
     for key, value in table.items():
-        if key == "timeout":
+        if key in ("timeout", "request_timeout"):
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-                raise error(f"[opcua] timeout must be a number of seconds > 0, got {value!r}")
+                raise error(f"[opcua] {key} must be a number of seconds > 0, got {value!r}")
             values[key] = float(value)
         elif not isinstance(value, str):
             raise error(f"[opcua] {key} must be a string")
