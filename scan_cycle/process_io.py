@@ -1,7 +1,7 @@
 """Process I/O for the stepped scan loop: where pv comes from and where cv goes.
 
 A ProcessIO is read once and written once per scan, in that order. The simulated process
-wraps the plant kernels with noise and a load step; the CAN adapter is another ProcessIO.
+wraps the plant kernels with noise and a load step; the CAN and OPC UA adapters are others.
 """
 
 from typing import Protocol
