@@ -126,6 +126,7 @@ class OpcUaPlantEmulator:
         await server.init()
         server.set_endpoint(self.endpoint)
         server.set_server_name("relay-autotuner plant emulator")
+        server.disable_clock()  # no CurrentTime task: the server stops at once
         await self._secure(server)
         idx = await server.register_namespace(NAMESPACE)
         plant = await server.nodes.objects.add_object(idx, "Plant")
