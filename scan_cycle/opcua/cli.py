@@ -60,7 +60,8 @@ def run_plant_server(cfg: Config, settings: OpcUaConfig, endpoint: str | None = 
                      bad_status_after: int | None = None, wrong_type_after: int | None = None,
                      first_wait_s: float | None = None, **faults):
     """Serve the configured plant at endpoint (default: settings.endpoint) until the
-    controller's status (lockstep), or at the scan period for max_duration (real time);
+    controller's status: one step per cv write (lockstep), or at the scan period for
+    max_duration at most (real time);
     returns the OpcUaPlantEmulator (``k``, ``ended``, ``fault``). faults: those of
     scan_cycle.emulated_plant; first_wait_s [s]: the wait for the first cv write (lockstep,
     default 120 s)."""
@@ -68,6 +69,9 @@ def run_plant_server(cfg: Config, settings: OpcUaConfig, endpoint: str | None = 
     from scan_cycle.emulated_plant import EmulatedPlant
     from scan_cycle.opcua.emulator import OpcUaPlantEmulator
 
+    if settings.secure and not (settings.server_certificate and settings.server_private_key):
+        raise ConfigError("[opcua] the emulator's security policy needs server_certificate "
+                          "and server_private_key")
     h = cfg.scan.sample_time
     steps = int(round(cfg.scan.max_duration / h))
     noise = measurement_noise(cfg.process.noise_std, cfg.process.seed, steps + 1)

@@ -34,7 +34,7 @@ FIRST_WRITE_S = 120.0  # lockstep: the longest wait for the controller's first c
 
 
 class OpcUaPlantEmulator:
-    """Serve ``sim`` at ``endpoint`` until the controller's status (lockstep), max_steps
+    """Serve ``sim`` at ``endpoint`` until the controller's status, max_steps
     (real time), no cv write for timeout_s [s] (lockstep; first_wait_s [s] for the first
     one), the stop fault, or ``stop()``. ``ended`` says
     why it stopped; ``ready`` is set once the server listens."""
@@ -177,7 +177,7 @@ class OpcUaPlantEmulator:
         started = time.monotonic()
         while True:
             await asyncio.sleep(TICK_S)
-            if self.status is not None and not realtime:
+            if self.status is not None:
                 return "status"
             if self.sim.stopped:
                 return "stop"
@@ -208,9 +208,6 @@ class OpcUaPlantEmulator:
         if not s.secure:
             server.set_security_policy([ua.SecurityPolicyType.NoSecurity])
         else:
-            if not (s.server_certificate and s.server_private_key):
-                raise OSError(0, "[opcua] a security policy needs server_certificate and "
-                                 "server_private_key for the emulator")
             from scan_cycle.opcua.adapter import _uri_of
 
             policy = getattr(ua.SecurityPolicyType, f"{s.security_policy}_{s.security_mode}")

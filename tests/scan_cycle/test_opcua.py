@@ -325,11 +325,15 @@ def test_opcua_settings_are_checked_in_one_line(tmp_path, capsys):
 
 
 def test_paths_in_opcua_are_relative_to_the_config(tmp_path):
+    from scan_cycle.opcua.cli import run_plant_server
+
     (tmp_path / "pki").mkdir()
     cfg, _ = short_config(tmp_path, 'security_policy = "Basic256Sha256"\n'
                                     'certificate = "pki/c.der"\nprivate_key = "pki/k.pem"\n')
     assert cfg.opcua.certificate == str(tmp_path / "pki" / "c.der")
     assert cfg.opcua.security_mode == "SignAndEncrypt"
+    with pytest.raises(ConfigError, match="needs server_certificate and server_private_key"):
+        run_plant_server(cfg, cfg.opcua)  # the emulator's own certificate is missing
 
 
 def test_the_emulator_without_a_controller_times_out(tmp_path):
