@@ -36,7 +36,7 @@ class OpcUaUnavailable(OpcUaError):
     """asyncua is not installed."""
 
 
-class WriteRefused(PermissionError):
+class WriteRefused(RuntimeError):
     """A write to a node the configuration does not let the client write."""
 
 
@@ -70,6 +70,7 @@ class OpcUaCounters:
     late_steps: int = 0  # lockstep: scans whose step count did not come within the timeout
     stale_scans: int = 0  # scans without a fresh measurement
     fault: str | None = None  # the I/O error that ended the run (io_fault)
+    status_error: str | None = None  # why the status node could not be written at the end
 
 
 def _io_errors(ua):
@@ -109,7 +110,7 @@ class OpcUaProcessIO:
         self.sp = None
         self.block = None  # set by the loops; the status comes from the result instead
         self._errors = _io_errors(self.ua)
-        self._step0 = 0  # the step count when the session opened
+        self.step0 = 0  # the step count when the session opened
         self._last_step = None
         self._y = float("nan")
 
@@ -192,8 +193,8 @@ class OpcUaProcessIO:
                 raise OpcUaError(f"node {n.nodeid.to_string()} cannot be read: "
                                  f"{dv.StatusCode.name}")
         if self._step is not None:
-            self._step0 = self._step_of(values[-1])
-            self._last_step = self._step0
+            self.step0 = self._step_of(values[-1])
+            self._last_step = self.step0
 
     def close(self) -> None:
         if self.client is not None:
@@ -206,7 +207,7 @@ class OpcUaProcessIO:
         """(pv, fresh). Lockstep: the Read is repeated until the step count has reached the
         writes made (deadline ``timeout`` after the read began)."""
         deadline = time.monotonic() + self.timeout_s
-        expected = self._step0 + self.counters.writes
+        expected = self.step0 + self.counters.writes
         while True:
             values = self._read_values()
             step = self._step_of(values[-1]) if self._step is not None else None
@@ -267,26 +268,33 @@ class OpcUaProcessIO:
         self.counters.writes += 1
 
     def send_status(self, result) -> None:
-        """The block's error id on the status node once the test has ended (-1: done)."""
+        """The block's error id on the status node once the test has ended (-1: done); a
+        write that fails then is kept in ``counters.status_error``, not a fault of the test."""
         if self._status is None:
             return
         code = STATUS_DONE if result.status == "done" else (
             result.error["code"] if result.error else 0)
-        self.write_value(self.settings.status, int(code))
+        try:
+            self._write(self.settings.status, int(code))
+        except self._errors as exc:
+            self.counters.status_error = _text(exc)
 
     def write_value(self, node_id: str, value) -> None:
         """Write value to node_id: cv (as its data type) or the status node (Int32) only;
         any other node is WriteRefused, a failed write a ProcessFault."""
+        try:
+            self._write(node_id, value)
+        except self._errors as exc:
+            raise self._fault("write", exc) from None
+
+    def _write(self, node_id: str, value) -> None:
         ua = self.ua
         nodeid = ua.NodeId.from_string(node_id)
         if nodeid not in self._writable:
             raise WriteRefused(f"the client writes only cv and status, not {node_id}")
         vtype = self._cv_type if nodeid == self._cv.nodeid else ua.VariantType.Int32
-        try:
-            self.client.write_values([self.client.get_node(nodeid)],
-                                     [ua.DataValue(ua.Variant(value, vtype))])
-        except self._errors as exc:
-            raise self._fault("write", exc) from None
+        self.client.write_values([self.client.get_node(nodeid)],
+                                 [ua.DataValue(ua.Variant(value, vtype))])
 
     # --- faults ----------------------------------------------------------------------------
 

@@ -1,14 +1,12 @@
 """`autotune opcua` and `autotune plant-emulator --opcua-server`: the block and the plant
 on the two sides of an OPC UA session."""
 
-import contextlib
 import dataclasses
 import sys
 
 from scan_cycle.config import Config, ConfigError
 from scan_cycle.opcua.settings import DEFAULT_ENDPOINT, OpcUaConfig, check_opcua
 from scan_cycle.session import run_realtime, warm_up
-from scan_cycle.stepped import ProcessFault
 
 FIRST_ANSWER_S = 120.0  # how long the controller waits for the server to come up [s]
 EMULATOR_TIMEOUT_S = 20.0  # lockstep: the emulator's longest wait for the next cv write [s]
@@ -30,7 +28,8 @@ def run_opcua(cfg: Config, settings: OpcUaConfig, realtime: bool = False,
     """The autotune through the server of settings.endpoint: in lockstep the stepped loop
     as fast as the plant answers, in real time at the scan period. Returns (ExperimentResult,
     adapter, Timing or None); an I/O fault ends the test with io_fault
-    (adapter.counters.fault), the status node gets the block's error id if it still can."""
+    (adapter.counters.fault), the status node gets the block's error id if it still can
+    (else adapter.counters.status_error)."""
     from scan_cycle.experiment import model_quality, run_experiment
     from scan_cycle.opcua.adapter import OpcUaProcessIO
 
@@ -48,8 +47,7 @@ def run_opcua(cfg: Config, settings: OpcUaConfig, realtime: bool = False,
         else:
             x = run_experiment(cfg, process=io, quality=False)
             x = dataclasses.replace(x, quality=model_quality(cfg.plant, x.result))
-        with contextlib.suppress(ProcessFault):  # the fault is in io.counters already
-            io.send_status(x.result)
+        io.send_status(x.result)
     finally:
         io.close()
     return x, io, timing
@@ -60,8 +58,8 @@ def run_plant_server(cfg: Config, settings: OpcUaConfig, endpoint: str | None = 
                      bad_status_after: int | None = None, wrong_type_after: int | None = None,
                      first_wait_s: float | None = None, **faults):
     """Serve the configured plant at endpoint (default: settings.endpoint) until the
-    controller's status: one step per cv write (lockstep), or at the scan period for
-    max_duration at most (real time);
+    controller's status (or no cv write for timeout_s [s]): one step per cv write
+    (lockstep), or at the scan period for max_duration at most (real time);
     returns the OpcUaPlantEmulator (``k``, ``ended``, ``fault``). faults: those of
     scan_cycle.emulated_plant; first_wait_s [s]: the wait for the first cv write (lockstep,
     default 120 s)."""

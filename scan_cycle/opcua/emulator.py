@@ -7,8 +7,9 @@ controller once the test has ended: the emulator stops on it). pv and step are s
 from one snapshot, so a Read of both never sees a pv of another step.
 
 Lockstep clock: one plant step per cv write, in the Write request itself (the Write's
-answer comes after pv and step moved on), or ``latency_s`` later. Real-time clock: the plant
-steps at its own period on the newest cv. Faults: those of scan_cycle.emulated_plant (a
+answer comes after pv and step moved on), or ``latency_s`` later. Real-time clock: from the
+first cv write on (the plant rests at its operating point until then), the plant steps at
+its own period on the newest cv. Faults: those of scan_cycle.emulated_plant (a
 dropped measurement leaves pv and step as they were; ``stop_after`` shuts the server down:
 a lost connection for the client), and from a step on a pv whose status is Bad or whose
 value is a String.
@@ -29,15 +30,15 @@ from scan_cycle.opcua.settings import OpcUaConfig
 
 NAMESPACE = "urn:relay-autotuner:plant"
 APPLICATION_URI = "urn:relay-autotuner:plant-emulator"
-TICK_S = 0.02  # how often the server's loop checks its end conditions [s]
+TICK_S = 0.02  # how often the serving loop checks its end conditions [s]
 FIRST_WRITE_S = 120.0  # lockstep: the longest wait for the controller's first cv write [s]
 
 
 class OpcUaPlantEmulator:
-    """Serve ``sim`` at ``endpoint`` until the controller's status, max_steps
-    (real time), no cv write for timeout_s [s] (lockstep; first_wait_s [s] for the first
-    one), the stop fault, or ``stop()``. ``ended`` says
-    why it stopped; ``ready`` is set once the server listens."""
+    """Serve ``sim`` at ``endpoint`` until the controller's status, no cv write for
+    timeout_s [s] (first_wait_s [s] for the first one), the stop fault, or ``stop()``; in
+    real time the plant steps max_steps at most. ``ended`` says why it stopped; ``ready``
+    is set once the server listens."""
 
     def __init__(self, sim: EmulatedPlant, settings: OpcUaConfig, endpoint: str,
                  setpoint: float, bad_status_after: int | None = None,
@@ -50,7 +51,7 @@ class OpcUaPlantEmulator:
         self.bad_status_after = bad_status_after
         self.wrong_type_after = wrong_type_after
         self.ready = threading.Event()
-        self.ended = None  # status, timeout, stop, max_steps, stopped, fault
+        self.ended = None  # status, timeout, stop, stopped, fault
         self.fault = None  # why the server could not start or serve
         self.status = None  # the value the controller wrote to the status node
         self.writes = 0
@@ -58,6 +59,7 @@ class OpcUaPlantEmulator:
         self._snapshot = None  # (pv DataValue, step DataValue)
         self._u = sim.u_last
         self._last_write = None
+        self._clock = None  # real time: the thread that steps the plant at its period
 
     @property
     def k(self) -> int:
@@ -155,6 +157,10 @@ class OpcUaPlantEmulator:
             self._last_write = time.monotonic()
             if not realtime:
                 self._step(self._u, loop)
+            elif self._clock is None:  # the plant, at rest until now, runs from here on
+                self._clock = threading.Thread(target=self._run_clock,
+                                               args=(period, max_steps), daemon=True)
+                self._clock.start()
 
         async def on_status(_handle, dv):
             self.status = int(dv.Value.Value)
@@ -163,17 +169,12 @@ class OpcUaPlantEmulator:
         aspace.add_datachange_callback(status.nodeid, ua.AttributeIds.Value, on_status)
         async with server:
             self.ready.set()
-            clock = None
-            if realtime:
-                clock = threading.Thread(target=self._run_clock, args=(period, max_steps),
-                                         daemon=True)
-                clock.start()
-            self.ended = await self._wait_end(max_steps, timeouts, realtime)
+            self.ended = await self._wait_end(timeouts)
             self._stop.set()
-            if clock is not None:
-                clock.join(5.0)
+            if self._clock is not None:
+                self._clock.join(5.0)
 
-    async def _wait_end(self, max_steps, timeouts, realtime) -> str:
+    async def _wait_end(self, timeouts) -> str:
         started = time.monotonic()
         while True:
             await asyncio.sleep(TICK_S)
@@ -181,13 +182,11 @@ class OpcUaPlantEmulator:
                 return "status"
             if self.sim.stopped:
                 return "stop"
-            if realtime and self.sim.k >= max_steps:
-                return "max_steps"
             if self._stop.is_set():
                 return "stopped"
             first = self._last_write is None
             last = started if first else self._last_write
-            if not realtime and time.monotonic() - last > timeouts[not first]:
+            if time.monotonic() - last > timeouts[not first]:
                 return "timeout"
 
     def _run_clock(self, period: float, max_steps: int) -> None:

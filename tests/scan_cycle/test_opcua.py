@@ -292,10 +292,13 @@ def test_realtime_session_against_the_free_running_server(tmp_path):
             "gain = 2.0\nlags = [1.0, 0.2]\ndelay = 0.3\n[autotune]\nrelay_amplitude = 0.1\n")
     cfg, _ = short_config(tmp_path, text=fast)
     warm_up(cfg)
-    with serving(cfg, realtime=True, steps=10_000):
+    with serving(cfg, realtime=True, steps=10_000) as em:
         x, io, timing = run_opcua(cfg, settings_of(cfg, sp="ns=2;s=sp"), realtime=True,
                                   wait_s=10.0, quiet=True)
+        assert em.ready.wait(0) and em.status == 0  # the block's error id: none
     assert timing.scans == 75 == len(x.trace) and io.counters.fault is None
+    assert io.counters.status_error is None and em.ended == "status"
+    assert io.step0 == 0 and em.k >= 70  # the plant ran from the first cv write on
     assert io.counters.stale_scans < 20 and np.all(np.isfinite(x.trace.cv))
     np.testing.assert_array_equal(x.trace.sp, cfg.plant.gain * cfg.process.operating_point)
 
