@@ -108,7 +108,6 @@ class OpcUaProcessIO:
         self.counters = OpcUaCounters()
         self.client = None
         self.sp = None
-        self.block = None  # set by the loops; the status comes from the result instead
         self._errors = _io_errors(self.ua)
         self.step0 = 0  # the step count when the session opened
         self._last_step = None
