@@ -49,6 +49,9 @@ SECTION_NOTES = {
     "pid": "The PID settings in place before the test (`autotuner.settings.PidSettings`), "
            "ideal (ISA) form `u = Kp (e + 1/Ti int e dt + Td de/dt)`.",
     "scan": "The simulation's time base (`scan_cycle.config.ScanConfig`).",
+    "opcua": "The OPC UA server, its nodes and the security of `autotune opcua` and "
+             "`autotune plant-emulator --opcua-server` (`scan_cycle.opcua.settings`; "
+             "docs/opcua.md).",
 }
 
 _TYPES = {float: "number", int: "whole number", bool: "true or false", str: "string"}
