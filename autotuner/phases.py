@@ -131,7 +131,7 @@ moves its mean relay output by B/n, half the bias test's DISTURBANCE_BIAS at 20 
 10 it reads the sampling as a load step); and the relay switches up to one scan late, 5 % of
 the period at 20 scans (a pattern detectors.QUANTUM allows)."""
 SAMPLE_TIME_SLACK = 1.01
-PREDICT_SHARE = 0.05
+PREDICT_SHARE = 0.5
 """Short profile: the pretest may end while up to this share of the step is still to come,
 once the extrapolated final value has stopped moving (autotuner.detectors.steady_update)."""
 SHORT_CYCLES = 2
