@@ -73,21 +73,26 @@ def _poly_str(coeffs: tuple[float, ...]) -> str:
 
 @dataclass(frozen=True)
 class PlantSpec:
-    """Stable, proper plant ``num(s)/den(s) * exp(-delay s)``; coefficients highest power first."""
+    """Proper plant ``num(s)/den(s) * exp(-delay s)``; coefficients highest power first. Its
+    poles are stable, but for at most one at 0 (an integrating plant: den ends in 0)."""
 
     num: tuple[float, ...]
     den: tuple[float, ...]
     delay: float  # dead time, s
 
     @classmethod
-    def from_factored(cls, gain, lags=(), leads=(), delay=0.0) -> "PlantSpec":
-        """``gain * prod(lead*s+1) / prod(lag*s+1) * exp(-delay s)``; time constants in s."""
+    def from_factored(cls, gain, lags=(), leads=(), delay=0.0,
+                      integrating=False) -> "PlantSpec":
+        """``gain * prod(lead*s+1) / prod(lag*s+1) * exp(-delay s)``, divided by s when
+        ``integrating`` (gain then in pv units per s per output unit); time constants in s."""
         num = np.array([float(gain)])
         for lead in leads:
             num = np.polymul(num, [float(lead), 1.0])
         den = np.array([1.0])
         for lag in lags:
             den = np.polymul(den, [float(lag), 1.0])
+        if integrating:
+            den = np.polymul(den, [1.0, 0.0])
         return cls(tuple(num), tuple(den), delay)
 
     def __post_init__(self):
@@ -108,12 +113,15 @@ class PlantSpec:
                 f"improper plant: numerator degree {len(num) - 1} > "
                 f"denominator degree {len(den) - 1}"
             )
-        for pole in np.roots(den):
+        lagging = den[:-1] if den[-1] == 0.0 else den  # one pole at 0 is an integrator
+        if lagging[-1] == 0.0:
+            raise PlantError("more than one pole at 0: only a single integrator is allowed")
+        for pole in np.roots(lagging):
             if pole.real >= 0.0:
-                raise PlantError(f"unstable or integrating plant: pole at {pole:.6g}")
+                raise PlantError(f"unstable plant: pole at {pole:.6g}")
         if not math.isfinite(delay) or delay < 0.0:
             raise PlantError(f"delay must be finite and >= 0 s, got {delay}")
-        gain = num[-1] / den[-1]  # den[-1] != 0: no pole at 0
+        gain = num[-1] / lagging[-1]  # the static (or, integrating, the velocity) gain
         if not math.isfinite(gain) or gain == 0.0:
             raise PlantError(f"static gain must be finite and non-zero, got {gain}")
         if len(num) == len(den) and delay == 0.0:
@@ -123,9 +131,14 @@ class PlantSpec:
         object.__setattr__(self, "delay", delay)
 
     @property
+    def integrating(self) -> bool:
+        """True for a plant with a pole at 0."""
+        return self.den[-1] == 0.0
+
+    @property
     def gain(self) -> float:
-        """Static gain G(0)."""
-        return self.num[-1] / self.den[-1]
+        """Static gain G(0); of an integrating plant the velocity gain (s G(s) at 0)."""
+        return self.num[-1] / (self.den[-2] if self.integrating else self.den[-1])
 
     def describe(self) -> str:
         """Human-readable transfer function, e.g. "2 e^-3s / (20 s^2 + 12 s + 1)"."""
@@ -141,8 +154,11 @@ def time_scale(spec: PlantSpec) -> float:
     geometric mean of the lag time constants, when den[0] / den[-1] is outside 2^-8 .. 2^8;
     else 1 (so plants of ordinary time scales, the paper's among them, keep their realisation
     bit for bit). A power of two scales the coefficients without rounding."""
-    n = len(spec.den) - 1
-    spread = math.log2(abs(spec.den[0] / spec.den[-1]))
+    den = spec.den[:-1] if spec.integrating else spec.den  # an integrator has no time scale
+    n = len(den) - 1
+    if n == 0:
+        return 1.0
+    spread = math.log2(abs(den[0] / den[-1]))
     return 2.0 ** round(spread / n) if abs(spread) > 8.0 else 1.0
 
 
@@ -228,9 +244,13 @@ class DiscretePlant:
                 state.ring, state.head)
 
     def new_state(self, u_init: float) -> PlantState:
-        """Steady state for the constant input u_init held forever."""
+        """Steady state for the constant input u_init held forever (at rest for u_init 0, the
+        only steady state of an integrating plant)."""
         n = self.ad.shape[0]
-        x = np.linalg.solve(np.eye(n) - self.ad, self.b_early + self.b_late) * float(u_init)
+        if u_init == 0.0:
+            x = np.zeros(n)
+        else:
+            x = np.linalg.solve(np.eye(n) - self.ad, self.b_early + self.b_late) * float(u_init)
         ring = np.full(ring_size(self.delay_samples), float(u_init))
         return PlantState(x=x, ring=ring, head=np.zeros(1, dtype=np.int64))
 

@@ -39,14 +39,15 @@ def buffer_bytes(scan, plant, figures: bool = False) -> list[tuple[str, float, s
     ``plant`` (PlantSpec); the figures' buffers too with ``figures``."""
     h = scan.sample_time
     scans = min(scan.max_duration / h, _HUGE)
-    s = lag_sum(plant)
+    s = 0.0 if plant.integrating else lag_sum(plant)  # no index I of an integrating plant
     out = [
         ("the dead-time ring", _ring_bytes(plant.delay, h), "[plant] delay"),
         ("the trace", TRACE_BYTES_PER_SCAN * scans, "[scan] max_duration"),
-        ("the index I's step response",
-         _ring_bytes(plant.delay, 10.0 * s / (INDEX_POINTS - 1)) + 16.0 * INDEX_POINTS,
-         "[plant] delay"),
     ]
+    if not plant.integrating:
+        out.append(("the index I's step response",
+                    _ring_bytes(plant.delay, 10.0 * s / (INDEX_POINTS - 1))
+                    + 16.0 * INDEX_POINTS, "[plant] delay"))
     if figures:
         samples = min(8.0 * (s + plant.delay) / h, _HUGE)
         out += [

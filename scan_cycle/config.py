@@ -4,8 +4,11 @@ Sections and keys (units in the names or the comments; unknown keys are an error
 
     [scan]      sample_time [s], max_duration [s], start_time [s], post_time [s]
     [plant]     num, den (coefficients in s, highest power first) or gain, lags, leads
-                (time constants [s]); delay [s] (required); noise_std [pv units]; seed;
-                operating_point [cv]; load_step [cv], load_time [s]
+                (time constants [s]), integrating (true: a pole at 0 with gain/lags);
+                delay [s] (required); noise_std [pv units]; seed; operating_point [cv];
+                load_step [cv], load_time [s]; the signal conditions (plant_sim.conditions):
+                quantization [pv LSB], spike_rate [per scan], spike_amplitude [pv],
+                drift [pv/s], rate_limit [cv/s], backlash [cv]; 0 = off
     [autotune]  the tuner settings (autotuner.settings.TunerSettings, except sample_time)
     [pid]       the PID settings before the test (autotuner.settings.PidSettings)
 """
@@ -42,6 +45,12 @@ class ProcessConfig:
     operating_point: float = 50.0  # cv before the test; the setpoint is the matching pv
     load_step: float = 0.0  # cv units added to the plant input
     load_time: float = 0.0  # s
+    quantization: float = 0.0  # pv LSB [pv units]; 0 = none
+    spike_rate: float = 0.0  # probability of a single-scan spike per scan
+    spike_amplitude: float = 0.0  # pv units, sign at random
+    drift: float = 0.0  # linear pv drift [pv units per s]
+    rate_limit: float = 0.0  # actuator slew [cv units per s]; 0 = none
+    backlash: float = 0.0  # actuator backlash, total width [cv units]
 
 
 @dataclass(frozen=True)
@@ -66,7 +75,8 @@ relay_amplitude = 0.1
 """
 
 _SECTIONS = ("scan", "plant", "autotune", "pid")
-_PLANT_FORM_KEYS = ("num", "den", "gain", "lags", "leads", "delay")
+_PLANT_FORM_KEYS = ("num", "den", "gain", "lags", "leads", "integrating", "delay")
+_SIGNED_PROCESS_KEYS = ("load_step", "drift")
 
 
 def _keys(cls) -> set[str]:
@@ -116,7 +126,7 @@ def _plant(table: dict) -> tuple[PlantSpec, ProcessConfig]:
         raise ConfigError("[plant] delay is required (dead time in s; 0 for none)")
     delay = _number("plant", "delay", table["delay"], minval=0.0)
     polynomial = "num" in table or "den" in table
-    factored = any(k in table for k in ("gain", "lags", "leads"))
+    factored = any(k in table for k in ("gain", "lags", "leads", "integrating"))
     try:
         if polynomial and factored:
             raise ConfigError("[plant] give either num/den or gain/lags/leads, not both")
@@ -131,11 +141,16 @@ def _plant(table: dict) -> tuple[PlantSpec, ProcessConfig]:
         elif factored:
             if "gain" not in table:
                 raise ConfigError("[plant] gain is required with lags/leads")
+            integrating = table.get("integrating", False)
+            if not isinstance(integrating, bool):
+                raise ConfigError(f"[plant] integrating must be true or false, "
+                                  f"got {integrating!r}")
             spec = PlantSpec.from_factored(
                 _number("plant", "gain", table["gain"]),
                 _numbers("plant", "lags", table.get("lags", [])),
                 _numbers("plant", "leads", table.get("leads", [])),
                 delay,
+                integrating,
             )
         else:
             raise ConfigError("[plant] needs num and den, or gain (and lags, leads)")
@@ -147,7 +162,11 @@ def _plant(table: dict) -> tuple[PlantSpec, ProcessConfig]:
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ConfigError(f"[plant] seed must be a whole number >= 0, got {v!r}")
         else:
-            process[k] = _number("plant", k, v, minval=0.0 if k != "load_step" else None)
+            process[k] = _number("plant", k, v,
+                                 minval=None if k in _SIGNED_PROCESS_KEYS else 0.0)
+    if process.get("spike_rate", 0.0) > 1.0:
+        raise ConfigError(f"[plant] spike_rate is a probability per scan, at most 1, "
+                          f"got {process['spike_rate']!r}")
     return spec, ProcessConfig(**process)
 
 

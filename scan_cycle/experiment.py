@@ -9,6 +9,7 @@ import numpy as np
 
 from autotuner.function_block import FunctionBlock
 from autotuner.result import Model, TuneResult
+from plant_sim.conditions import SG_OFFSET, signal_tuple, spike_generator
 from plant_sim.model import DiscretePlant, PlantSpec, discretize, measurement_noise
 from plant_sim.quality import plant_reference, sopdt_index
 from scan_cycle.config import Config
@@ -38,13 +39,23 @@ def _discrete_plant(plant: PlantSpec, h: float) -> DiscretePlant:
     return discretize(plant, h)
 
 
+def signal_conditions(cfg: Config) -> tuple:
+    """The process's signal conditions in the loops' form (plant_sim.conditions): an
+    integrating plant's input is cv less the operating point (the output it rests at)."""
+    p = cfg.process
+    offset = p.operating_point if cfg.plant.integrating else 0.0
+    return signal_tuple(p.quantization, p.spike_rate, p.spike_amplitude, p.drift,
+                        p.rate_limit, p.backlash, cfg.scan.sample_time, offset)
+
+
 def _setup(cfg: Config):
-    """The simulation's inputs: discrete plant, scan counts, operating point and setpoint."""
+    """The simulation's inputs: discrete plant, scan counts, operating point and setpoint
+    (the pv at the operating point: 0 for an integrating plant, which rests there)."""
     h = cfg.scan.sample_time
     dplant = _discrete_plant(cfg.plant, h)
     max_scans = int(round(cfg.scan.max_duration / h))
     u_init = cfg.process.operating_point
-    sp = cfg.plant.gain * u_init
+    sp = 0.0 if cfg.plant.integrating else cfg.plant.gain * u_init
     start_scan = int(round(cfg.scan.start_time / h))
     post_scans = int(round(cfg.scan.post_time / h))
     load_scan = int(round(cfg.process.load_time / h)) if cfg.process.load_step else max_scans
@@ -64,7 +75,11 @@ def _model_index(reference, m: Model | None) -> float | None:
 
 
 def model_quality(plant: PlantSpec, r: TuneResult) -> dict:
-    """Index I of the models in r against the true plant (None where a model is missing)."""
+    """Index I of the models in r against the true plant (None where a model is missing;
+    an integrating plant has no step response to compare with)."""
+    if plant.integrating:
+        return dict.fromkeys(("model", "model_closed_form", "model_refined",
+                              "model_record_fit", "model_critical"))
     reference = plant_reference(plant)
     crit = r.model_critical
     critical = None
@@ -98,13 +113,15 @@ def _simulate(cfg: Config, setup, trace: bool):
     wall time [s]). The trace starts at TRACE_SCANS scans and doubles while the test runs."""
     dplant, max_scans, u_init, sp, start_scan, post_scans, load_scan = setup
     fb = _block(cfg, u_init, sp)
-    ps = dplant.new_state(u_init)
+    signal = signal_conditions(cfg)
+    ps = dplant.new_state(u_init - signal[SG_OFFSET])
     n_trace = min(max_scans, TRACE_SCANS) if trace else 0
     pv_t, cv_t, ph_t = np.empty(n_trace), np.empty(n_trace), np.empty(n_trace, dtype=np.int8)
     rng = np.random.default_rng(cfg.process.seed)
     loop = np.array([0, max_scans], dtype=np.int64)
     args = (fb.state, fb.tuner_params, fb.pid_params, fb.pid_state, *dplant.kernel_args(ps),
-            rng, cfg.process.noise_std, load_scan, cfg.process.load_step, sp, u_init,
+            rng, cfg.process.noise_std, signal, np.array([u_init, u_init]),
+            spike_generator(cfg.process.seed), load_scan, cfg.process.load_step, sp, u_init,
             start_scan, post_scans, max_scans)
     t0 = time.perf_counter()
     n = run_simulation(*args, pv_t, cv_t, ph_t, loop)
@@ -132,7 +149,8 @@ def run_experiment(cfg: Config, stepped: bool = False, quality: bool = True,
         t0 = time.perf_counter()
         if process is None:
             noise = measurement_noise(cfg.process.noise_std, cfg.process.seed, max_scans)
-            process = SimulatedProcess(dplant, u_init, noise, load_scan, cfg.process.load_step)
+            process = SimulatedProcess(dplant, u_init, noise, load_scan, cfg.process.load_step,
+                                       signal_conditions(cfg), cfg.process.seed)
         elif hasattr(process, "block"):
             process.block = fb
         tr = run_stepped(fb, process, sp, u_init, start_scan, post_scans, max_scans)

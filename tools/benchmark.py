@@ -57,8 +57,9 @@ def _loop_seconds(config: Path, max_scans: int, repeat: int) -> tuple[int, float
     import numpy as np
     from numba.core import config as numba_config
 
+    from plant_sim.conditions import SG_OFFSET, spike_generator
     from scan_cycle.config import load_config
-    from scan_cycle.experiment import _block, _setup
+    from scan_cycle.experiment import _block, _setup, signal_conditions
     from scan_cycle.sim_loop import run_simulation
 
     cfg = load_config(config)
@@ -70,13 +71,15 @@ def _loop_seconds(config: Path, max_scans: int, repeat: int) -> tuple[int, float
     runs = repeat if numba_config.DISABLE_JIT else repeat + 1
     for i in range(runs):
         fb = _block(cfg, u_init, sp)
-        ps = dplant.new_state(u_init)
+        signal = signal_conditions(cfg)
+        ps = dplant.new_state(u_init - signal[SG_OFFSET])
         pv, cv, ph = np.empty(n), np.empty(n), np.empty(n, dtype=np.int8)
         rng = np.random.default_rng(cfg.process.seed)
         t0 = time.perf_counter()
         scans = run_simulation(
             fb.state, fb.tuner_params, fb.pid_params, fb.pid_state, *dplant.kernel_args(ps),
-            rng, cfg.process.noise_std, load_scan, cfg.process.load_step, sp, u_init,
+            rng, cfg.process.noise_std, signal, np.array([u_init, u_init]),
+            spike_generator(cfg.process.seed), load_scan, cfg.process.load_step, sp, u_init,
             start_scan, post_scans, n, pv, cv, ph, np.array([0, n]),
         )
         seconds = time.perf_counter() - t0

@@ -11,6 +11,7 @@ from autotuner.enums import ErrorId, Mode, Phase, WarningBit
 from autotuner.records import PID_STATE, TUNER_STATE, new_record
 from autotuner.result import THETA_SOURCES
 from autotuner.settings import PidSettings, TunerSettings
+from plant_sim.conditions import signal_tuple, spike_generator
 from plant_sim.kernel import advance, output
 from plant_sim.model import PlantSpec, discretize
 from scan_cycle.sim_loop import run_simulation
@@ -404,7 +405,8 @@ def run_plant(gain=2.0, lags=(10.0, 2.0), delay=3.0, u_init=1.0, out_min=-10.0, 
     n = run_simulation(
         blk.st, blk.tp, blk.pp, blk.ps,
         *dp.kernel_args(ps),
-        np.random.default_rng(seed), noise_std, n_max + 1, 0.0, gain * u_init, u_init,
+        np.random.default_rng(seed), noise_std, signal_tuple(sample_time=h),
+        np.array([u_init, u_init]), spike_generator(seed), n_max + 1, 0.0, gain * u_init, u_init,
         start_scan, post_scans, n_max, pv, cv, ph, np.array([0, n_max]),
     )
     return blk, n, pv[:n], cv[:n], ph[:n]

@@ -21,9 +21,9 @@ PLANT1 = PlantSpec((2.0,), (20.0, 12.0, 1.0), 3.0)
 @pytest.mark.parametrize(
     "num, den, delay, message",
     [
-        ((1.0,), (1.0, -1.0), 0.0, r"unstable or integrating plant: pole at 1"),
-        ((1.0,), (1.0, 0.0), 1.0, r"unstable or integrating plant: pole at 0"),
-        ((1.0,), (1.0, 0.0, 1.0), 1.0, r"unstable or integrating plant: pole at"),
+        ((1.0,), (1.0, -1.0), 0.0, r"unstable plant: pole at 1"),
+        ((1.0,), (1.0, 0.0, 0.0), 1.0, r"more than one pole at 0"),
+        ((1.0,), (1.0, 0.0, 1.0), 1.0, r"unstable plant: pole at"),
         ((1.0, 1.0, 1.0), (1.0, 1.0), 1.0, r"improper plant: numerator degree 2 > denominator"),
         ((1.0,), (1.0, 1.0), -0.5, r"delay must be finite and >= 0 s, got -0.5"),
         ((1.0,), (1.0, 1.0), math.inf, r"delay must be finite"),

@@ -5,6 +5,7 @@ import pytest
 from scan_cycle.config import DEFAULT_TOML, ConfigError, load_config, parse_config
 
 MINIMAL = DEFAULT_TOML
+GAIN1 = "[plant]\ngain = 1.0\nlags = [1.0]\ndelay = 1.0\n"
 
 
 def test_minimal_config_takes_defaults():
@@ -44,7 +45,15 @@ BAD = [
     ),
     ("[plant]\nnum = [1.0]\nden = [10.0, -1.0]\ndelay = 1.0\n", "unstable"),
     ("[plant]\nnum = [1.0]\nden = [10.0, 1.0]\n", "[plant] delay is required"),
-    ("[plant]\nnum = [1.0]\nden = [10.0, 0.0]\ndelay = 1.0\n", "integrating"),
+    ("[plant]\nnum = [1.0]\nden = [10.0, 0.0, 0.0]\ndelay = 1.0\n", "more than one pole at 0"),
+    ("[plant]\ngain = 1.0\nintegrating = 1\ndelay = 1.0\n",
+     "integrating must be true or false"),
+    (GAIN1 + "quantization = -0.1\n", "quantization must be at least 0"),
+    (GAIN1 + "spike_rate = 1.5\n", "spike_rate is a probability"),
+    (GAIN1 + "spike_amplitude = -1\n", "spike_amplitude must be"),
+    (GAIN1 + "drift = nan\n", "drift must be a finite number"),
+    (GAIN1 + "rate_limit = -5\n", "rate_limit must be at least 0"),
+    (GAIN1 + "backlash = \"wide\"\n", "backlash must be a finite"),
     ("[plant]\nnum = [1.0]\nden = [10.0, 1.0]\ndelay = -1.0\n", "delay must be at least 0"),
     ("[plant]\nnum = [1.0]\ndelay = 1.0\n", "num and den go together"),
     ("[plant]\nnum = [1.0]\nden = [1.0, 1.0]\ngain = 2.0\ndelay = 1.0\n", "not both"),
