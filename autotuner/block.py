@@ -20,6 +20,7 @@ import math
 
 import numpy as np
 
+from .conditioning import conditioned, conditioned_reset, drift_named
 from .enums import N_CANDIDATES, N_PHASES, ErrorId, Mode, ModelForm, Phase, WarningBit
 from .identify import THETA_CRITICAL_CAP, THETA_LIMIT_CYCLE
 from .jit import inline, jit
@@ -117,6 +118,7 @@ def _start_test(st, tp, pp, ps, mode_request, sp):
     st.phase = Phase.FREEZE
     st.phase_start[Phase.FREEZE] = 0.0
     oe_record_reset(st.oe_info)
+    conditioned_reset(st)
 
 
 @jit
@@ -172,8 +174,11 @@ def _finish(st, tp, pp, ps, pv, sp, h):
 
 @inline
 def _tuning_scan(st, tp, pp, ps, pv, sp, h):
+    """A scan of the test on pv conditioned (autotuner.conditioning: a single-scan outlier
+    replaced, a drift removed)."""
     st.tune_scans += 1
     st.phase_scans += 1
+    pv = conditioned(st, tp, pv, h)
     current = st.phase
     nxt = run_phase(st, tp, pv, st.tune_scans * h, h)
     _after_phase(st, tp, pp, ps, pv, sp, h, current, nxt)
@@ -231,7 +236,7 @@ def _supervise(st, tp, pv, sp, mode_request, abort_edge, pv_fresh):
     if not (abs(sp - st.sp0) <= tp.setpoint_tol):
         return ErrorId.SETPOINT_CHANGED
     if st.phase > Phase.FREEZE and abs(pv - st.y0) > _pv_band(st, tp):
-        return ErrorId.PV_OUT_OF_BAND
+        return drift_named(st, ErrorId.PV_OUT_OF_BAND)
     st.pv_slope = (pv - st.pv_good) / (st.stale_count + 1)
     st.pv_good = pv
     st.stale_count = 0

@@ -71,6 +71,7 @@ class _ErrorId(NamedTuple):
     IO_FAULT: int = 17
     SAMPLE_TIME_TOO_COARSE: int = 18
     PLANT_INTEGRATING: int = 19
+    DRIFT: int = 20
 
 
 ErrorId = _ErrorId()
@@ -95,6 +96,7 @@ ERROR_NAMES = (
     "io_fault",
     "sample_time_too_coarse",
     "plant_integrating",
+    "drift",
 )
 ERROR_MESSAGES = (
     "no error",
@@ -119,6 +121,8 @@ ERROR_MESSAGES = (
     "recommended_sample_time",
     "the process is integrating (pv ramps after the relay step, no time constant in sight); "
     "the method needs a self-regulating process",
+    "pv drifts more than the block can remove (the linear drift measured in the freeze did "
+    "not leave a steady response, or pv left the band with it)",
 )
 
 

@@ -9,6 +9,7 @@ It writes its own fields, sets ``st.relay_out`` (the relay's contribution to the
 
 import math
 
+from .conditioning import drift_named, freeze_pending, freeze_y0
 from .detectors import (
     CY_A_LAST,
     CY_AMPLITUDE,
@@ -165,7 +166,9 @@ def phase_freeze(st, tp, pv, t, h):
     st.relay_out = 0.0
     if st.phase_scans * h < tp.freeze_time - 0.5 * h or st.phase_scans < 3:
         return Phase.FREEZE
-    st.y0 = st.y_sum / st.phase_scans
+    if freeze_pending(st):  # a drift still settling (autotuner.conditioning)
+        return Phase.FREEZE
+    st.y0 = freeze_y0(st, st.y_sum / st.phase_scans)
     st.noise_std = math.sqrt(st.dy2_sum / (2.0 * (st.phase_scans - 1)))
     if st.noise_std <= RESPONSE_EPS * (1.0 + abs(st.y0)):
         st.noise_std = 0.0  # rounding, not noise
@@ -217,11 +220,11 @@ def phase_gain_pretest(st, tp, pv, t, h):
     if st.steady[SS_GROW] >= SIGNATURE_DOUBLINGS:
         return _fail(st, ErrorId.PLANT_NOT_STABLE)
     if st.steady[SS_FLAT] >= SIGNATURE_DOUBLINGS or st.steady[SS_RAMP] >= RAMP_WINDOWS:
-        return _fail(st, ErrorId.PLANT_INTEGRATING)
+        return _fail(st, drift_named(st, ErrorId.PLANT_INTEGRATING))
     if steady == 0 and t_phase > _pretest_timeout(st, tp, window * h):
         if st.steady[SS_RAMP] >= 3.0:
-            return _fail(st, ErrorId.PLANT_INTEGRATING)
-        return _fail(st, ErrorId.NO_STEADY_STATE)
+            return _fail(st, drift_named(st, ErrorId.PLANT_INTEGRATING))
+        return _fail(st, drift_named(st, ErrorId.NO_STEADY_STATE))
     if steady == 0:
         return Phase.GAIN_PRETEST
     dy = st.steady[SS_FINAL] - st.y0

@@ -1,0 +1,222 @@
+"""Conditioning of the measurement before the phases' detectors: single-scan outliers and
+a linear drift (``conditioned`` runs both on every scan of the test).
+
+A scan whose pv jumps from the last accepted pv by more than the threshold is suspect. If the
+next scan is back within half the threshold of the pv before the jump, the suspect was a
+spike (a single-scan outlier of the measurement, not the process): the filter is armed, and
+from then on a suspect scan is replaced by the last accepted pv. A jump that stays is the
+process's: it is taken from the next scan on (armed, one scan late). Until a spike has been
+seen, nothing is replaced, so a process without spikes is measured as before.
+
+The threshold [pv units] is SPIKE_SHARE of the pretest step |K B| or SPIKE_NOISE times the
+noise, whichever is larger; in the pretest, before K is known, SPIKE_SHARE of the response
+so far |pv - y0| instead of the step. In the freeze the output is held and pv should be
+still: a suspect scan there (SPIKE_NOISE times the spread of the freeze's pv differences so
+far, after FREEZE_SCANS scans) is always replaced, so a spike biases neither y0 nor the
+noise estimate.
+"""
+
+import math
+
+from .enums import ErrorId, Phase
+from .jit import inline
+
+OL_STARTED = 0  # 1 after the first scan of the test
+OL_PREV = 1  # last accepted pv [pv units]
+OL_SUSPECT = 2  # 1: the last scan jumped by more than the threshold
+OL_ARMED = 3  # 1: a spike has been seen, suspect scans are replaced
+OL_COUNT = 4  # spikes seen
+OUTLIER_SLOTS = 5
+
+SPIKE_SHARE = 0.5
+"""A jump of this share of the pretest step |K B| in one scan is suspect ..."""
+SPIKE_NOISE = 8.0
+"""... or of this many noise standard deviations, whichever is larger."""
+FREEZE_SCANS = 3
+"""Scans of the freeze before its spread of pv differences is trusted."""
+ROUNDING = 1e-9
+"""Jumps below this (relative to 1 + |pv|) are rounding, never suspect."""
+
+
+@inline
+def outlier_reset(m):
+    for i in range(m.shape[0]):
+        m[i] = 0.0
+
+
+@inline
+def spike_threshold(st, tp, freeze, pretest):
+    """The suspect jump [pv units] for the block state ``st``; ``freeze`` or ``pretest`` true
+    in those phases (K is not known yet)."""
+    threshold = 0.0
+    if freeze:
+        n = st.phase_scans - 2  # pv differences the freeze has summed
+        if n >= FREEZE_SCANS:
+            spread = SPIKE_NOISE * math.sqrt(st.dy2_sum / (2.0 * n))
+            threshold = max(spread, ROUNDING * (1.0 + abs(st.outlier[OL_PREV])))
+    elif math.isfinite(st.K_pretest):
+        threshold = SPIKE_SHARE * abs(st.K_pretest * tp.relay_amplitude)
+    elif pretest:
+        threshold = SPIKE_SHARE * abs(st.outlier[OL_PREV] - st.y0)
+    return max(threshold, SPIKE_NOISE * st.noise_std) if threshold > 0.0 else 0.0
+
+
+@inline
+def without_outlier(m, pv, threshold, replace):
+    """pv with a single-scan outlier replaced (see the module docstring); ``threshold`` 0
+    only tracks pv; ``replace`` true replaces a suspect scan even before a spike was seen.
+    (One exit: an inlined kernel with several returns keeps numba's reference counting of
+    its array argument inside the caller's loop.)"""
+    out = pv
+    if m[OL_STARTED] == 0.0:
+        m[OL_STARTED] = 1.0
+        m[OL_PREV] = pv
+    elif m[OL_SUSPECT] == 1.0:
+        m[OL_SUSPECT] = 0.0
+        if abs(pv - m[OL_PREV]) <= 0.5 * threshold:  # back: the suspect was a spike
+            m[OL_ARMED] = 1.0
+            m[OL_COUNT] += 1.0
+        m[OL_PREV] = pv
+    elif threshold > 0.0 and abs(pv - m[OL_PREV]) > threshold:
+        m[OL_SUSPECT] = 1.0
+        if m[OL_ARMED] == 1.0 or replace:
+            out = m[OL_PREV]
+    else:
+        m[OL_PREV] = pv
+    return out
+
+
+# --- linear drift ------------------------------------------------------------------------
+#
+# In the freeze the output is held: a pv that keeps moving at a steady rate is drifting. The
+# freeze is cut into windows of half its length; the least-squares slope of each window is
+# compared with the one before. A slope the noise does not explain extends the freeze, window
+# by window (at most DRIFT_WINDOWS), until two successive slopes agree (the old controller's
+# transient has died out); that slope is the drift, removed from pv for the rest of the test
+# (pv - drift (t - t_ref), t_ref the end of the freeze, where y0 is the fitted line's value).
+
+DR_N = 0  # samples in the current window
+DR_ST = 1  # sums of the window: t (from the window's start, [s]), pv, t^2, t pv
+DR_SY = 2
+DR_STT = 3
+DR_STY = 4
+DR_T0 = 5  # start of the current window [s]
+DR_SLOPE_LAST = 6  # slope of the last window [pv/s] (NaN: none yet)
+DR_WINDOWS = 7  # windows completed
+DR_RATE = 8  # the drift removed [pv/s] (0: none)
+DR_T_REF = 9  # time the removal is measured from [s]
+DR_Y_REF = 10  # the fitted line's value at t_ref
+DR_PENDING = 11  # 1 while the drift is not settled: the freeze goes on
+DRIFT_SLOTS = 12
+
+DRIFT_WINDOWS = 24
+"""Longest freeze, in windows of half the freeze time, while a drift settles."""
+DRIFT_TOL = 0.05
+"""Relative difference of successive window slopes that counts as settled."""
+DRIFT_SIGNIFICANCE = 5.0
+"""A window slope of this many standard errors (from the noise) is a drift."""
+
+
+@inline
+def drift_reset(m):
+    for i in range(m.shape[0]):
+        m[i] = 0.0
+    m[DR_SLOPE_LAST] = math.nan
+
+
+@inline
+def _window_fit(m, tau_end):
+    """(slope [pv/s], value at tau_end [s]) of the current window's least squares."""
+    n = m[DR_N]
+    den = n * m[DR_STT] - m[DR_ST] * m[DR_ST]
+    slope = (n * m[DR_STY] - m[DR_ST] * m[DR_SY]) / den if den > 0.0 else 0.0
+    return slope, m[DR_SY] / n + slope * (tau_end - m[DR_ST] / n)
+
+
+@inline
+def drift_freeze_sample(m, pv, t, window_scans, noise_std, h):
+    """Feed a freeze scan's pv at time t [s]; on a window's last scan judge the slopes:
+    m[DR_PENDING] is 1 while the freeze must go on."""
+    if m[DR_N] == 0.0:
+        m[DR_T0] = t
+    tau = t - m[DR_T0]
+    m[DR_N] += 1.0
+    m[DR_ST] += tau
+    m[DR_SY] += pv
+    m[DR_STT] += tau * tau
+    m[DR_STY] += tau * pv
+    if m[DR_N] >= window_scans:
+        n = m[DR_N]
+        slope, y_end = _window_fit(m, tau)
+        # standard error of a least-squares slope of n samples h apart, white noise
+        se = noise_std * math.sqrt(12.0 / (n * (n * n - 1.0))) / h
+        still = abs(slope) * n * h <= ROUNDING * (1.0 + abs(pv))
+        significant = not still and abs(slope) > DRIFT_SIGNIFICANCE * se
+        last = m[DR_SLOPE_LAST]
+        settled = abs(slope - last) <= DRIFT_TOL * abs(slope) + 3.0 * math.sqrt(2.0) * se
+        m[DR_WINDOWS] += 1.0
+        m[DR_PENDING] = 0.0
+        if significant:
+            if settled or m[DR_WINDOWS] >= DRIFT_WINDOWS:
+                m[DR_RATE] = slope
+                m[DR_T_REF] = t
+                m[DR_Y_REF] = y_end
+            else:
+                m[DR_PENDING] = 1.0
+        m[DR_SLOPE_LAST] = slope
+        m[DR_N] = m[DR_ST] = m[DR_SY] = m[DR_STT] = m[DR_STY] = 0.0
+
+
+@inline
+def drift_removed(m, pv, t):
+    """pv at time t [s] less the drift since t_ref (pv itself while none is removed)."""
+    return pv - m[DR_RATE] * (t - m[DR_T_REF]) if m[DR_RATE] != 0.0 else pv
+
+
+@inline
+def drift_window(tp, h):
+    """Scans of a drift window: half the freeze time, at least 3."""
+    return max(3.0, math.floor(0.5 * tp.freeze_time / h + 0.5))
+
+
+@inline
+def conditioned_reset(st):
+    outlier_reset(st.outlier)
+    drift_reset(st.drift)
+
+
+@inline
+def conditioned(st, tp, pv, h):
+    """pv of this tuning scan for the phases: a single-scan outlier replaced, then the drift
+    measured in the freeze (from the freeze's pv) removed."""
+    freeze = st.phase == Phase.FREEZE
+    threshold = spike_threshold(st, tp, freeze, st.phase == Phase.GAIN_PRETEST)
+    pv = without_outlier(st.outlier, pv, threshold, freeze)
+    t = st.tune_scans * h
+    if freeze:
+        n = max(st.phase_scans - 2, 1)  # the freeze's pv differences summed so far
+        noise = math.sqrt(st.dy2_sum / (2.0 * n))
+        drift_freeze_sample(st.drift, pv, t, drift_window(tp, h), noise, h)
+        return pv
+    return drift_removed(st.drift, pv, t)
+
+
+@inline
+def freeze_pending(st):
+    """True while a drift seen in the freeze has not settled: the freeze goes on."""
+    return st.drift[DR_PENDING] == 1.0
+
+
+@inline
+def freeze_y0(st, y0):
+    """The operating point's pv: the drift line's value at the end of the freeze when a
+    drift is removed, else y0 (the freeze's mean)."""
+    return st.drift[DR_Y_REF] if st.drift[DR_RATE] != 0.0 else y0
+
+
+@inline
+def drift_named(st, error_id):
+    """ErrorId.DRIFT for a fault that a removed drift explains: pv ramping on, not settling,
+    or leaving the band around the operating point (past what the removal holds); else
+    error_id."""
+    return ErrorId.DRIFT if st.drift[DR_RATE] != 0.0 else error_id

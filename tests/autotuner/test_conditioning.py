@@ -1,0 +1,96 @@
+"""The measurement's conditioning before the detectors (autotuner.conditioning)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from autotuner.conditioning import (
+    DR_PENDING,
+    DR_RATE,
+    DR_Y_REF,
+    DRIFT_SLOTS,
+    OL_ARMED,
+    OL_COUNT,
+    OUTLIER_SLOTS,
+    drift_freeze_sample,
+    drift_removed,
+    drift_reset,
+    outlier_reset,
+    without_outlier,
+)
+
+H = 0.1
+
+
+def _filtered(values, threshold, replace=False):
+    m = np.zeros(OUTLIER_SLOTS)
+    outlier_reset(m)
+    return m, [without_outlier(m, v, threshold, replace) for v in values]
+
+
+def test_a_smooth_response_and_a_step_that_stays_pass_untouched():
+    ramp = list(np.linspace(0.0, 3.0, 40))
+    step = [0.0] * 5 + [10.0] * 5 + [0.0] * 5  # jumps that stay for more than a scan
+    for values in (ramp, step):
+        m, out = _filtered(values, 4.0)
+        assert out == values and m[OL_ARMED] == 0.0
+
+
+def test_the_first_spike_arms_the_filter_and_later_spikes_are_replaced():
+    values = [1.0, 1.0, 11.0, 1.0, 1.0, 1.0, -9.0, 1.0, 1.0, 1.0]
+    m, out = _filtered(values, 4.0)
+    assert out[2] == 11.0  # not yet known to be a spike: passed
+    assert out[6] == 1.0  # replaced by the last accepted pv
+    assert out[:6] == values[:6] and out[7:] == values[7:]
+    assert m[OL_ARMED] == 1.0 and m[OL_COUNT] == 2.0
+
+
+def test_armed_a_real_step_is_taken_one_scan_late():
+    values = [0.0, 0.0, 5.0, 0.0, 0.0, 0.0, 10.0, 10.0, 10.0]
+    _, out = _filtered(values, 4.0)
+    assert out[6:] == [0.0, 10.0, 10.0]
+
+
+def test_replace_replaces_the_first_spike_too_and_threshold_zero_is_off():
+    values = [2.0, 2.0, 7.0, 2.0, 2.0]
+    assert _filtered(values, 1.0, replace=True)[1] == [2.0] * 5
+    assert _filtered(values, 0.0, replace=True)[1] == values
+
+
+def _freeze(pv, noise=0.0, window=50):
+    m = np.zeros(DRIFT_SLOTS)
+    drift_reset(m)
+    pending = []
+    for k, v in enumerate(pv):
+        drift_freeze_sample(m, v, (k + 1) * H, window, noise, H)
+        pending.append(m[DR_PENDING])
+    return m, pending
+
+
+def test_a_still_or_noisy_freeze_has_no_drift():
+    m, pending = _freeze(np.full(100, 3.25))
+    assert m[DR_RATE] == 0.0 and not any(pending)
+    noise = np.random.default_rng(1).normal(0.0, 0.01, 100)
+    m, pending = _freeze(3.25 + noise, noise=0.01)
+    assert m[DR_RATE] == 0.0 and not any(pending)
+    assert drift_removed(m, 5.0, 100.0) == 5.0
+
+
+def test_a_steady_drift_is_measured_and_removed_from_the_end_of_the_freeze():
+    t = np.arange(1, 101) * H
+    m, pending = _freeze(7.0 + 0.002 * t)
+    assert m[DR_RATE] == pytest.approx(0.002, rel=1e-6)
+    assert m[DR_Y_REF] == pytest.approx(7.0 + 0.002 * 10.0, abs=1e-9)
+    assert drift_removed(m, 7.02 + 0.002 * 90.0, 100.0) == pytest.approx(7.02, abs=1e-9)
+
+
+def test_a_drift_behind_a_transient_holds_the_freeze_until_it_settles():
+    t = np.arange(1, 1001) * H  # the drift's slope builds up as a lag of 5 s settles
+    pv = 0.01 * (t - 5.0 * (1.0 - np.exp(-t / 5.0)))
+    m, pending = _freeze(pv)
+    first = pending.index(0.0, 100) if 0.0 in pending[100:] else None
+    assert pending[99] == 1.0  # at the freeze's nominal end the slope still changes
+    assert first is not None and first < 1000
+    assert m[DR_RATE] == pytest.approx(0.01, rel=0.1)
+    assert math.isfinite(m[DR_Y_REF])

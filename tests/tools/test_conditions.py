@@ -1,0 +1,61 @@
+"""tools/conditions.py: each real-signal condition of the table, run as a whole experiment on
+paper plant 1 (0.1 s scan, relay 5, outputs 0-100) or its own plant, against its target."""
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+_spec = importlib.util.spec_from_file_location("conditions", ROOT / "tools" / "conditions.py")
+cd = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(cd)
+
+pytestmark = pytest.mark.slow
+
+
+def _rows(condition):
+    return [cd.run_case(c) for c in cd.CASES if c.condition == condition]
+
+
+def test_spikes_are_rejected_before_the_detectors():
+    rows = _rows("spikes")
+    assert len(rows) == 5
+    assert all(r["status"] == "done" and r["I"] <= 0.02 for r in rows)
+    assert cd.target_met("spikes", rows)
+
+
+def test_a_slow_drift_is_removed():
+    (row,) = _rows("drift 0.002")
+    assert row["status"] == "done" and row["I"] <= 0.02
+
+
+def test_a_fast_drift_is_done_or_the_drift_error():
+    (row,) = _rows("drift 0.05")
+    assert cd.target_met("drift 0.05", [row])
+    assert row["status"] == "done" or row["error"] == "drift"
+
+
+def test_a_coarse_scan_still_gives_the_lags():
+    (row,) = _rows("sample time 0.5 s")
+    assert row["status"] == "done"
+    assert abs(row["T1_err"]) <= 5.0 and abs(row["T2_err"]) <= 5.0
+
+
+def test_the_non_minimum_phase_plant_is_tuned_with_ms_at_most_2():
+    (row,) = _rows("non-minimum phase")
+    assert row["status"] == "done" and row["Ms"] <= 2.0
+
+
+def test_the_integrating_plant_is_named():
+    (row,) = _rows("integrating")
+    assert row["status"] == "error" and row["error"] == "plant_integrating"
+
+
+def test_the_table_prints_every_run_and_its_verdict(capsys):
+    assert cd.main(["--only", "integrating"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("| condition | run | status")
+    assert len(out) == 3 and "plant_integrating" in out[2] and out[2].endswith("| met |")
+    with pytest.raises(SystemExit):
+        cd.main(["--only", "no such condition"])
