@@ -1,5 +1,6 @@
-"""Conditioning of the measurement before the phases' detectors: single-scan outliers and
-a linear drift (``conditioned`` runs both on every scan of the test).
+"""Conditioning of the measurement before the phases' detectors: single-scan outliers, a
+linear drift and the resolution (LSB) of a quantized pv (``conditioned`` runs them on every
+scan of the test).
 
 A scan whose pv jumps from the last accepted pv by more than the threshold is suspect. If the
 next scan is back within half the threshold of the pv before the jump, the suspect was a
@@ -183,6 +184,7 @@ def drift_window(tp, h):
 def conditioned_reset(st):
     outlier_reset(st.outlier)
     drift_reset(st.drift)
+    lsb_reset(st.lsb)
 
 
 @inline
@@ -197,8 +199,13 @@ def conditioned(st, tp, pv, h):
         n = max(st.phase_scans - 2, 1)  # the freeze's pv differences summed so far
         noise = math.sqrt(st.dy2_sum / (2.0 * n))
         drift_freeze_sample(st.drift, pv, t, drift_window(tp, h), noise, h)
-        return pv
-    return drift_removed(st.drift, pv, t)
+    else:
+        pv = drift_removed(st.drift, pv, t)
+    if st.phase <= Phase.GAIN_PRETEST:
+        lsb_sample(st.lsb, pv)
+    if freeze:
+        st.lsb[LS_FREEZE] = pv_lsb(st, 1.0)
+    return pv
 
 
 @inline
@@ -220,3 +227,100 @@ def drift_named(st, error_id):
     or leaving the band around the operating point (past what the removal holds); else
     error_id."""
     return ErrorId.DRIFT if st.drift[DR_RATE] != 0.0 else error_id
+
+
+# --- the measurement's resolution (LSB) ---------------------------------------------------
+#
+# Over the freeze and the pretest, every change of a quantized pv is a whole number of LSB:
+# the greatest common divisor of the changes seen (Euclid's, to a tolerance) is the LSB. Of
+# a smooth or noisy pv it collapses towards the tolerance: below LSB_RANGE times less than
+# the largest change, the pv is not quantized. Changes below ROUNDING are the arithmetic's.
+
+LS_STARTED = 0
+LS_PREV = 1  # pv of the last scan
+LS_MIN = 2  # greatest common divisor of the changes seen [pv units] (0: none)
+LS_COUNT = 3  # changes seen
+LS_GRID = 4  # 1 while the changes keep a common divisor
+LS_FREEZE = 5  # the LSB the freeze showed (one change on the grid is enough; 0: none)
+LS_MAX = 6  # largest change seen [pv units]
+LSB_SLOTS = 7
+
+LSB_TOLERANCE = 1e-6
+"""A remainder within this many LSB (plus the arithmetic's rounding) of 0 or of the LSB
+is none."""
+LSB_RANGE = 1e5
+"""A common divisor this many times below the largest change is no LSB ..."""
+LSB_FLOOR = 1e3
+"""... nor one below this many times ROUNDING (a finer LSB than 1e-6 of pv is no converter's:
+that is the tolerance's own scale, where Euclid's remainders end for any reals)."""
+LSB_EVIDENCE = 20
+"""Changes on the grid that show the pv is quantized."""
+LSB_RESPONSE = 1.5
+"""The pretest's response must exceed this many LSB: a one-LSB step is a dither."""
+
+
+@inline
+def lsb_reset(m):
+    for i in range(m.shape[0]):
+        m[i] = 0.0
+    m[LS_GRID] = 1.0
+
+
+@inline
+def _common_divisor(a, b, rounding):
+    """Euclid's greatest common divisor of a, b > 0 to a tolerance; 0 if none is found."""
+    if a < b:
+        a, b = b, a
+    for _ in range(64):
+        tol = LSB_TOLERANCE * b + rounding
+        r = a - b * math.floor(a / b)
+        if r <= tol or r >= b - tol:
+            return b
+        a, b = b, r
+    return 0.0
+
+
+@inline
+def lsb_sample(m, pv):
+    """Feed a scan's pv (the freeze and the pretest)."""
+    if m[LS_STARTED] == 0.0:
+        m[LS_STARTED] = 1.0
+    elif m[LS_GRID] == 1.0:
+        d = abs(pv - m[LS_PREV])
+        rounding = ROUNDING * (1.0 + abs(pv))
+        if d > rounding:
+            g = d if m[LS_MIN] == 0.0 else _common_divisor(d, m[LS_MIN], rounding)
+            m[LS_MAX] = max(m[LS_MAX], d)
+            if not (g * LSB_RANGE >= m[LS_MAX] and g >= LSB_FLOOR * rounding):
+                m[LS_GRID] = 0.0
+            m[LS_MIN] = g
+            m[LS_COUNT] += 1.0
+    m[LS_PREV] = pv
+
+
+@inline
+def pv_lsb(st, evidence):
+    """The pv's LSB [pv units] once ``evidence`` changes on its grid were seen, else 0."""
+    m = st.lsb
+    return m[LS_MIN] if m[LS_GRID] == 1.0 and m[LS_COUNT] >= evidence else 0.0
+
+
+@inline
+def response_floor(st, floor):
+    """The pretest's response threshold [pv units]: floor, at least LSB_RESPONSE LSB of a pv
+    quantized in the freeze (one change on the grid is enough there)."""
+    return max(floor, LSB_RESPONSE * st.lsb[LS_FREEZE])
+
+
+@inline
+def fit_gain(st):
+    """The gain the record fit holds: NaN (fitted too) for a quantized pv, whose pretest
+    levels are known to half an LSB only while the whole record's crossings of the LSB
+    grid tell the gain finer; else the pretest's K."""
+    return math.nan if pv_lsb(st, LSB_EVIDENCE) > 0.0 else st.K
+
+
+@inline
+def fit_drift(st):
+    """Whether the record fit also fits a drift: when one was removed (what is left of it)."""
+    return st.drift[DR_RATE] != 0.0

@@ -9,7 +9,14 @@ It writes its own fields, sets ``st.relay_out`` (the relay's contribution to the
 
 import math
 
-from .conditioning import drift_named, freeze_pending, freeze_y0
+from .conditioning import (
+    drift_named,
+    fit_drift,
+    fit_gain,
+    freeze_pending,
+    freeze_y0,
+    response_floor,
+)
 from .detectors import (
     CY_A_LAST,
     CY_AMPLITUDE,
@@ -210,7 +217,8 @@ def phase_gain_pretest(st, tp, pv, t, h):
     if st.response_scans == 0:
         if t_phase > tp.pretest_timeout:
             return _fail(st, ErrorId.NO_RESPONSE)
-        if abs(pv - st.y0) <= max(RESPONSE_EPS * (1.0 + abs(st.y0)), 5.0 * st.noise_std):
+        floor = max(RESPONSE_EPS * (1.0 + abs(st.y0)), 5.0 * st.noise_std)
+        if abs(pv - st.y0) <= response_floor(st, floor):  # (autotuner.conditioning)
             return Phase.GAIN_PRETEST
         st.response_scans = st.phase_scans
     window = max(tp.steady_window / h, float(st.response_scans))
@@ -787,7 +795,7 @@ def _candidate(st, i):
 def _score(st, i, h):
     """Candidate i's fit on the record [%] (stored in cand_fit; NaN without the model)."""
     K, theta, a, b = _candidate(st, i)
-    sse = oe_model_sse(K, theta, a, b, st.oe_u, st.oe_y, st.oe_info, h, False)
+    sse = oe_model_sse(K, theta, a, b, st.oe_u, st.oe_y, st.oe_info, h, fit_drift(st))
     st.cand_fit[i] = fit_percent(sse, st.oe_fit[FIT_SST]) if sse < math.inf else math.nan
     return st.cand_fit[i]
 
@@ -816,9 +824,11 @@ def phase_fit(st, tp, pv, t, h):
         st.fitted = 0
         fit[FIT_SST] = oe_sst(st.oe_y, st.oe_info)  # the scores' reference
         theta, a, b = _fit_start(st, h)
-        if oe_fit_start(fit, theta, a, b, st.oe_u, st.oe_y, st.oe_info, h, False, st.K) == 1:
+        drift, gain = fit_drift(st), fit_gain(st)  # (autotuner.conditioning)
+        if oe_fit_start(fit, theta, a, b, st.oe_u, st.oe_y, st.oe_info, h, drift, gain) == 1:
             return Phase.FIT
-    elif oe_fit_step(fit, st.oe_u, st.oe_y, st.oe_info, h, False, st.K, tp.fit_max_iter) == 0:
+    elif oe_fit_step(fit, st.oe_u, st.oe_y, st.oe_info, h, fit_drift(st), fit_gain(st),
+                     tp.fit_max_iter) == 0:
         return Phase.FIT
     if fit[FIT_DONE] == 1.0 and fit[FIT_SSE] < math.inf:
         K = fit[FIT_K]

@@ -6,7 +6,7 @@ Times are in seconds, frequencies in rad/s, gains in output units per pv unit.
 
 import numpy as np
 
-from .conditioning import DRIFT_SLOTS, OUTLIER_SLOTS
+from .conditioning import DRIFT_SLOTS, LSB_SLOTS, OUTLIER_SLOTS
 from .detectors import CYCLE_SLOTS, LC_SLOTS, MA_MAX, MA_SLOTS, STEADY_SLOTS
 from .enums import N_CANDIDATES, N_PHASES
 from .oe_fit import FIT_SLOTS, OE_BLOCKS, OE_INFO_SLOTS
@@ -206,6 +206,7 @@ TUNER_STATE = np.dtype(
         # measurement conditioning (autotuner.conditioning)
         ("outlier", "f8", (OUTLIER_SLOTS,)),
         ("drift", "f8", (DRIFT_SLOTS,)),
+        ("lsb", "f8", (LSB_SLOTS,)),
         # diagnosis
         ("recommended_sample_time", "f8"),  # largest h the measurements support [s] (NaN: ok)
     ]

@@ -7,6 +7,10 @@ import pytest
 
 from autotuner.conditioning import (
     DR_PENDING,
+    LS_COUNT,
+    LS_GRID,
+    LS_MIN,
+    LSB_SLOTS,
     DR_RATE,
     DR_Y_REF,
     DRIFT_SLOTS,
@@ -16,6 +20,8 @@ from autotuner.conditioning import (
     drift_freeze_sample,
     drift_removed,
     drift_reset,
+    lsb_reset,
+    lsb_sample,
     outlier_reset,
     without_outlier,
 )
@@ -94,3 +100,37 @@ def test_a_drift_behind_a_transient_holds_the_freeze_until_it_settles():
     assert first is not None and first < 1000
     assert m[DR_RATE] == pytest.approx(0.01, rel=0.1)
     assert math.isfinite(m[DR_Y_REF])
+
+
+def _lsb(values):
+    m = np.zeros(LSB_SLOTS)
+    lsb_reset(m)
+    for v in values:
+        lsb_sample(m, v)
+    return m
+
+
+def test_the_lsb_is_the_smallest_change_of_a_quantized_pv():
+    q = 100.0 / 4096.0
+    t = np.arange(300) * 0.1
+    pv = 50.0 + 10.0 * (1.0 - np.exp(-t / 5.0))
+    m = _lsb(q * np.floor(pv / q + 0.5))
+    assert m[LS_GRID] == 1.0 and m[LS_COUNT] >= 20
+    assert m[LS_MIN] == pytest.approx(q, rel=1e-9)
+
+
+@pytest.mark.parametrize("kind", ["smooth", "noisy", "faint noise", "rounding"])
+def test_a_smooth_or_noisy_pv_is_not_quantized(kind):
+    t = np.arange(300) * 0.1
+    pv = 50.0 + 10.0 * (1.0 - np.exp(-t / 5.0))
+    if kind == "noisy":
+        pv = np.full(300, 50.0) + np.random.default_rng(2).normal(0.0, 0.01, 300)
+    if kind == "faint noise":  # Euclid's remainders of any reals end at the tolerance
+        pv = np.full(300, 500.0) + np.random.default_rng(2).normal(0.0, 1e-5, 300)
+    if kind == "rounding":  # changes of a few ulp are the arithmetic's: never counted
+        pv = 50.0 + np.arange(300) % 3 * 2.0 ** -40
+    m = _lsb(pv)
+    if kind == "rounding":
+        assert m[LS_COUNT] == 0.0
+    else:
+        assert m[LS_GRID] == 0.0

@@ -18,6 +18,12 @@ def _rows(condition):
     return [cd.run_case(c) for c in cd.CASES if c.condition == condition]
 
 
+def test_a_quantized_pv_is_done_at_every_operating_point():
+    rows = _rows("quantization")
+    assert len(rows) == 5
+    assert all(r["status"] == "done" and r["I"] <= 0.01 for r in rows)
+
+
 def test_spikes_are_rejected_before_the_detectors():
     rows = _rows("spikes")
     assert len(rows) == 5
