@@ -7,13 +7,13 @@ import pytest
 
 from autotuner.conditioning import (
     DR_PENDING,
+    DR_RATE,
+    DR_Y_REF,
+    DRIFT_SLOTS,
     LS_COUNT,
     LS_GRID,
     LS_MIN,
     LSB_SLOTS,
-    DR_RATE,
-    DR_Y_REF,
-    DRIFT_SLOTS,
     OL_ARMED,
     OL_COUNT,
     OUTLIER_SLOTS,
