@@ -20,7 +20,14 @@ import math
 
 import numpy as np
 
-from .conditioning import conditioned, conditioned_reset, drift_named
+from .conditioning import (
+    actuator_input,
+    actuator_limited,
+    actuator_reset,
+    conditioned,
+    conditioned_reset,
+    drift_named,
+)
 from .enums import N_CANDIDATES, N_PHASES, ErrorId, Mode, ModelForm, Phase, WarningBit
 from .identify import THETA_CRITICAL_CAP, THETA_LIMIT_CYCLE
 from .jit import inline, jit
@@ -92,6 +99,10 @@ def _start_test(st, tp, pp, ps, mode_request, sp):
         st.error = 1
         st.error_id = ErrorId.SETPOINT_CHANGED
         return
+    if actuator_limited(tp, math.inf):  # a backlash the relay cannot cross
+        st.error = 1
+        st.error_id = ErrorId.ACTUATOR_LIMITED
+        return
     st.step_sign = 1.0
     st.sp0 = sp
     st.stale_count = 0
@@ -119,6 +130,7 @@ def _start_test(st, tp, pp, ps, mode_request, sp):
     st.phase_start[Phase.FREEZE] = 0.0
     oe_record_reset(st.oe_info)
     conditioned_reset(st)
+    actuator_reset(st)
 
 
 @jit
@@ -202,7 +214,8 @@ def _after_phase(st, tp, pp, ps, pv, sp, h, current, nxt):
         st.phase_scans = 0
     st.cv = clip(st.u0 + st.u_bias + st.relay_out, pp.out_min, pp.out_max)
     if current <= Phase.SAT_RELAY2:  # the experiment: the output this scan and its pv
-        oe_record_sample(st.oe_u, st.oe_y, st.oe_info, st.cv - st.u0, pv)
+        u = actuator_input(st, tp, st.cv, h)  # the plant's input (autotuner.conditioning)
+        oe_record_sample(st.oe_u, st.oe_y, st.oe_info, u - st.u0, pv)
     pid_track(pp, ps, sp, pv, h, st.cv)
 
 

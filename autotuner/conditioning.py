@@ -313,14 +313,68 @@ def response_floor(st, floor):
 
 
 @inline
-def fit_gain(st):
+def fit_gain(st, tp):
     """The gain the record fit holds: NaN (fitted too) for a quantized pv, whose pretest
     levels are known to half an LSB only while the whole record's crossings of the LSB
-    grid tell the gain finer; else the pretest's K."""
-    return math.nan if pv_lsb(st, LSB_EVIDENCE) > 0.0 else st.K
+    grid tell the gain finer, and behind a backlash (the pretest step moved the plant's
+    input by less than B); else the pretest's K."""
+    free = pv_lsb(st, LSB_EVIDENCE) > 0.0 or tp.actuator_backlash > 0.0
+    return math.nan if free else st.K
 
 
 @inline
 def fit_drift(st):
     """Whether the record fit also fits a drift: when one was removed (what is left of it)."""
     return st.drift[DR_RATE] != 0.0
+
+
+# --- a known actuator ---------------------------------------------------------------------
+#
+# The actuator's slew limit and backlash (tuner settings actuator_rate, actuator_backlash)
+# turn the block's output into the plant's input as the simulator's actuator does
+# (plant_sim.conditions.actuated); the record of the test keeps that input, so its fit
+# identifies the plant behind the actuator. The backlash is taken centred on u0 at the start.
+
+AC_SLEWED = 0  # the slewed output [cv]
+AC_POSITION = 1  # the backlash's output [cv]
+ACTUATOR_SLOTS = 2
+
+SWING_SHARE = 0.5
+"""A relay swing (2 B at the slew limit) longer than this share of the relay-1 half period,
+or a backlash as wide as the swing, is an actuator the relay cannot swing in time."""
+
+
+@inline
+def actuator_reset(st):
+    st.actuator[AC_SLEWED] = st.u0
+    st.actuator[AC_POSITION] = st.u0
+
+
+@inline
+def actuator_input(st, tp, cv, h):
+    """The plant's input [cv] for the output cv of this scan (the actuator's state moves)."""
+    u = cv
+    m = st.actuator
+    if tp.actuator_rate > 0.0:
+        step = tp.actuator_rate * h
+        u = min(max(u, m[AC_SLEWED] - step), m[AC_SLEWED] + step)
+        m[AC_SLEWED] = u
+    if tp.actuator_backlash > 0.0:
+        half = 0.5 * tp.actuator_backlash
+        if u > m[AC_POSITION] + half:
+            m[AC_POSITION] = u - half
+        elif u < m[AC_POSITION] - half:
+            m[AC_POSITION] = u + half
+        u = m[AC_POSITION]
+    return u
+
+
+@inline
+def actuator_limited(tp, half_period):
+    """True when the relay cannot swing the actuator in time: the backlash is as wide as the
+    swing 2 B, or the slew across it takes more than SWING_SHARE of ``half_period`` [s]
+    (inf before a period is known)."""
+    swing = 2.0 * tp.relay_amplitude
+    if tp.actuator_backlash >= swing:
+        return True
+    return tp.actuator_rate > 0.0 and swing / tp.actuator_rate > SWING_SHARE * half_period

@@ -72,6 +72,7 @@ class _ErrorId(NamedTuple):
     SAMPLE_TIME_TOO_COARSE: int = 18
     PLANT_INTEGRATING: int = 19
     DRIFT: int = 20
+    ACTUATOR_LIMITED: int = 21
 
 
 ErrorId = _ErrorId()
@@ -97,6 +98,7 @@ ERROR_NAMES = (
     "sample_time_too_coarse",
     "plant_integrating",
     "drift",
+    "actuator_limited",
 )
 ERROR_MESSAGES = (
     "no error",
@@ -123,6 +125,8 @@ ERROR_MESSAGES = (
     "the method needs a self-regulating process",
     "pv drifts more than the block can remove (the linear drift measured in the freeze did "
     "not leave a steady response, or pv left the band with it)",
+    "the relay cannot swing the actuator in time (its slew across 2 B takes more than half "
+    "of the relay's half period, or its backlash is as wide as 2 B)",
 )
 
 

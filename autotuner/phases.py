@@ -10,6 +10,7 @@ It writes its own fields, sets ``st.relay_out`` (the relay's contribution to the
 import math
 
 from .conditioning import (
+    actuator_limited,
     drift_named,
     fit_drift,
     fit_gain,
@@ -411,6 +412,8 @@ def phase_relay1(st, tp, pv, t, h):
     if fault != 0:
         return _fail(st, fault)
     if st.cycle[CY_CONVERGED] == 1.0:
+        if actuator_limited(tp, 0.5 * st.cycle[CY_PERIOD]):  # (autotuner.conditioning)
+            return _fail(st, ErrorId.ACTUATOR_LIMITED)
         st.amplitude1 = st.cycle[CY_AMPLITUDE]
         st.Ku1 = ultimate_gain(tp.relay_amplitude, st.amplitude1)
         st.period1_relay = st.cycle[CY_PERIOD]
@@ -824,10 +827,10 @@ def phase_fit(st, tp, pv, t, h):
         st.fitted = 0
         fit[FIT_SST] = oe_sst(st.oe_y, st.oe_info)  # the scores' reference
         theta, a, b = _fit_start(st, h)
-        drift, gain = fit_drift(st), fit_gain(st)  # (autotuner.conditioning)
+        drift, gain = fit_drift(st), fit_gain(st, tp)  # (autotuner.conditioning)
         if oe_fit_start(fit, theta, a, b, st.oe_u, st.oe_y, st.oe_info, h, drift, gain) == 1:
             return Phase.FIT
-    elif oe_fit_step(fit, st.oe_u, st.oe_y, st.oe_info, h, fit_drift(st), fit_gain(st),
+    elif oe_fit_step(fit, st.oe_u, st.oe_y, st.oe_info, h, fit_drift(st), fit_gain(st, tp),
                      tp.fit_max_iter) == 0:
         return Phase.FIT
     if fit[FIT_DONE] == 1.0 and fit[FIT_SSE] < math.inf:

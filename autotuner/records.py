@@ -6,7 +6,7 @@ Times are in seconds, frequencies in rad/s, gains in output units per pv unit.
 
 import numpy as np
 
-from .conditioning import DRIFT_SLOTS, LSB_SLOTS, OUTLIER_SLOTS
+from .conditioning import ACTUATOR_SLOTS, DRIFT_SLOTS, LSB_SLOTS, OUTLIER_SLOTS
 from .detectors import CYCLE_SLOTS, LC_SLOTS, MA_MAX, MA_SLOTS, STEADY_SLOTS
 from .enums import N_CANDIDATES, N_PHASES
 from .oe_fit import FIT_SLOTS, OE_BLOCKS, OE_INFO_SLOTS
@@ -68,6 +68,8 @@ TUNER_PARAMS = np.dtype(
         ("noise_ratio_max", "f8"),  # noise / |K B| above which noise_high is warned
         ("record_fit", "i8"),  # 1: fit the model to the whole record, tune from the best fit
         ("fit_max_iter", "i8"),  # Levenberg-Marquardt steps of that fit (one per scan)
+        ("actuator_rate", "f8"),  # the actuator's slew limit [cv/s]; 0 = none
+        ("actuator_backlash", "f8"),  # its backlash, total width [cv]; 0 = none
     ]
 )
 
@@ -207,6 +209,7 @@ TUNER_STATE = np.dtype(
         ("outlier", "f8", (OUTLIER_SLOTS,)),
         ("drift", "f8", (DRIFT_SLOTS,)),
         ("lsb", "f8", (LSB_SLOTS,)),
+        ("actuator", "f8", (ACTUATOR_SLOTS,)),
         # diagnosis
         ("recommended_sample_time", "f8"),  # largest h the measurements support [s] (NaN: ok)
     ]

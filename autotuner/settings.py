@@ -45,6 +45,10 @@ class TunerSettings:
     whole recorded test and tune from the candidate (closed form, refined, critically damped,
     record fit) that fits the record best; false tunes from the refined model when it
     converged, else the closed form. fit_max_iter: steps of that fit, one per scan.
+    actuator_rate, actuator_backlash: the actuator's slew limit [cv units per s] and backlash
+    (total width, cv units) when known (0: none); the fit of the record replays the output
+    through them, and a relay that cannot swing the actuator in time ends in
+    actuator_limited.
     """
 
     sample_time: float = 0.01
@@ -77,6 +81,8 @@ class TunerSettings:
     noise_ratio_max: float = 0.05
     record_fit: bool = True
     fit_max_iter: int = 60
+    actuator_rate: float = 0.0
+    actuator_backlash: float = 0.0
 
     def __post_init__(self):
         _check("sample_time", self.sample_time, above=0.0, maxval=60.0)
@@ -105,6 +111,8 @@ class TunerSettings:
         _check("max_disturbance_retries", self.max_disturbance_retries, minval=0, integer=True)
         _check("noise_ratio_max", self.noise_ratio_max, above=0.0, maxval=1.0)
         _check("fit_max_iter", self.fit_max_iter, minval=1, maxval=10000, integer=True)
+        _check("actuator_rate", self.actuator_rate, minval=0.0)
+        _check("actuator_backlash", self.actuator_backlash, minval=0.0)
         if self.rule not in RULE_NAMES:
             raise SettingsError(f"rule must be one of {', '.join(RULE_NAMES)}, got {self.rule!r}")
         for f in ("refine", "tune_from_refined", "record_fit"):

@@ -40,6 +40,7 @@ operating_point = {op}
 {extra}
 [autotune]
 relay_amplitude = 5.0
+{tuner}
 [pid]
 kp = 0.2
 ti = 12.0
@@ -55,13 +56,14 @@ class Case:
     condition: str
     label: str
     extra: str = ""  # [plant] keys of the condition
+    tuner: str = ""  # [autotune] keys: what the block is told of it
     plant: str = PLANT1
     h: float = 0.1
     op: float = 50.0
 
     def config(self):
         return parse_config(TEMPLATE.format(h=self.h, plant=self.plant, op=self.op,
-                                            extra=self.extra), self.label)
+                                            extra=self.extra, tuner=self.tuner), self.label)
 
 
 CASES = (
@@ -71,8 +73,14 @@ CASES = (
            f"spike_rate = 0.002\nspike_amplitude = 10.0\nseed = {s}") for s in range(1, 6)),
     Case("drift 0.002", "drift 0.002 pv/s", "drift = 0.002"),
     Case("drift 0.05", "drift 0.05 pv/s", "drift = 0.05"),
-    Case("rate limit", "rate limit 5 cv/s", "rate_limit = 5.0"),
-    Case("backlash", "backlash 0.5 cv", "backlash = 0.5"),
+    Case("rate limit", "rate limit 5 cv/s, actuator_rate = 5", "rate_limit = 5.0",
+         "actuator_rate = 5.0"),
+    Case("backlash", "backlash 0.5 cv, actuator_backlash = 0.5", "backlash = 0.5",
+         "actuator_backlash = 0.5"),
+    Case("actuator unknown to the block", "rate limit 5 cv/s", "rate_limit = 5.0"),
+    Case("actuator unknown to the block", "backlash 0.5 cv", "backlash = 0.5"),
+    Case("actuator too slow", "rate limit 1 cv/s, actuator_rate = 1", "rate_limit = 1.0",
+         "actuator_rate = 1.0"),
     Case("sample time 0.5 s", "h = 0.5 s", h=0.5),
     Case("non-minimum phase", "(1-5s) e^-2s/((10s+1)(3s+1)(s+1))", plant=NMP),
     Case("integrating", "e^-2s/(s(5s+1))", plant=INTEGRATING),
@@ -102,8 +110,13 @@ def _done_within(rows, index_max) -> list[bool]:
     return [r["status"] == "done" and r["I"] is not None and r["I"] <= index_max for r in rows]
 
 
-def target_met(condition: str, rows: list[dict]) -> bool:
-    """Whether the rows of ``condition`` meet its target (issue 16)."""
+def target_met(condition: str, rows: list[dict]) -> bool | None:
+    """Whether the rows of ``condition`` meet its target (issue 16); None for a condition
+    without one (shown for what the block does)."""
+    if condition == "actuator unknown to the block":
+        return None
+    if condition == "actuator too slow":
+        return all(r["error"] == "actuator_limited" for r in rows)
     if condition == "quantization":
         return all(_done_within(rows, 0.01))
     if condition == "spikes":
@@ -129,6 +142,9 @@ def _fmt(v, spec) -> str:
     return "" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, spec)
 
 
+_VERDICT = {True: "met", False: "NOT met", None: "-"}
+
+
 def markdown(rows: list[dict]) -> str:
     lines = ["| condition | run | status | error | I | T1 err % | T2 err % | Ms | target |",
              "|---|---|---|---|---|---|---|---|---|"]
@@ -139,7 +155,7 @@ def markdown(rows: list[dict]) -> str:
             f"| {r['condition']} | {r['run']} | {r['status']} | {r['error']} | "
             f"{_fmt(r['I'], '.2e')} | {_fmt(r['T1_err'], '+.1f')} | "
             f"{_fmt(r['T2_err'], '+.1f')} | {_fmt(r['Ms'], '.2f')} | "
-            f"{'met' if verdict[r['condition']] else 'NOT met'} |")
+            f"{_VERDICT[verdict[r['condition']]]} |")
     return "\n".join(lines)
 
 

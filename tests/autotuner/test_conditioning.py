@@ -134,3 +134,32 @@ def test_a_smooth_or_noisy_pv_is_not_quantized(kind):
         assert m[LS_COUNT] == 0.0
     else:
         assert m[LS_GRID] == 0.0
+
+
+def test_the_new_errors_are_named_at_the_end_of_the_enum():
+    from autotuner.enums import ERROR_MESSAGES, ERROR_NAMES, ErrorId
+
+    assert (ErrorId.DRIFT, ErrorId.ACTUATOR_LIMITED) == (20, 21) == (len(ErrorId) - 2,
+                                                                       len(ErrorId) - 1)
+    assert ERROR_NAMES[20:] == ("drift", "actuator_limited")
+    assert len(ERROR_NAMES) == len(ERROR_MESSAGES) == len(ErrorId)
+
+
+@pytest.mark.parametrize("field", ["actuator_rate", "actuator_backlash"])
+def test_the_actuator_settings_are_checked(field):
+    from autotuner.settings import SettingsError, TunerSettings
+
+    with pytest.raises(SettingsError, match=f"{field} must be at least 0"):
+        TunerSettings(**{field: -1.0})
+
+
+def test_a_backlash_as_wide_as_the_swing_refuses_the_test():
+    from autotuner.enums import ErrorId, Mode
+    from autotuner.function_block import FunctionBlock
+    from autotuner.settings import PidSettings, TunerSettings
+
+    fb = FunctionBlock(TunerSettings(sample_time=0.1, relay_amplitude=1.0,
+                                     actuator_backlash=2.0), PidSettings())
+    fb.scan(50.0, 50.0, Mode.AUTO, start=False, manual_value=50.0)
+    fb.scan(50.0, 50.0, Mode.AUTO, start=True, manual_value=50.0)
+    assert fb.error_id == ErrorId.ACTUATOR_LIMITED and not fb.busy

@@ -42,6 +42,17 @@ def test_a_fast_drift_is_done_or_the_drift_error():
     assert row["status"] == "done" or row["error"] == "drift"
 
 
+def test_a_known_slew_limit_and_backlash_are_replayed_in_the_record_fit():
+    rows = _rows("rate limit") + _rows("backlash")
+    assert len(rows) == 2
+    assert all(r["status"] == "done" and r["I"] <= 0.02 for r in rows)
+
+
+def test_an_actuator_too_slow_for_the_relay_is_named():
+    (row,) = _rows("actuator too slow")
+    assert row["status"] == "error" and row["error"] == "actuator_limited"
+
+
 def test_a_coarse_scan_still_gives_the_lags():
     (row,) = _rows("sample time 0.5 s")
     assert row["status"] == "done"
