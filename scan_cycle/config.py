@@ -162,12 +162,22 @@ def _plant(table: dict) -> tuple[PlantSpec, ProcessConfig]:
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ConfigError(f"[plant] seed must be a whole number >= 0, got {v!r}")
         else:
-            process[k] = _number("plant", k, v,
-                                 minval=None if k in _SIGNED_PROCESS_KEYS else 0.0)
-    if process.get("spike_rate", 0.0) > 1.0:
-        raise ConfigError(f"[plant] spike_rate is a probability per scan, at most 1, "
-                          f"got {process['spike_rate']!r}")
+            process[k] = process_number("plant", k, v)
     return spec, ProcessConfig(**process)
+
+
+CONDITION_KEYS = ("quantization", "spike_rate", "spike_amplitude", "drift", "rate_limit",
+                  "backlash")
+"""The [plant] keys of the real signal conditions (plant_sim.conditions)."""
+
+
+def process_number(section: str, key: str, value) -> float:
+    """A number key of ProcessConfig, checked (a one-line ConfigError naming [section] key)."""
+    v = _number(section, key, value, minval=None if key in _SIGNED_PROCESS_KEYS else 0.0)
+    if key == "spike_rate" and v > 1.0:
+        raise ConfigError(f"[{section}] spike_rate is a probability per scan, at most 1, "
+                          f"got {value!r}")
+    return v
 
 
 def _settings(section: str, cls, table: dict, extra: dict):

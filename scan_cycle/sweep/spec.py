@@ -18,6 +18,11 @@
     time_constants = [0.8, 1.0]   # every lag and lead: G(s) -> G(c s)
     delay = [0.5, 1.0, 2.0]       # dead time
 
+    [conditions]                  # real signal conditions for every plant (plant_sim.conditions;
+    quantization = 0.0244         # the [plant] keys of a config: quantization, spike_rate,
+    spike_rate = 0.002            # spike_amplitude, drift, rate_limit, backlash), over each
+    spike_amplitude = 10.0        # config's own
+
 The experiments are the product plants x gain x time_constants x delay x noise x seeds. With
 zero noise the seed changes nothing, so one seed (the first) is run per zero noise level.
 Unknown keys and bad values raise SweepSpecError with a one-line message.
@@ -31,7 +36,14 @@ from pathlib import Path
 
 from plant_sim.model import PlantError, PlantSpec
 from scan_cycle.budget import too_many_experiments
-from scan_cycle.config import Config, ConfigError, check_size, load_config
+from scan_cycle.config import (
+    CONDITION_KEYS,
+    Config,
+    ConfigError,
+    check_size,
+    load_config,
+    process_number,
+)
 from scan_cycle.textfile import UnreadableInput, read_text
 
 
@@ -42,7 +54,7 @@ class SweepSpecError(ConfigError):
 _SWEEP_KEYS = ("plants", "noise_std", "noise_fraction", "seeds", "first_seed", "index",
                "family", "families")
 _GRID_KEYS = ("gain", "time_constants", "delay")
-_SECTIONS = ("sweep", "grid")
+_SECTIONS = ("sweep", "grid", "conditions")
 
 
 @dataclass(frozen=True)
@@ -114,7 +126,7 @@ class SweepSpec:
 def true_sopdt(plant: PlantSpec) -> TrueSopdt | None:
     """The SOPDT parameters of plant when it is K e^{-theta s}/((T1 s+1)(T2 s+1)) with real
     time constants (constant numerator, second-order denominator, real poles); else None."""
-    if len(plant.num) != 1 or len(plant.den) != 3:
+    if len(plant.num) != 1 or len(plant.den) != 3 or plant.integrating:
         return None
     a, b = plant.den[0] / plant.den[2], plant.den[1] / plant.den[2]
     disc = b * b - 4.0 * a
@@ -192,6 +204,19 @@ def _seeds(source, table) -> tuple[int, ...] | None:
     if message is not None:
         raise _err(source, message)
     return tuple(range(first, first + seeds))
+
+
+def _conditions(source, table: dict) -> dict:
+    """The [conditions] section checked: {key: value} for ProcessConfig."""
+    _reject_unknown(source, "conditions", table, CONDITION_KEYS)
+    try:
+        return {k: process_number("conditions", k, v) for k, v in table.items()}
+    except ConfigError as exc:
+        raise _err(source, str(exc)) from None
+
+
+def _with_conditions(cfg: Config, conditions: dict) -> Config:
+    return replace(cfg, process=replace(cfg.process, **conditions)) if conditions else cfg
 
 
 def _variants(source, base_dir: Path, plants, grid: dict) -> tuple[Variant, ...]:
@@ -294,10 +319,13 @@ def parse_sweep_spec(text: str, source: str = "<string>", base_dir: str | Path =
     if not isinstance(index, bool):
         raise _err(source, f"[sweep] index must be true or false, got {index!r}")
     seeds = _seeds(source, sweep)
+    conditions = _conditions(source, data.get("conditions", {}))
     if "family" in sweep:
         variants = _family_variants(source, sweep, grid)
     else:
         variants = _variants(source, Path(base_dir), sweep["plants"], grid)
+    variants = tuple(replace(v, config=_with_conditions(v.config, conditions))
+                     for v in variants)
     spec = SweepSpec(source, variants, noise_std, noise_fraction, seeds, index)
     message = too_many_experiments(spec.count())
     if message is not None:

@@ -66,6 +66,20 @@ def test_defaults_take_noise_and_seed_from_the_config(tmp_path):
     assert s.index is True
 
 
+def test_conditions_apply_to_every_plant_over_its_config():
+    s = spec_of('[sweep]\nplants = ["plant1.toml", "plant3.toml"]\n[conditions]\n'
+                'quantization = 0.01\ndrift = -0.002\n')
+    for v in s.variants:
+        p = v.config.process
+        assert (p.quantization, p.drift, p.spike_rate, p.backlash) == (0.01, -0.002, 0.0, 0.0)
+    plain = spec_of('[sweep]\nplants = ["plant1.toml"]\n')
+    assert plain.variants[0].config.process.quantization == 0.0
+
+
+def test_true_sopdt_of_an_integrating_plant_is_none():
+    assert true_sopdt(PlantSpec((1.0,), (5.0, 1.0, 0.0), 2.0)) is None
+
+
 def test_noise_fraction_is_of_k_times_relay_amplitude():
     s = spec_of('[sweep]\nplants = ["plant1.toml"]\nnoise_fraction = [0.01, 0.03]\nseeds = [4]\n'
                 '[grid]\ngain = [1.0, 0.5]\n')
@@ -119,6 +133,12 @@ def test_true_sopdt_only_for_real_second_order_without_zeros():
         ('[sweep]\nplants = ["plant1.toml"]\n[grid]\ngain = [0.0]\n', "[grid] gain must be"),
         ('[sweep]\nplants = ["plant1.toml"]\n[grid]\ndelay = [-1.0]\n', "[grid] delay must be"),
         ("[sweep\n", "not valid TOML"),
+        ('[sweep]\nplants = ["plant1.toml"]\n[conditions]\nnoise_std = 0.1\n',
+         "unknown key [conditions] noise_std"),
+        ('[sweep]\nplants = ["plant1.toml"]\n[conditions]\nspike_rate = 2.0\n',
+         "[conditions] spike_rate is a probability"),
+        ('[sweep]\nplants = ["plant1.toml"]\n[conditions]\nbacklash = -0.5\n',
+         "[conditions] backlash must be at least 0"),
     ],
 )
 def test_bad_specs_are_one_line_errors(body, message):
