@@ -130,15 +130,16 @@ def test_start_enters_freeze_and_holds_the_output_before_start():
     u0 = s["u0"]
     assert s["step_sign"] == 1.0
     assert (s["old_kp"], s["old_ti"], s["old_td"]) == blk.pid()
-    # freeze: the output is held whatever pv does
+    # freeze: the output is held whatever pv does (a pv that wanders without drifting: a
+    # steady drift extends the freeze, autotuner.conditioning)
+    freeze_pv = [1.9 + 0.01 * (k % 3) for k in range(19)] + [1.91]
     for k in range(19):
-        assert blk.scan(1.9 + 0.01 * k, 2.0, start=True) == u0
+        assert blk.scan(freeze_pv[k], 2.0, start=True) == u0
         assert blk.s["phase"] == Phase.FREEZE
     # then the relay steps up by B
-    assert blk.scan(2.0, 2.0, start=True) == pytest.approx(u0 + B, rel=1e-15)
+    assert blk.scan(freeze_pv[-1], 2.0, start=True) == pytest.approx(u0 + B, rel=1e-15)
     assert blk.s["phase"] == Phase.GAIN_PRETEST
-    assert blk.s["y0"] == pytest.approx(np.mean([1.9 + 0.01 * k for k in range(19)] + [2.0]),
-                                        rel=1e-12)
+    assert blk.s["y0"] == pytest.approx(np.mean(freeze_pv), rel=1e-12)
 
 
 def test_start_in_automatic_without_integral_action_freezes_the_last_output():
