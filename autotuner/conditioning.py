@@ -13,8 +13,8 @@ The threshold [pv units] is SPIKE_SHARE of the pretest step |K B| or SPIKE_NOISE
 noise, whichever is larger; in the pretest, before K is known, SPIKE_SHARE of the response
 so far |pv - y0| instead of the step. In the freeze the output is held and pv should be
 still: a suspect scan there (SPIKE_NOISE times the spread of the freeze's pv differences so
-far, after FREEZE_SCANS scans) is always replaced, so a spike biases neither y0 nor the
-noise estimate.
+far, after FREEZE_SCANS of them, wider while they are few) is always replaced, so a spike
+biases neither y0 nor the noise estimate.
 """
 
 import math
@@ -34,7 +34,9 @@ SPIKE_SHARE = 0.5
 SPIKE_NOISE = 8.0
 """... or of this many noise standard deviations, whichever is larger."""
 FREEZE_SCANS = 3
-"""Scans of the freeze before its spread of pv differences is trusted."""
+"""Differences of the freeze's pv before their spread is used ..."""
+FREEZE_CONFIDENT = 30.0
+"""... widened by sqrt(FREEZE_CONFIDENT / n) below this many."""
 ROUNDING = 1e-9
 """Jumps below this (relative to 1 + |pv|) are rounding, never suspect."""
 
@@ -52,8 +54,9 @@ def spike_threshold(st, tp, freeze, pretest):
     threshold = 0.0
     if freeze:
         n = st.phase_scans - 2  # pv differences the freeze has summed
-        if n >= FREEZE_SCANS:
-            spread = SPIKE_NOISE * math.sqrt(st.dy2_sum / (2.0 * n))
+        if n >= FREEZE_SCANS:  # (wider while the spread rests on few differences)
+            confidence = max(1.0, math.sqrt(FREEZE_CONFIDENT / n))
+            spread = SPIKE_NOISE * confidence * math.sqrt(st.dy2_sum / (2.0 * n))
             threshold = max(spread, ROUNDING * (1.0 + abs(st.outlier[OL_PREV])))
     elif math.isfinite(st.K_pretest):
         threshold = SPIKE_SHARE * abs(st.K_pretest * tp.relay_amplitude)
