@@ -9,9 +9,10 @@ from then on a suspect scan is replaced by the last accepted pv. A jump that sta
 process's: it is taken from the next scan on (armed, one scan late). Until a spike has been
 seen, nothing is replaced, so a process without spikes is measured as before.
 
-The threshold [pv units] is SPIKE_SHARE of the pretest step |K B| or SPIKE_NOISE times the
-noise, whichever is larger; in the pretest, before K is known, SPIKE_SHARE of the response
-so far |pv - y0| instead of the step. In the freeze the output is held and pv should be
+The threshold [pv units] is SPIKE_SHARE of the pretest step |K B|, SPIKE_NOISE times the
+noise or SPIKE_RISE times the largest change between accepted scans, whichever is largest;
+in the pretest, before K is known, SPIKE_SHARE of the response so far |pv - y0| instead of
+the step. In the freeze the output is held and pv should be
 still: a suspect scan there (SPIKE_NOISE times the spread of the freeze's pv differences so
 far, after FREEZE_SCANS of them, wider while they are few) is always replaced, so a spike
 biases neither y0 nor the noise estimate.
@@ -27,12 +28,17 @@ OL_PREV = 1  # last accepted pv [pv units]
 OL_SUSPECT = 2  # 1: the last scan jumped by more than the threshold
 OL_ARMED = 3  # 1: a spike has been seen, suspect scans are replaced
 OL_COUNT = 4  # spikes seen
-OUTLIER_SLOTS = 5
+OL_RISE = 5  # largest change between accepted scans [pv units]
+OUTLIER_SLOTS = 6
 
 SPIKE_SHARE = 0.5
 """A jump of this share of the pretest step |K B| in one scan is suspect ..."""
 SPIKE_NOISE = 8.0
-"""... or of this many noise standard deviations, whichever is larger."""
+"""... or of this many noise standard deviations, ..."""
+SPIKE_RISE = 3.0
+"""... or of this many times the largest change between accepted scans (a relay loop scanned
+coarsely moves pv by much of |K B| in a scan: that is the process, not a spike), whichever
+is largest."""
 FREEZE_SCANS = 3
 """Differences of the freeze's pv before their spread is used ..."""
 FREEZE_CONFIDENT = 30.0
@@ -62,7 +68,9 @@ def spike_threshold(st, tp, freeze, pretest):
         threshold = SPIKE_SHARE * abs(st.K_pretest * tp.relay_amplitude)
     elif pretest:
         threshold = SPIKE_SHARE * abs(st.outlier[OL_PREV] - st.y0)
-    return max(threshold, SPIKE_NOISE * st.noise_std) if threshold > 0.0 else 0.0
+    if threshold > 0.0 and not freeze:
+        threshold = max(threshold, SPIKE_NOISE * st.noise_std, SPIKE_RISE * st.outlier[OL_RISE])
+    return threshold
 
 
 @inline
@@ -77,15 +85,19 @@ def without_outlier(m, pv, threshold, replace):
         m[OL_PREV] = pv
     elif m[OL_SUSPECT] == 1.0:
         m[OL_SUSPECT] = 0.0
-        if abs(pv - m[OL_PREV]) <= 0.5 * threshold:  # back: the suspect was a spike
+        change = abs(pv - m[OL_PREV])
+        if change <= 0.5 * threshold:  # back: the suspect was a spike
             m[OL_ARMED] = 1.0
             m[OL_COUNT] += 1.0
+        else:  # the jump stayed: the process's
+            m[OL_RISE] = max(m[OL_RISE], change)
         m[OL_PREV] = pv
     elif threshold > 0.0 and abs(pv - m[OL_PREV]) > threshold:
         m[OL_SUSPECT] = 1.0
         if m[OL_ARMED] == 1.0 or replace:
             out = m[OL_PREV]
     else:
+        m[OL_RISE] = max(m[OL_RISE], abs(pv - m[OL_PREV]))
         m[OL_PREV] = pv
     return out
 

@@ -58,6 +58,13 @@ def test_armed_a_real_step_is_taken_one_scan_late():
     assert out[6:] == [0.0, 10.0, 10.0]
 
 
+def test_the_largest_accepted_change_is_kept_for_the_threshold():
+    from autotuner.conditioning import OL_RISE
+
+    m, _ = _filtered([0.0, 0.5, 1.5, 9.0, 9.0, 8.0], 4.0)  # 7.5 jumped and stayed
+    assert m[OL_RISE] == 7.5 and m[OL_ARMED] == 0.0
+
+
 def test_replace_replaces_the_first_spike_too_and_threshold_zero_is_off():
     values = [2.0, 2.0, 7.0, 2.0, 2.0]
     assert _filtered(values, 1.0, replace=True)[1] == [2.0] * 5
