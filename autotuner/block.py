@@ -20,6 +20,14 @@ import math
 
 import numpy as np
 
+from .conditioning import (
+    actuator_input,
+    actuator_limited,
+    actuator_reset,
+    conditioned,
+    conditioned_reset,
+    drift_named,
+)
 from .enums import (
     N_CANDIDATES,
     N_PHASES,
@@ -100,6 +108,10 @@ def _start_test(st, tp, pp, ps, mode_request, sp):
         st.error = 1
         st.error_id = ErrorId.SETPOINT_CHANGED
         return
+    if actuator_limited(tp, math.inf):  # a backlash the relay cannot cross
+        st.error = 1
+        st.error_id = ErrorId.ACTUATOR_LIMITED
+        return
     st.step_sign = 1.0
     st.sp0 = sp
     st.stale_count = 0
@@ -128,6 +140,8 @@ def _start_test(st, tp, pp, ps, mode_request, sp):
     st.phase = Phase.FREEZE
     st.phase_start[Phase.FREEZE] = 0.0
     oe_record_reset(st.oe_info)
+    conditioned_reset(st)
+    actuator_reset(st)
 
 
 @jit
@@ -183,8 +197,11 @@ def _finish(st, tp, pp, ps, pv, sp, h):
 
 @inline
 def _tuning_scan(st, tp, pp, ps, pv, sp, h):
+    """A scan of the test on pv conditioned (autotuner.conditioning: a single-scan outlier
+    replaced, a drift removed)."""
     st.tune_scans += 1
     st.phase_scans += 1
+    pv = conditioned(st, tp, pv, h)
     current = st.phase
     nxt = run_phase(st, tp, pv, st.tune_scans * h, h)
     _after_phase(st, tp, pp, ps, pv, sp, h, current, nxt)
@@ -208,7 +225,8 @@ def _after_phase(st, tp, pp, ps, pv, sp, h, current, nxt):
         st.phase_scans = 0
     st.cv = clip(st.u0 + st.u_bias + st.relay_out, pp.out_min, pp.out_max)
     if current <= Phase.SAT_RELAY2:  # the experiment: the output this scan and its pv
-        oe_record_sample(st.oe_u, st.oe_y, st.oe_info, st.cv - st.u0, pv)
+        u = actuator_input(st, tp, st.cv, h)  # the plant's input (autotuner.conditioning)
+        oe_record_sample(st.oe_u, st.oe_y, st.oe_info, u - st.u0, pv)
         if current >= Phase.GAIN_PRETEST:  # the process upset, from y0 (known after freeze)
             excursion = abs(pv - st.y0)
             st.max_excursion = max(st.max_excursion, excursion)
@@ -247,7 +265,7 @@ def _supervise(st, tp, pv, sp, mode_request, abort_edge, pv_fresh):
     if not (abs(sp - st.sp0) <= tp.setpoint_tol):
         return ErrorId.SETPOINT_CHANGED
     if st.phase > Phase.FREEZE and abs(pv - st.y0) > _pv_band(st, tp):
-        return ErrorId.PV_OUT_OF_BAND
+        return drift_named(st, ErrorId.PV_OUT_OF_BAND)
     st.pv_slope = (pv - st.pv_good) / (st.stale_count + 1)
     st.pv_good = pv
     st.stale_count = 0

@@ -81,6 +81,8 @@ class _ErrorId(NamedTuple):
     IO_FAULT: int = 17
     SAMPLE_TIME_TOO_COARSE: int = 18
     PLANT_INTEGRATING: int = 19
+    DRIFT: int = 20
+    ACTUATOR_LIMITED: int = 21
 
 
 ErrorId = _ErrorId()
@@ -105,6 +107,8 @@ ERROR_NAMES = (
     "io_fault",
     "sample_time_too_coarse",
     "plant_integrating",
+    "drift",
+    "actuator_limited",
 )
 ERROR_MESSAGES = (
     "no error",
@@ -129,6 +133,10 @@ ERROR_MESSAGES = (
     "recommended_sample_time",
     "the process is integrating (pv ramps after the relay step, no time constant in sight); "
     "the method needs a self-regulating process",
+    "pv drifts more than the block can remove (the linear drift measured in the freeze did "
+    "not leave a steady response, or pv left the band with it)",
+    "the relay cannot swing the actuator in time (its slew across 2 B takes more than half "
+    "of the relay's half period, or its backlash is as wide as 2 B)",
 )
 
 

@@ -9,6 +9,15 @@ It writes its own fields, sets ``st.relay_out`` (the relay's contribution to the
 
 import math
 
+from .conditioning import (
+    actuator_limited,
+    drift_named,
+    fit_drift,
+    fit_gain,
+    freeze_pending,
+    freeze_y0,
+    response_floor,
+)
 from .detectors import (
     CY_A_HIST,
     CY_A_LAST,
@@ -181,7 +190,9 @@ def phase_freeze(st, tp, pv, t, h):
     st.relay_out = 0.0
     if st.phase_scans * h < tp.freeze_time - 0.5 * h or st.phase_scans < 3:
         return Phase.FREEZE
-    st.y0 = st.y_sum / st.phase_scans
+    if freeze_pending(st):  # a drift still settling (autotuner.conditioning)
+        return Phase.FREEZE
+    st.y0 = freeze_y0(st, st.y_sum / st.phase_scans)
     st.noise_std = math.sqrt(st.dy2_sum / (2.0 * (st.phase_scans - 1)))
     if st.noise_std <= RESPONSE_EPS * (1.0 + abs(st.y0)):
         st.noise_std = 0.0  # rounding, not noise
@@ -223,7 +234,8 @@ def phase_gain_pretest(st, tp, pv, t, h):
     if st.response_scans == 0:
         if t_phase > tp.pretest_timeout:
             return _fail(st, ErrorId.NO_RESPONSE)
-        if abs(pv - st.y0) <= max(RESPONSE_EPS * (1.0 + abs(st.y0)), 5.0 * st.noise_std):
+        floor = max(RESPONSE_EPS * (1.0 + abs(st.y0)), 5.0 * st.noise_std)
+        if abs(pv - st.y0) <= response_floor(st, floor):  # (autotuner.conditioning)
             return Phase.GAIN_PRETEST
         st.response_scans = st.phase_scans
     window = max(tp.steady_window / h, float(st.response_scans))
@@ -235,11 +247,11 @@ def phase_gain_pretest(st, tp, pv, t, h):
     if st.steady[SS_GROW] >= SIGNATURE_DOUBLINGS:
         return _fail(st, ErrorId.PLANT_NOT_STABLE)
     if st.steady[SS_FLAT] >= SIGNATURE_DOUBLINGS or st.steady[SS_RAMP] >= RAMP_WINDOWS:
-        return _fail(st, ErrorId.PLANT_INTEGRATING)
+        return _fail(st, drift_named(st, ErrorId.PLANT_INTEGRATING))
     if steady == 0 and t_phase > _pretest_timeout(st, tp, window * h):
         if st.steady[SS_RAMP] >= 3.0:
-            return _fail(st, ErrorId.PLANT_INTEGRATING)
-        return _fail(st, ErrorId.NO_STEADY_STATE)
+            return _fail(st, drift_named(st, ErrorId.PLANT_INTEGRATING))
+        return _fail(st, drift_named(st, ErrorId.NO_STEADY_STATE))
     if steady == 0:
         return Phase.GAIN_PRETEST
     st.pretest_predicted = 1 if steady == 2 else 0
@@ -458,6 +470,8 @@ def phase_relay1(st, tp, pv, t, h):
         return _fail(st, fault)
     short = _short_settled(st, tp, cycles_before)
     if st.cycle[CY_CONVERGED] == 1.0:
+        if actuator_limited(tp, 0.5 * st.cycle[CY_PERIOD]):  # (autotuner.conditioning)
+            return _fail(st, ErrorId.ACTUATOR_LIMITED)
         st.amplitude1 = st.cycle[CY_AMPLITUDE]
         st.Ku1 = ultimate_gain(tp.relay_amplitude, st.amplitude1)
         st.period1_relay = st.cycle[CY_PERIOD]
@@ -886,7 +900,7 @@ def _candidate(st, i):
 def _score(st, i, h):
     """Candidate i's fit on the record [%] (stored in cand_fit; NaN without the model)."""
     K, theta, a, b = _candidate(st, i)
-    sse = oe_model_sse(K, theta, a, b, st.oe_u, st.oe_y, st.oe_info, h, False)
+    sse = oe_model_sse(K, theta, a, b, st.oe_u, st.oe_y, st.oe_info, h, fit_drift(st))
     st.cand_fit[i] = fit_percent(sse, st.oe_fit[FIT_SST]) if sse < math.inf else math.nan
     return st.cand_fit[i]
 
@@ -920,24 +934,25 @@ def phase_fit(st, tp, pv, t, h):
     step per scan), then the candidate that fits the record best is chosen for tuning.
 
     The fit holds the pretest's gain (not the noisy pretest refit's, which depends on the
-    closed form's a and b). With noise a second fit, from the first's result, fits the gain
-    too, and replaces it when it fits the freeze and the pretest (where the record shows the
-    static response) better: a noisy pretest of a slow process can end before the settling
-    is seen, while a gain fitted to a high-order process trades the static gain for the
-    shape of the cycles."""
+    closed form's a and b), unless autotuner.conditioning.fit_gain frees it. With noise a
+    second fit, from the first's result, fits the gain too, and replaces it when it fits the
+    freeze and the pretest (where the record shows the static response) better: a noisy
+    pretest of a slow process can end before the settling is seen, while a gain fitted to a
+    high-order process trades the static gain for the shape of the cycles."""
     st.relay_out = 0.0
     fit = st.oe_fit
-    gain = st.K_pretest if st.fit_stage == 0 else math.nan
+    drift = fit_drift(st)  # (autotuner.conditioning)
+    gain = fit_gain(st, tp) if st.fit_stage == 0 else math.nan
     if st.phase_scans == 1:
         st.fitted = 0
         st.fit_stage = 0
-        gain = st.K_pretest
+        gain = fit_gain(st, tp)
         fit[FIT_SST] = oe_sst(st.oe_y, st.oe_info)  # the scores' reference
         theta, a, b = _fit_start(st, h)
-        if oe_fit_start(fit, theta, a, b, st.oe_u, st.oe_y, st.oe_info, h, False, gain,
+        if oe_fit_start(fit, theta, a, b, st.oe_u, st.oe_y, st.oe_info, h, drift, gain,
                         _theta_floor(st)) == 1:
             return Phase.FIT
-    elif oe_fit_step(fit, st.oe_u, st.oe_y, st.oe_info, h, False, gain, tp.fit_max_iter) == 0:
+    elif oe_fit_step(fit, st.oe_u, st.oe_y, st.oe_info, h, drift, gain, tp.fit_max_iter) == 0:
         return Phase.FIT
     if fit[FIT_DONE] == 1.0 and fit[FIT_SSE] < math.inf:
         K = fit[FIT_K]
@@ -953,9 +968,9 @@ def phase_fit(st, tp, pv, t, h):
             st.fitted = 1
             if held:
                 st.fit_sse_held = pretest_sse
-    if st.fit_stage == 0 and st.noise_std > 0.0 and st.fitted == 1:
+    if st.fit_stage == 0 and st.noise_std > 0.0 and st.fitted == 1 and not math.isnan(gain):
         st.fit_stage = 1
-        if oe_fit_start(fit, st.ftheta, st.fa, st.fb, st.oe_u, st.oe_y, st.oe_info, h, False,
+        if oe_fit_start(fit, st.ftheta, st.fa, st.fb, st.oe_u, st.oe_y, st.oe_info, h, drift,
                         math.nan, _theta_floor(st)) == 1:
             return Phase.FIT
     best = -math.inf

@@ -6,6 +6,7 @@ Times are in seconds, frequencies in rad/s, gains in output units per pv unit.
 
 import numpy as np
 
+from .conditioning import ACTUATOR_SLOTS, DRIFT_SLOTS, LSB_SLOTS, OUTLIER_SLOTS
 from .detectors import CYCLE_SLOTS, LC_SLOTS, MA_MAX, MA_SLOTS, STEADY_SLOTS
 from .enums import N_CANDIDATES, N_PHASES
 from .oe_fit import FIT_SLOTS, OE_BLOCKS, OE_INFO_SLOTS
@@ -68,6 +69,8 @@ TUNER_PARAMS = np.dtype(
         ("record_fit", "i8"),  # 1: fit the model to the whole record, tune from the best fit
         ("fit_max_iter", "i8"),  # Levenberg-Marquardt steps of that fit (one per scan)
         ("profile", "i8"),  # test sequence (autotuner.enums.Profile)
+        ("actuator_rate", "f8"),  # the actuator's slew limit [cv/s]; 0 = none
+        ("actuator_backlash", "f8"),  # its backlash, total width [cv]; 0 = none
     ]
 )
 
@@ -210,6 +213,11 @@ TUNER_STATE = np.dtype(
         ("slope_steps", "i8"),  # raises of the saturation relay's slope in the phase
         ("max_excursion", "f8"),  # largest |pv - y0| since the pretest step [pv units]
         ("pretest_excursion", "f8"),  # the same over the gain pretest [pv units]
+        # measurement conditioning (autotuner.conditioning)
+        ("outlier", "f8", (OUTLIER_SLOTS,)),
+        ("drift", "f8", (DRIFT_SLOTS,)),
+        ("lsb", "f8", (LSB_SLOTS,)),
+        ("actuator", "f8", (ACTUATOR_SLOTS,)),
         # diagnosis
         ("recommended_sample_time", "f8"),  # largest h the measurements support [s] (NaN: ok)
     ]

@@ -128,6 +128,12 @@ class TunerSettings:
                                "candidate that fits the record best")
     fit_max_iter: int = setting(60, "iterations", "steps of the record fit (one per scan)",
                                 minval=1, maxval=10000, integer=True)
+    actuator_rate: float = setting(0.0, "cv/s", "the actuator's slew limit when known (0: "
+                                   "none): the record fit replays the output through it, and a "
+                                   "relay that cannot swing it in time ends in actuator_limited",
+                                   minval=0.0)
+    actuator_backlash: float = setting(0.0, "cv", "the actuator's backlash, total width, when "
+                                       "known (0: none), replayed the same way", minval=0.0)
     profile: str = setting("short", "", "test sequence: short ends each phase once what it "
                            "feeds is known and skips the saturation relays (needs record_fit);"
                            " paper runs the paper's converged sequence", choices=PROFILE_NAMES)

@@ -6,6 +6,8 @@ written from the fields by tools/config_doc.py; unknown keys are an error):
     [scan]      ScanConfig: sample time, duration, start and post time
     [plant]     PlantSpec (num, den or FACTORED_FORM gain, lags, leads; delay, required)
                 and ProcessConfig (noise, seed, operating point, load step)
+                and the real signal conditions (plant_sim.conditions): quantization,
+                spike_rate, spike_amplitude, drift, rate_limit, backlash (0 = off)
     [autotune]  the tuner settings (autotuner.settings.TunerSettings, except sample_time)
     [pid]       the PID settings before the test (autotuner.settings.PidSettings)
     [opcua]     the OPC UA server, nodes and security (scan_cycle.opcua.settings)
@@ -48,6 +50,15 @@ class ProcessConfig:
                                      "out_max); the setpoint is the matching pv", minval=0.0)
     load_step: float = setting(0.0, "cv", "load step added to the plant input")
     load_time: float = setting(0.0, "s", "time of the load step", minval=0.0)
+    quantization: float = setting(0.0, "pv", "measurement resolution (LSB); 0 = none",
+                                  minval=0.0)
+    spike_rate: float = setting(0.0, "per scan", "probability of a single-scan spike",
+                                minval=0.0, maxval=1.0)
+    spike_amplitude: float = setting(0.0, "pv", "spike size, sign at random", minval=0.0)
+    drift: float = setting(0.0, "pv/s", "linear drift of the measurement")
+    rate_limit: float = setting(0.0, "cv/s", "actuator slew limit; 0 = none", minval=0.0)
+    backlash: float = setting(0.0, "cv", "actuator backlash, total width; 0 = none",
+                              minval=0.0)
 
 
 @dataclass(frozen=True)
@@ -77,6 +88,7 @@ FACTORED_FORM = {
     "gain": ("pv/cv", "static gain K (with lags and leads, in place of num and den)"),
     "lags": ("s", "time constants T of the factors 1/(T s + 1); a list"),
     "leads": ("s", "time constants T of the factors (T s + 1); a list"),
+    "integrating": ("", "true: one more pole at 0 (an integrating plant) with gain/lags"),
 }
 # Each section's keys: the fields of these dataclasses (and for [plant] FACTORED_FORM), less
 # those set from another section (INHERITED). docs/config.md is written from them.
@@ -142,7 +154,7 @@ def _plant(table: dict) -> tuple[PlantSpec, ProcessConfig]:
         raise ConfigError("[plant] delay is required (dead time in s; 0 for none)")
     delay = _number("plant", "delay", table["delay"], **_bounds(PlantSpec, "delay"))
     polynomial = "num" in table or "den" in table
-    factored = any(k in table for k in ("gain", "lags", "leads"))
+    factored = any(k in table for k in ("gain", "lags", "leads", "integrating"))
     try:
         if polynomial and factored:
             raise ConfigError("[plant] give either num/den or gain/lags/leads, not both")
@@ -157,11 +169,16 @@ def _plant(table: dict) -> tuple[PlantSpec, ProcessConfig]:
         elif factored:
             if "gain" not in table:
                 raise ConfigError("[plant] gain is required with lags/leads")
+            integrating = table.get("integrating", False)
+            if not isinstance(integrating, bool):
+                raise ConfigError(f"[plant] integrating must be true or false, "
+                                  f"got {integrating!r}")
             spec = PlantSpec.from_factored(
                 _number("plant", "gain", table["gain"]),
                 _numbers("plant", "lags", table.get("lags", [])),
                 _numbers("plant", "leads", table.get("leads", [])),
                 delay,
+                integrating,
             )
         else:
             raise ConfigError("[plant] needs num and den, or gain (and lags, leads)")
@@ -175,8 +192,19 @@ def _plant(table: dict) -> tuple[PlantSpec, ProcessConfig]:
                 raise ConfigError(f"[plant] {k} must be a whole number >= {bounds['minval']}, "
                                   f"got {v!r}")
         else:
-            process[k] = _number("plant", k, v, **bounds)
+            process[k] = process_number("plant", k, v)
     return spec, ProcessConfig(**process)
+
+
+CONDITION_KEYS = ("quantization", "spike_rate", "spike_amplitude", "drift", "rate_limit",
+                  "backlash")
+"""The [plant] keys of the real signal conditions (plant_sim.conditions)."""
+
+
+def process_number(section: str, key: str, value) -> float:
+    """A number key of ProcessConfig within its bounds (a one-line ConfigError naming
+    [section] key)."""
+    return _number(section, key, value, **_bounds(ProcessConfig, key))
 
 
 def _settings(section: str, cls, table: dict, extra: dict):

@@ -12,6 +12,7 @@ from autotuner.identify import time_constants
 from autotuner.records import PID_STATE, TUNER_STATE, new_record
 from autotuner.result import THETA_SOURCES
 from autotuner.settings import PidSettings, TunerSettings
+from plant_sim.conditions import signal_tuple, spike_generator
 from plant_sim.kernel import advance, output
 from plant_sim.model import PlantSpec, discretize
 from scan_cycle.sim_loop import run_simulation
@@ -130,15 +131,16 @@ def test_start_enters_freeze_and_holds_the_output_before_start():
     u0 = s["u0"]
     assert s["step_sign"] == 1.0
     assert (s["old_kp"], s["old_ti"], s["old_td"]) == blk.pid()
-    # freeze: the output is held whatever pv does
+    # freeze: the output is held whatever pv does (a pv that wanders without drifting: a
+    # steady drift extends the freeze, autotuner.conditioning)
+    freeze_pv = [1.9 + 0.01 * (k % 3) for k in range(19)] + [1.91]
     for k in range(19):
-        assert blk.scan(1.9 + 0.01 * k, 2.0, start=True) == u0
+        assert blk.scan(freeze_pv[k], 2.0, start=True) == u0
         assert blk.s["phase"] == Phase.FREEZE
     # then the relay steps up by B
-    assert blk.scan(2.0, 2.0, start=True) == pytest.approx(u0 + B, rel=1e-15)
+    assert blk.scan(freeze_pv[-1], 2.0, start=True) == pytest.approx(u0 + B, rel=1e-15)
     assert blk.s["phase"] == Phase.GAIN_PRETEST
-    assert blk.s["y0"] == pytest.approx(np.mean([1.9 + 0.01 * k for k in range(19)] + [2.0]),
-                                        rel=1e-12)
+    assert blk.s["y0"] == pytest.approx(np.mean(freeze_pv), rel=1e-12)
 
 
 def test_start_in_automatic_without_integral_action_freezes_the_last_output():
@@ -405,7 +407,8 @@ def run_plant(gain=2.0, lags=(10.0, 2.0), delay=3.0, u_init=1.0, out_min=-10.0, 
     n = run_simulation(
         blk.st, blk.tp, blk.pp, blk.ps,
         *dp.kernel_args(ps),
-        np.random.default_rng(seed), noise_std, n_max + 1, 0.0, gain * u_init, u_init,
+        np.random.default_rng(seed), noise_std, signal_tuple(sample_time=h),
+        np.array([u_init, u_init]), spike_generator(seed), n_max + 1, 0.0, gain * u_init, u_init,
         start_scan, post_scans, n_max, pv, cv, ph, np.array([0, n_max]),
     )
     return blk, n, pv[:n], cv[:n], ph[:n]
