@@ -10,12 +10,14 @@ It writes its own fields, sets ``st.relay_out`` (the relay's contribution to the
 import math
 
 from .conditioning import (
+    LSB_EVIDENCE,
     actuator_limited,
     drift_named,
     fit_drift,
     fit_gain,
     freeze_pending,
     freeze_y0,
+    pv_lsb,
     response_floor,
 )
 from .detectors import (
@@ -239,8 +241,10 @@ def phase_gain_pretest(st, tp, pv, t, h):
             return Phase.GAIN_PRETEST
         st.response_scans = st.phase_scans
     window = max(tp.steady_window / h, float(st.response_scans))
-    # noise-free only: the extrapolation amplifies the noise of the window changes
-    predict = PREDICT_SHARE if tp.profile == Profile.SHORT and st.noise_std == 0.0 else 0.0
+    # noise-free and unquantized only: the extrapolation amplifies the noise, and the
+    # rounding, of the window changes
+    smooth = st.noise_std == 0.0 and pv_lsb(st, LSB_EVIDENCE) == 0.0
+    predict = PREDICT_SHARE if tp.profile == Profile.SHORT and smooth else 0.0
     steady = steady_update(st.steady, pv, window, st.y0, tp.steady_tol, st.noise_std,
                            MAX_WINDOW_SHARE * tp.pretest_timeout / h, predict)
     window *= st.steady[SS_SCALE]  # the window in use
@@ -924,8 +928,9 @@ def _theta_floor(st):
     """Least dead time a model may have [s]: noise-free, the timer saw no response before
     the measured dead time, so a model that answers sooner (a lead or a fast lag fitted in
     its place) would be tuned for a loop faster than the process; 0 with noise (the timer is
-    late by the noise threshold)."""
-    return st.dead_time if st.noise_std == 0.0 and st.dead_time > 0.0 else 0.0
+    late by the noise threshold) or with a quantized pv (late by the LSB)."""
+    exact = st.noise_std == 0.0 and pv_lsb(st, LSB_EVIDENCE) == 0.0
+    return st.dead_time if exact and st.dead_time > 0.0 else 0.0
 
 
 @jit
