@@ -204,7 +204,11 @@ CONDITION_KEYS = ("quantization", "spike_rate", "spike_amplitude", "drift", "rat
 def process_number(section: str, key: str, value) -> float:
     """A number key of ProcessConfig within its bounds (a one-line ConfigError naming
     [section] key)."""
-    return _number(section, key, value, **_bounds(ProcessConfig, key))
+    v = _number(section, key, value)
+    if key == "spike_rate" and v > 1.0:
+        raise ConfigError(f"[{section}] spike_rate is a probability per scan, at most 1, "
+                          f"got {value!r}")
+    return _number(section, key, v, **_bounds(ProcessConfig, key))
 
 
 def _settings(section: str, cls, table: dict, extra: dict):
