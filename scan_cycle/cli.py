@@ -174,14 +174,20 @@ def _can(args) -> int:
           f"{c.alive_skipped} skipped and {c.alive_wrong} wrong alive counters, "
           f"{c.stale_scans} stale scans")
     d["bus"] = dict(c.__dict__)
+    return _finish_session(args, x, d, timing, c.fault)
+
+
+def _finish_session(args, x, d: dict, timing, fault: str | None) -> int:
+    """The end of a session over a process I/O (CAN, OPC UA): the real-time timing, the
+    outputs, the I/O fault on stderr; the exit status."""
     if timing is not None:
         d["timing"] = timing.to_dict()
         print(f"Timing: lateness p50 {1e3 * timing.lateness_p50:.3f} ms, p99 "
               f"{1e3 * timing.lateness_p99:.3f} ms, max {1e3 * timing.lateness_max:.3f} ms, "
               f"{timing.overruns} overruns")
     _write_outputs(args, x, d)
-    if c.fault:
-        print(f"autotune: error: {c.fault}", file=sys.stderr)
+    if fault:
+        print(f"autotune: error: {fault}", file=sys.stderr)
         return 1
     return 0 if d["status"] == "done" else 1
 
@@ -250,16 +256,7 @@ def _opcua(args) -> int:
     d["opcua"] = {"endpoint": settings.endpoint, "security_policy": settings.security_policy,
                   "security_mode": settings.security_mode, "user": settings.user or None,
                   "clock": "realtime" if args.realtime else "lockstep", **c.__dict__}
-    if timing is not None:
-        d["timing"] = timing.to_dict()
-        print(f"Timing: lateness p50 {1e3 * timing.lateness_p50:.3f} ms, p99 "
-              f"{1e3 * timing.lateness_p99:.3f} ms, max {1e3 * timing.lateness_max:.3f} ms, "
-              f"{timing.overruns} overruns")
-    _write_outputs(args, x, d)
-    if c.fault:
-        print(f"autotune: error: {c.fault}", file=sys.stderr)
-        return 1
-    return 0 if d["status"] == "done" else 1
+    return _finish_session(args, x, d, timing, c.fault)
 
 
 def _opcua_emulator(args) -> int:

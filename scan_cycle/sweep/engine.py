@@ -108,6 +108,16 @@ def _f(v) -> float:
     return NAN if v is None else float(v)
 
 
+def run_status(result) -> tuple[str, str]:
+    """(status, error name) of a sweep row for a TuneResult: done, or error with the error's
+    name (simulation_too_short when the test was still running at max_duration)."""
+    if result.status == "busy":
+        return "error", "simulation_too_short"
+    if result.error is not None:
+        return "error", result.error["name"]
+    return "done", ""
+
+
 def run_task(index: int, task: Task) -> dict:
     """Run one experiment of the sweep and return its row (never raises for a bad run)."""
     v = _VARIANTS[task.variant]
@@ -131,12 +141,7 @@ def run_task(index: int, task: Task) -> dict:
     r = x.result
     row.update(scans=x.scans, kernel_s=x.wall_time_s,
                warnings="+".join(w["name"] for w in r.warnings))
-    if r.status == "busy":
-        row["error"] = "simulation_too_short"
-    elif r.error is not None:
-        row["error"] = r.error["name"]
-    else:
-        row["status"] = "done"
+    row["status"], row["error"] = run_status(r)
     if row["status"] != "done" or r.model is None:
         return row
     m = r.model

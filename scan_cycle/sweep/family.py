@@ -18,6 +18,7 @@ from plant_sim.reference import ar_index, ar_reference, best_sopdt, ultimate_per
 from plant_sim.robustness import RobustnessError, loop_robustness
 from scan_cycle.config import Config, ProcessConfig, ScanConfig
 from scan_cycle.experiment import run_experiment
+from scan_cycle.sweep.engine import run_status
 
 NAN = math.nan
 NOISE_FRACTIONS = (0.0, 0.01)  # of |K B|: noise-free and 1 % white noise
@@ -95,12 +96,7 @@ def plant_rows(fp: FamilyPlant, noise_fractions=NOISE_FRACTIONS,
         row.update(scans=x.scans, warnings="+".join(w["name"] for w in r.warnings),
                    test_s=duration_of_test(r))
         row["test_Tu"] = row["test_s"] / tu if math.isfinite(tu) else NAN
-        if r.status == "busy":
-            row["error"] = "simulation_too_short"
-        elif r.error is not None:
-            row["error"] = r.error["name"]
-        else:
-            row["status"] = "done"
+        row["status"], row["error"] = run_status(r)
         if row["status"] != "done" or r.model is None:
             continue
         m = r.model
