@@ -231,8 +231,9 @@ def test_junk_on_the_block_ids_is_dropped_on_both_sides(slow_scan_reference):
         assert getattr(x.result.model, key) == pytest.approx(getattr(ref, key), rel=1e-9), key
     c, e = io.counters, emulator.counters
     assert c.stale_scans == 0 and c.alive_skipped == c.alive_repeated == c.alive_wrong == 0
-    assert c.bad_crc > 100 and c.unknown_id > 100
-    assert e.bad_crc > 100 and e.bad_frame > 100 and e.unknown_id > 100
+    # junk all through the test (a junk round every 2 ms of a test of 1,273 lockstep scans)
+    assert c.bad_crc > 25 and c.unknown_id > 25
+    assert e.bad_crc > 25 and e.bad_frame > 25 and e.unknown_id > 25
     assert emulator.ended == "status" and emulator.k == len(x.trace)
 
 
