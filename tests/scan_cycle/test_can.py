@@ -1,6 +1,7 @@
 """The CAN path in-process over python-can's virtual interface: the plant emulator in a
 thread, the block through the CAN adapter, frames from configs/autotuner.dbc."""
 
+import contextlib
 import json
 import threading
 import time
@@ -352,12 +353,11 @@ def test_an_emulator_bus_error_ends_its_run_with_a_fault():
     assert emulator.ended == "fault" and "failed to receive" in emulator.counters.fault
 
 
-def test_realtime_session_against_a_free_running_emulator():
-    from autotuner.enums import Phase
-    from scan_cycle.can.cli import run_realtime_session
-
-    cfg = load_config(None)
-    channel = f"rt-{uuid.uuid4()}"
+@contextlib.contextmanager
+def free_running_emulator(cfg, name):
+    """A plant emulator of cfg at a 0.01 s scan, free-running on a new virtual channel in a
+    thread; yields the controller's bus, and stops and shuts both down afterwards."""
+    channel = f"{name}-{uuid.uuid4()}"
     plant_bus, ctrl_bus = bus(channel), bus(channel)
     emulator = PlantEmulator(plant_bus, discretize(cfg.plant, 0.01), cfg.process.operating_point)
     done = threading.Event()
@@ -365,12 +365,21 @@ def test_realtime_session_against_a_free_running_emulator():
                               daemon=True)
     thread.start()
     try:
-        x, timing, counters = run_realtime_session(cfg, ctrl_bus, duration_s=2.0, start_s=0.5)
+        yield ctrl_bus
     finally:
         done.set()
         thread.join(5.0)
         plant_bus.shutdown()
         ctrl_bus.shutdown()
+
+
+def test_realtime_session_against_a_free_running_emulator():
+    from autotuner.enums import Phase
+    from scan_cycle.can.cli import run_realtime_session
+
+    cfg = load_config(None)
+    with free_running_emulator(cfg, "rt") as ctrl_bus:
+        x, timing, counters = run_realtime_session(cfg, ctrl_bus, duration_s=2.0, start_s=0.5)
     assert timing.scans == 200 == len(x.trace)
     assert counters.sent == 200 and counters.received > 150
     assert x.trace.phase[-1] == Phase.FREEZE  # the test started at 0.5 s and is freezing
@@ -381,21 +390,9 @@ def test_realtime_session_bus_error_is_an_io_fault():
     from scan_cycle.can.cli import run_realtime_session
 
     cfg = load_config(None)
-    channel = f"rt-fault-{uuid.uuid4()}"
-    plant_bus, ctrl_bus = bus(channel), bus(channel)
-    emulator = PlantEmulator(plant_bus, discretize(cfg.plant, 0.01), cfg.process.operating_point)
-    done = threading.Event()
-    thread = threading.Thread(target=emulator.run_realtime, args=(0.01, 1000, done.is_set),
-                              daemon=True)
-    thread.start()
-    try:
+    with free_running_emulator(cfg, "rt-fault") as ctrl_bus:
         x, timing, counters = run_realtime_session(cfg, FailingBus(ctrl_bus, send_after=100),
                                                    duration_s=3.0, start_s=0.5)
-    finally:
-        done.set()
-        thread.join(5.0)
-        plant_bus.shutdown()
-        ctrl_bus.shutdown()
     assert timing.scans == 101 == len(x.trace)  # ended at the scan whose send failed
     assert x.result.error["name"] == "io_fault" and "failed to send" in counters.fault
     assert x.trace.cv[-1] == pytest.approx(cfg.process.operating_point, abs=1e-12)
