@@ -40,7 +40,7 @@ from .enums import (
 )
 from .identify import THETA_CRITICAL_CAP, THETA_LIMIT_CYCLE
 from .jit import inline, jit
-from .oe_fit import oe_record_reset, oe_record_sample
+from .oe_fit import OE_LIMIT, oe_record_reset, oe_record_sample
 from .phases import run_phase, used_model
 from .pid import clip, pid_step, pid_track
 from .tuning import RULE_NAMES
@@ -73,7 +73,7 @@ def _clear_results(st):
     st.new_kp = st.new_ti = st.new_td = nan
     st.fK = st.ftheta = st.fa = st.fb = nan
     st.theta_source = st.form = st.rform = st.refined = st.refine_iter = 0
-    st.fform = st.fitted = st.model_used = 0
+    st.fform = st.fitted = st.model_used = st.second_skipped = 0
     for i in range(N_CANDIDATES):
         st.cand_fit[i] = nan
     for i in range(N_PHASES):
@@ -224,7 +224,8 @@ def _after_phase(st, tp, pp, ps, pv, sp, h, current, nxt):
         st.phase = nxt
         st.phase_scans = 0
     st.cv = clip(st.u0 + st.u_bias + st.relay_out, pp.out_min, pp.out_max)
-    if current <= Phase.SAT_RELAY2:  # the experiment: the output this scan and its pv
+    if current <= Phase.SAT_RELAY2 or st.oe_info[OE_LIMIT] > 0.0:  # the experiment (and a
+        # relay still cycling while the fit decides on a second one): the output and its pv
         u = actuator_input(st, tp, st.cv, h)  # the plant's input (autotuner.conditioning)
         oe_record_sample(st.oe_u, st.oe_y, st.oe_info, u - st.u0, pv)
         if current >= Phase.GAIN_PRETEST:  # the process upset, from y0 (known after freeze)

@@ -52,6 +52,22 @@ def solve_ab(theta, w1, w2, lag1=0.0):
     return a, b
 
 
+@jit
+def solve_ab_ultimate(K, theta, w1, Ku1, lag1=0.0):
+    """Solve for (a [s^2], b [s]) from the static gain and the -180 deg point alone:
+    G(j w1) = -1/Ku1 with G = K exp(-theta s)/(a s^2 + b s + 1) gives
+    1 - a w1^2 = -|K| Ku1 cos(phi), b w1 = |K| Ku1 sin(phi), phi = (theta + lag1) w1.
+    ``lag1`` [s] as in solve_ab. (nan, nan) on non-finite or non-positive input; a and b are
+    returned unchecked otherwise."""
+    if not (math.isfinite(K) and math.isfinite(theta) and math.isfinite(w1)):
+        return math.nan, math.nan
+    if not (math.isfinite(Ku1) and Ku1 > 0.0 and w1 > 0.0 and theta >= 0.0 and K != 0.0):
+        return math.nan, math.nan
+    g = abs(K) * Ku1
+    phi = (theta + lag1) * w1
+    return (1.0 + g * math.cos(phi)) / (w1 * w1), g * math.sin(phi) / w1
+
+
 @inline
 def time_constants(a, b):
     """(T1, T2) [s], T1 >= T2, roots of a s^2 + b s + 1; (nan, nan) if underdamped or a, b <= 0."""

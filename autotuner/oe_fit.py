@@ -32,7 +32,8 @@ OE_DECIM = 1  # scans per block
 OE_USUM = 2  # sums and count of the running block
 OE_YSUM = 3
 OE_N = 4
-OE_INFO_SLOTS = 5
+OE_LIMIT = 5  # blocks the fit uses while the record grows beyond them (0: all)
+OE_INFO_SLOTS = 6
 
 # fit slots
 FIT_THETA = 0  # dead time [s]
@@ -69,6 +70,17 @@ def oe_record_reset(info):
     info[OE_USUM] = 0.0
     info[OE_YSUM] = 0.0
     info[OE_N] = 0.0
+    info[OE_LIMIT] = 0.0
+
+
+@inline
+def fit_blocks(info):
+    """Blocks of the record the fit uses: all, or the first OE_LIMIT while the test records
+    on beyond the data a decision is being fitted to."""
+    n = int(info[OE_COUNT])
+    if info[OE_LIMIT] > 0.0:
+        return min(n, int(info[OE_LIMIT]))
+    return n
 
 
 @inline
@@ -94,6 +106,8 @@ def oe_record_sample(ubuf, ybuf, info, u, y):
             ybuf[i] = 0.5 * (ybuf[2 * i] + ybuf[2 * i + 1])
         n = half
         info[OE_DECIM] *= 2.0
+        if info[OE_LIMIT] > 0.0:  # the same data, now in half as many blocks
+            info[OE_LIMIT] = max(1.0, math.floor(0.5 * info[OE_LIMIT]))
     info[OE_COUNT] = n
 
 
@@ -203,7 +217,7 @@ def _project_fixed_gain(x, ybuf, n, dt, drift, gain, r, off, tm):
 def oe_residual(theta, a, b, ubuf, ybuf, info, h, drift, gain, x, r):
     """(sse, K, y0, rate) of the model (theta, a, b) on the record, its gain fitted or the
     given finite ``gain``; residual in r[:n]."""
-    n = int(info[OE_COUNT])
+    n = fit_blocks(info)
     decim = info[OE_DECIM]
     oe_response(theta, a, b, decim * h, 0.5 * (decim - 1.0) * h, ubuf, n, x)
     return oe_project(x, ybuf, n, decim * h, drift, gain, r)
@@ -212,7 +226,7 @@ def oe_residual(theta, a, b, ubuf, ybuf, info, h, drift, gain, x, r):
 @jit
 def oe_sst(ybuf, info):
     """Sum of squares of the recorded pv about its mean [pv^2]."""
-    n = int(info[OE_COUNT])
+    n = fit_blocks(info)
     if n == 0:
         return math.nan
     m = 0.0
@@ -230,7 +244,7 @@ def oe_fit_start(fit, theta, a, b, ubuf, ybuf, info, h, drift, gain, theta_min=0
     """Start a fit from (theta, a, b), the gain fitted too or held at a finite ``gain``, the
     dead time kept at theta_min [s] or above; returns 0 when the record or the start is
     unusable (the fit is then marked done with an infinite residual)."""
-    n = int(info[OE_COUNT])
+    n = fit_blocks(info)
     fit[FIT_ITER] = 0.0
     fit[FIT_LAMBDA] = LM_LAMBDA0
     fit[FIT_SST] = oe_sst(ybuf, info)
@@ -280,7 +294,7 @@ def oe_fit_step(fit, ubuf, ybuf, info, h, drift, gain, max_iter):
     step lowers the residual, or max_iter steps)."""
     if fit[FIT_DONE] == 1.0:
         return 1
-    n = int(info[OE_COUNT])
+    n = fit_blocks(info)
     x = np.empty(n)
     r0 = np.empty(n)
     jac = np.empty((3, n))
@@ -356,7 +370,7 @@ def oe_fit_step(fit, ubuf, ybuf, info, h, drift, gain, max_iter):
 def oe_model_sse(K, theta, a, b, ubuf, ybuf, info, h, drift):
     """Residual sum of squares of a model with its own gain K on the record, the offset (and
     the drift rate, when asked) fitted [pv^2]; inf without a usable model or record."""
-    n = int(info[OE_COUNT])
+    n = fit_blocks(info)
     if n < MIN_BLOCKS or not (math.isfinite(K) and theta >= 0.0 and a > 0.0 and b > 0.0):
         return math.inf
     x = np.empty(n)
@@ -370,7 +384,7 @@ def oe_segment_sse(K, y0, theta, a, b, ubuf, ybuf, info, h, end_scan):
     """Residual sum of squares [pv^2] of the model with gain K and rest value y0 over the
     record's blocks before scan end_scan (counted from the record's start); inf without
     one."""
-    n = int(info[OE_COUNT])
+    n = fit_blocks(info)
     decim = info[OE_DECIM]
     m = min(n, int(end_scan / decim))
     if m < 1 or not (math.isfinite(K) and theta >= 0.0 and a > 0.0 and b > 0.0):

@@ -57,6 +57,7 @@ from .identify import (
     THETA_STEP_FIT,
     critically_damped,
     solve_ab,
+    solve_ab_ultimate,
     time_constants,
     ultimate_gain,
 )
@@ -70,6 +71,9 @@ from .oe_fit import (
     FIT_SST,
     FIT_THETA,
     FIT_Y0,
+    OE_DECIM,
+    OE_LIMIT,
+    fit_blocks,
     fit_percent,
     oe_fit_start,
     oe_fit_step,
@@ -142,6 +146,9 @@ moves its mean relay output by B/n, half the bias test's DISTURBANCE_BIAS at 20 
 10 it reads the sampling as a load step); and the relay switches up to one scan late, 5 % of
 the period at 20 scans (a pattern detectors.QUANTUM allows)."""
 SAMPLE_TIME_SLACK = 1.01
+"""The diagnosis needs h above this many times the largest sample time the measurements
+support: they are measured, and a hair's difference (T2 = 0.999 s at h = 0.1 s) is no
+finding."""
 PREDICT_SHARE = 0.5
 """Short profile: the pretest may end while up to this share of the step is still to come,
 once the extrapolated final value has stopped moving (autotuner.detectors.steady_update)."""
@@ -153,9 +160,14 @@ SHORT_CYCLES_NOISY = 6
 SHORT_PERIOD_TOL = 0.2
 """Short profile, noise-free: the newest two periods agree to this (relative), else the phase
 measures more cycles (the refinement and the record fit take the rest)."""
-"""The diagnosis needs h above this many times the largest sample time the measurements
-support: they are measured, and a hair's difference (T2 = 0.999 s at h = 0.1 s) is no
-finding."""
+SKIP_NOISE_RATIO = 1.1
+"""Short profile: the second experiment is skipped when the record fit's mean square
+residual is at most this many times the noise floor (white noise and LSB; chi-square
+spread and the freeze window's noise estimate) ..."""
+SKIP_MISMATCH = 1e-4
+"""... plus the square of this share of |K B|: what a noise-free record of a process of the
+SOPDT form leaves (1e-7 and below on the plant family; a lag, lead or zero more leaves 1e-3
+and more)."""
 
 
 @inline
@@ -425,9 +437,16 @@ def _short_settled(st, tp, cycles_before):
     SHORT_CYCLES_NOISY with noise; noise-free the newest two periods within SHORT_PERIOD_TOL),
     -1 when the last cycle's mean relay output is off zero by more than DISTURBANCE_BIAS B (a
     load step). The period and first-harmonic amplitude, the means of all but the first
-    cycle, are left in the detector's result slots."""
+    cycle, are left in the detector's result slots. Cycles the detector finds converged
+    sooner (to period_tol) end the phase the same way: the short profile runs no saturation
+    relay."""
     c = st.cycle
     if tp.profile != Profile.SHORT or c[CY_N] == cycles_before:
+        return 0
+    if c[CY_CONVERGED] == 1.0:  # converged before the count: the detector's results stand,
+        if abs(st.cycle_bias) <= DISTURBANCE_BIAS * tp.relay_amplitude:  # unless biased
+            return 1
+        cycle_reset(c)  # (then the cycles are counted anew)
         return 0
     needed = SHORT_CYCLES if st.noise_std == 0.0 else SHORT_CYCLES_NOISY
     if c[CY_N] < needed:
@@ -486,7 +505,7 @@ def phase_relay1(st, tp, pv, t, h):
         _start_cycles(st)
         if short == 1:  # no saturation relay: w1 from the relay period (the refinement
             st.period1 = st.period1_relay  # corrects it in the relay loop)
-            return _start_second_experiment(st, tp)
+            return _defer_second_experiment(st)
         return Phase.SAT_RELAY1
     return Phase.RELAY1
 
@@ -524,6 +543,52 @@ def phase_sat_relay1(st, tp, pv, t, h):
         st.period1 = st.cycle[CY_PERIOD]
         return _start_second_experiment(st, tp)
     return Phase.SAT_RELAY1
+
+
+@inline
+def _defer_second_experiment(st):
+    """Short profile: the record so far (the pretest's step, the relay cycles) may already
+    hold what the second experiment measures, its -90 deg point being low-frequency
+    information like the step response. The model is computed and fitted to that record
+    while the relay goes on cycling (and the test recording); the fit then decides
+    (_second_experiment_needed)."""
+    st.omega1 = 2.0 * math.pi / st.period1
+    st.second_skipped = 1
+    st.oe_info[OE_LIMIT] = max(1.0, float(fit_blocks(st.oe_info)))
+    return _end_experiment(st)
+
+
+@inline
+def _relay_pending(st, tp, pv):
+    """The output of compute and fit: the first experiment's relay while the second
+    experiment is pending (_defer_second_experiment), else none."""
+    if st.oe_info[OE_LIMIT] > 0.0:
+        s_f = _filtered(st, _error_signal(st, pv))
+        return ideal_relay(s_f, st.relay_out, tp.relay_amplitude, st.hysteresis)
+    return 0.0
+
+
+@inline
+def _second_experiment_needed(st, tp):
+    """After the fit of a deferred record: 0 when the best candidate explains it to the
+    noise floor, mean square residual per block at most SKIP_NOISE_RATIO times the block
+    mean's noise (white noise sigma^2 / scans per block, and the quantization's LSB^2/12) plus
+    (SKIP_MISMATCH |K B|)^2; then the record holds what the second experiment would add.
+    Else 1: the process has more than the SOPDT form in it, and the second experiment's
+    low-frequency point is measured."""
+    best = -math.inf
+    for i in range(N_CANDIDATES):
+        f = st.cand_fit[i]
+        if f > best:
+            best = f
+    n = fit_blocks(st.oe_info)
+    if not (n > 0 and math.isfinite(best)):
+        return 1
+    mean_square = st.oe_fit[FIT_SST] * (1.0 - 0.01 * best) ** 2 / n
+    lsb = pv_lsb(st, LSB_EVIDENCE)
+    floor = st.noise_std * st.noise_std / st.oe_info[OE_DECIM] + lsb * lsb / 12.0
+    mismatch = SKIP_MISMATCH * st.K_pretest * tp.relay_amplitude
+    return 0 if mean_square <= SKIP_NOISE_RATIO * floor + mismatch * mismatch else 1
 
 
 @inline
@@ -609,7 +674,7 @@ def phase_sat_relay2(st, tp, pv, t, h):
 
 @inline
 def _end_experiment(st):
-    st.omega2 = 2.0 * math.pi / st.period2
+    st.omega2 = 2.0 * math.pi / st.period2 if st.second_skipped == 0 else math.nan
     st.relay_out = 0.0
     return Phase.COMPUTE
 
@@ -664,7 +729,7 @@ def _closed_form(st, theta):
 def phase_compute(st, tp, pv, t, h):
     """Closed form from the pretest dead time: a and b, T1 and T2; the critically damped
     model (its theta_c caps the dead time in the refinement)."""
-    st.relay_out = 0.0
+    st.relay_out = _relay_pending(st, tp, pv)
     st.Tm, st.theta_c = critically_damped(abs(st.K), st.Ku1, st.omega1)
     st.theta_c -= st.filter_delay  # the first loop's filter delay is not the plant's
     st.theta_source = THETA_PRETEST
@@ -677,6 +742,8 @@ def phase_compute(st, tp, pv, t, h):
         st.theta_source = THETA_STEP_FIT
     st.refine_iter = 0
     st.refined = 0
+    if st.second_skipped == 1:  # one frequency: the closed form from K and the ultimate point
+        return _one_point_model(st, theta)
     if not (theta > 0.0 and _closed_form(st, theta) == 1):
         st.form = ModelForm.NONE
         if tp.record_fit == 1:  # the record fit still finds the model that fits
@@ -689,6 +756,21 @@ def phase_compute(st, tp, pv, t, h):
     st.theta_move = math.inf
     st.theta_tol = FIT_TOL * h
     return Phase.REFINE if tp.refine == 1 else _after_refine(tp)
+
+
+@jit
+def _one_point_model(st, theta):
+    """Without the second experiment: a and b through the relay's -180 deg point for the
+    measured dead time (autotuner.identify.solve_ab_ultimate); the record fit starts from
+    the best of it and the critically damped model."""
+    st.theta = theta
+    st.rtheta = theta
+    st.a, st.b = solve_ab_ultimate(st.K, theta, st.omega1, st.Ku1, st.filter_delay)
+    st.form = ModelForm.NONE
+    if st.a > 0.0 and st.b > 0.0:
+        st.form = model_form(st.a, st.b)
+        st.T1, st.T2 = time_constants(st.a, st.b)
+    return Phase.FIT
 
 
 @inline
@@ -944,7 +1026,7 @@ def phase_fit(st, tp, pv, t, h):
     freeze and the pretest (where the record shows the static response) better: a noisy
     pretest of a slow process can end before the settling is seen, while a gain fitted to a
     high-order process trades the static gain for the shape of the cycles."""
-    st.relay_out = 0.0
+    st.relay_out = _relay_pending(st, tp, pv)
     fit = st.oe_fit
     drift = fit_drift(st)  # (autotuner.conditioning)
     gain = fit_gain(st, tp) if st.fit_stage == 0 else math.nan
@@ -993,6 +1075,15 @@ def phase_fit(st, tp, pv, t, h):
             st.model_used = Candidate.CLOSED_FORM
         else:
             return _fail(st, ErrorId.MEASUREMENTS_INCONSISTENT)
+    if st.oe_info[OE_LIMIT] > 0.0:  # a deferred second experiment: decided on this fit
+        st.oe_info[OE_LIMIT] = 0.0
+        if _second_experiment_needed(st, tp) == 1:
+            st.second_skipped = 0  # the relay cycled through compute and fit: relay1's time
+            st.phase_end[Phase.RELAY1] = t
+            for ph in (Phase.COMPUTE, Phase.FIT):  # (they run again after the experiment)
+                st.phase_start[ph] = math.nan
+                st.phase_end[ph] = math.nan
+            return _start_second_experiment(st, tp)
     return Phase.TUNE
 
 

@@ -185,8 +185,9 @@ def read_result(state: np.ndarray, rule: str, tune_from_refined: bool,
             phases.append({"phase": name, "start_s": start, "duration_s": duration,
                            "ultimate_periods": periods})
     ran = {ph["phase"] for ph in phases}
-    skipped = [n for n in ("sat_relay1", "sat_relay2") if n not in ran and done]
-    length = sum(ph["duration_s"] for ph in phases)
+    skipped = [n for n in ("sat_relay1", "relay2", "sat_relay2") if n not in ran and done]
+    length = (max(ph["start_s"] + ph["duration_s"] for ph in phases)
+              - min(ph["start_s"] for ph in phases)) if phases else 0.0
     test = {
         "profile": profile,
         "skipped_phases": skipped,

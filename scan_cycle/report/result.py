@@ -161,8 +161,11 @@ def summary(x: ExperimentResult, d: dict | None = None) -> str:
         )
     e = d["experiment"]
     if e["skipped_phases"]:
+        why = ("the record fit of the step and the relay cycles explains the record to its"
+               " noise floor" if "relay2" in e["skipped_phases"]
+               else "the refinement and the record fit hold what they measure")
         lines.append(f"  ({e['profile']} profile: {', '.join(e['skipped_phases'])} not run:"
-                     " the refinement and the record fit hold what they measure)")
+                     f" {why})")
     if e["ultimate_periods"] is not None:
         lines.append(
             f"Test {e['test_duration_s']:.2f} s = {e['ultimate_periods']:.2f} ultimate periods"

@@ -9,6 +9,7 @@ from scipy.optimize import brentq
 from autotuner.identify import (
     critically_damped,
     solve_ab,
+    solve_ab_ultimate,
     time_constants,
     ultimate_gain,
 )
@@ -209,3 +210,25 @@ def test_ultimate_gain_plant1():
     assert ultimate_gain(1.0, 0.5369) == pytest.approx(4 / (math.pi * 0.5369), rel=1e-15)
     assert math.isnan(ultimate_gain(1.0, 0.0))
     assert math.isnan(ultimate_gain(1.0, math.nan))
+
+
+@pytest.mark.parametrize("n", [1, 2, 5])
+def test_one_point_closed_form_recovers_a_and_b_from_the_ultimate_point(n):
+    """K, theta and the exact -180 deg point (w_u, K_u) of an SOPDT plant give its a and b;
+    a first-loop delay lag1 moves the point and is accounted for."""
+    k, theta, (t1, t2), _ = PLANTS[n]
+    for lag1 in (0.0, 0.4):
+        plant = (k, theta + lag1, (t1, t2), ())
+        wu = phase_crossing(plant, -math.pi)
+        ku = 1.0 / abs(response(plant, wu))
+        a, b = solve_ab_ultimate(k, theta, wu, ku, lag1)
+        assert (a, b) == pytest.approx((t1 * t2, t1 + t2), rel=1e-9)
+        a, b = solve_ab_ultimate(-k, theta, wu, ku, lag1)  # reverse acting: |K|
+        assert (a, b) == pytest.approx((t1 * t2, t1 + t2), rel=1e-9)
+
+
+@pytest.mark.parametrize("args", [(2.0, 3.0, 0.0, 2.5), (2.0, 3.0, 0.39, 0.0),
+                                  (0.0, 3.0, 0.39, 2.5), (2.0, -1.0, 0.39, 2.5),
+                                  (2.0, math.nan, 0.39, 2.5), (2.0, 3.0, math.inf, 2.5)])
+def test_one_point_closed_form_refuses_bad_input(args):
+    assert all(math.isnan(v) for v in solve_ab_ultimate(*args))

@@ -150,3 +150,26 @@ def test_fit_percent():
     assert F.fit_percent(0.0, 4.0) == 100.0
     assert F.fit_percent(1.0, 4.0) == 50.0
     assert math.isnan(F.fit_percent(1.0, 0.0))
+
+
+def test_a_limit_fits_the_record_before_it_and_survives_a_merge():
+    """With OE_LIMIT set the fit sees only the blocks before it, whatever is recorded after
+    (the block records on while a decision is fitted); a merge halves the limit with the
+    blocks."""
+    plant = PlantSpec.from_factored(2.0, (10.0, 2.0), (), 3.0)
+    h = 0.05
+    ub, yb, info = _experiment(plant, h, F.OE_BLOCKS // 2)
+    clean = _fit((ub.copy(), yb.copy(), info.copy()), h, 3.5, 15.0, 14.0)
+    n = int(info[F.OE_COUNT])
+    info[F.OE_LIMIT] = n
+    assert F.fit_blocks(info) == n
+    for _ in range(n // 2):  # junk after the limit
+        F.oe_record_sample(ub, yb, info, 7.0, -40.0)
+    assert int(info[F.OE_COUNT]) > n and F.fit_blocks(info) == n
+    limited = _fit((ub, yb, info), h, 3.5, 15.0, 14.0)
+    np.testing.assert_array_equal(limited[: F.FIT_SST + 1], clean[: F.FIT_SST + 1])
+    while info[F.OE_DECIM] == 1.0:  # fill up to a merge
+        F.oe_record_sample(ub, yb, info, 7.0, -40.0)
+    assert info[F.OE_DECIM] == 2.0 and info[F.OE_LIMIT] == n // 2
+    info[F.OE_LIMIT] = 0.0
+    assert F.fit_blocks(info) == int(info[F.OE_COUNT])

@@ -38,11 +38,12 @@ from autotuner.identify import (
     critically_damped,
     solve_ab,
 )
-from autotuner.oe_fit import oe_record_reset
+from autotuner.oe_fit import OE_COUNT, OE_LIMIT, oe_record_reset
 from autotuner.phases import (
     AMPLITUDE_STEP,
     FILTER_SHARE,
     FILTER_TARGET,
+    SHORT_CYCLES_NOISY,
     _amplitude_dead_time,
     phase_compute,
     phase_dead_time,
@@ -1592,10 +1593,11 @@ def test_noisy_refine_reuses_the_record_fit_while_the_frequencies_stay():
 # --- fit -> tune -------------------------------------------------------------------------------
 
 
-def _oe_state(plant, n, **fields):
+def _oe_state(plant, n, spec=None, **fields):
     """A state after the experiment: the whole-test record of plant = (K, theta, a, b), the
-    model K e^{-theta s}/(a s^2+b s+1) (relay +B for n/4 scans, back to 0 for n/4, then an
-    ideal relay on pv), and the state ``fields``."""
+    model K e^{-theta s}/(a s^2+b s+1), or of the PlantSpec ``spec`` of gain K when given
+    (relay +B for n/4 scans, back to 0 for n/4, then an ideal relay on pv), and the state
+    ``fields``."""
     K, theta, a, b = plant
     from autotuner.oe_fit import oe_record_sample
     from plant_sim.quality import sopdt
@@ -1605,7 +1607,7 @@ def _oe_state(plant, n, **fields):
     st = state(**fields)
     s = st[0]
     oe_record_reset(s["oe_info"])
-    dp = discretize(sopdt(K, theta, a=a, b=b), H)
+    dp = discretize(spec if spec is not None else sopdt(K, theta, a=a, b=b), H)
     ps = dp.new_state(0.0)
     rel = 0.0
     for k in range(n):
@@ -1838,11 +1840,11 @@ def test_run_phase_dispatches_and_rejects_idle():
 # --- the short profile's transitions ------------------------------------------------------
 
 
-def test_short_relay1_goes_to_relay2_after_two_agreeing_cycles():
+def test_short_relay1_defers_the_second_experiment_after_two_agreeing_cycles():
     tp = params(profile="short")
     st = _cycle_state()
     nxt, j = drive(phase_relay1, Phase.RELAY1, st, tp, _sine_pv(), 50_000)
-    assert nxt == Phase.RELAY2  # no saturation relay
+    assert nxt == Phase.COMPUTE  # no saturation relay; the fit decides on the second
     s = st[0]
     assert s["error_id"] == ErrorId.NONE
     # two full cycles after the first accepted crossing (at t = PERIOD): the second's
@@ -1852,16 +1854,15 @@ def test_short_relay1_goes_to_relay2_after_two_agreeing_cycles():
     assert s["amplitude1"] == pytest.approx(AMP, rel=1e-3)
     assert s["period1"] == s["period1_relay"]
     assert s["omega1"] == pytest.approx(2.0 * math.pi / s["period1"], rel=1e-14)
-    # the second experiment starts from here: integrator cleared, the first cycle's ripple
-    # band on its first switch
-    assert s["integrator"] == 0.0
-    assert s["ripple_band"] == pytest.approx(s["amplitude1"] * PERIOD / (2.0 * math.pi),
-                                             rel=1e-3)
+    # pending: the fit will use the record up to here (at least one block), w2 unknown
+    assert s["second_skipped"] == 1 and s["oe_info"][OE_LIMIT] >= 1.0
+    assert math.isnan(s["omega2"])
     # the paper profile on the same cycles measures longer and goes to the saturation relay
     st_paper = _cycle_state()
     nxt_paper, j_paper = drive(phase_relay1, Phase.RELAY1, st_paper, params(), _sine_pv(),
                                50_000)
     assert nxt_paper == Phase.SAT_RELAY1 and j_paper > j
+    assert st_paper[0]["second_skipped"] == 0
 
 
 def test_short_relay1_waits_while_the_cycles_disagree():
@@ -1879,7 +1880,7 @@ def test_short_relay1_waits_while_the_cycles_disagree():
         return Y0 - AMP * math.sin(W * t_switch + W / 1.6 * (t - t_switch))
 
     nxt, j = drive(phase_relay1, Phase.RELAY1, st, tp, pv, 50_000)
-    assert nxt == Phase.RELAY2
+    assert nxt == Phase.COMPUTE
     assert st[0]["period1_relay"] == pytest.approx((1.45 + 1.6) / 2.0 * PERIOD, rel=0.01)
     assert j * H == pytest.approx((2.0 + 1.45 + 1.6) * PERIOD, abs=2.0 * H)
 
@@ -1956,3 +1957,68 @@ def test_dead_time_after_an_extrapolated_pretest_is_the_rising_step_delay():
     assert nxt == Phase.RELAY1
     assert j_found == 6  # the timer fired on the deviation; its reading is replaced
     assert st[0]["dead_time"] == pytest.approx(2.0, abs=1e-12)
+
+
+# --- the short profile's deferred second experiment ---------------------------------------
+
+
+def test_compute_without_the_second_experiment_fits_from_the_one_point_model():
+    """Pending second experiment: the closed form through the -180 deg point alone, then the
+    fit; the relay goes on cycling on the error meanwhile."""
+    tp = params(profile="short")
+    st = state(K=P1_K, K_pretest=P1_K, plant_sign=1.0, step_sign=1.0, y0=Y0,
+               dead_time=P1_THETA, omega1=P1_W1, Ku1=P1_KU, second_skipped=1,
+               relay_out=-B)
+    st[0]["oe_info"][OE_LIMIT] = 100.0
+    assert scan(phase_compute, st, tp, Y0 - 0.01) == Phase.FIT
+    s = st[0]
+    assert (s["a"], s["b"]) == pytest.approx((20.0, 12.0), rel=1e-9)
+    assert s["form"] == ModelForm.OVERDAMPED and s["refined"] == 0
+    assert s["relay_out"] == B  # pv below y0: the relay's +B
+    s["oe_info"][OE_LIMIT] = 0.0  # nothing pending: no output
+    st[0]["phase_scans"] = 0
+    scan(phase_compute, st, tp, Y0 - 0.01)
+    assert s["relay_out"] == 0.0
+
+
+def _deferred_fit(spec, K):
+    st = _oe_state((K, 0.0, 1.0, 1.0), 40000, spec=spec, K=K, K_pretest=K, plant_sign=1.0,
+                   dead_time=0.9 * spec.delay, form=ModelForm.NONE, omega1=0.4, Tm=math.nan,
+                   theta_c=math.nan, second_skipped=1, amplitude1=0.05, period1_relay=16.0,
+                   period1=16.0, Ku1=2.5)
+    s = st[0]
+    s["oe_info"][OE_LIMIT] = s["oe_info"][OE_COUNT]
+    tp = params(profile="short")
+    nxt, j = drive(phase_fit, Phase.FIT, st, tp, lambda j: 0.0, 400)
+    return nxt, s
+
+
+def test_a_record_the_fit_explains_needs_no_second_experiment():
+    nxt, s = _deferred_fit(PlantSpec.from_factored(P1_K, (10.0, 2.0), (), P1_THETA), P1_K)
+    assert nxt == Phase.TUNE and s["error_id"] == ErrorId.NONE
+    assert s["second_skipped"] == 1 and s["oe_info"][OE_LIMIT] == 0.0
+    assert s["model_used"] == Candidate.RECORD_FIT
+    assert (s["ftheta"], s["fa"], s["fb"]) == pytest.approx((P1_THETA, 20.0, 12.0), rel=1e-3)
+
+
+def test_a_record_with_more_than_the_sopdt_form_runs_the_second_experiment():
+    # three lags and a delay: the SOPDT fit leaves a residual far above the noise floor
+    spec = PlantSpec.from_factored(P1_K, (10.0, 2.0, 1.0), (), 2.0)
+    nxt, s = _deferred_fit(spec, P1_K)
+    assert nxt == Phase.RELAY2 and s["error_id"] == ErrorId.NONE
+    assert s["second_skipped"] == 0 and s["oe_info"][OE_LIMIT] == 0.0
+    # the second experiment starts from the first's loop, as after a relay phase
+    assert s["integrator"] == 0.0
+    assert s["ripple_band"] == pytest.approx(0.05 * 16.0 / (2.0 * math.pi), rel=1e-12)
+    assert math.isnan(s["phase_start"][Phase.FIT]) and math.isnan(s["phase_start"][Phase.COMPUTE])
+
+
+def test_short_relay2_ends_when_its_cycles_converge_before_the_count():
+    # with noise the short profile counts SHORT_CYCLES_NOISY cycles; the integrated error of
+    # a clean sine converges sooner, and the phase then ends without a saturation relay
+    tp = params(profile="short")
+    st = _cycle_state(integrator=0.0, noise_std=1e-9)
+    nxt, j = drive(phase_relay2, Phase.RELAY2, st, tp, _integral_sine_pv(), 50_000)
+    assert nxt == Phase.COMPUTE
+    assert st[0]["cycle"][CY_N] < SHORT_CYCLES_NOISY
+    assert st[0]["period2"] == pytest.approx(PERIOD, abs=1e-3 * H)
