@@ -58,6 +58,7 @@ def _params_valid(tp, pp):
     ok = ok and math.isfinite(tp.sample_time + tp.relay_amplitude + tp.relay_hysteresis)
     ok = ok and math.isfinite(tp.steady_tol + tp.period_tol + tp.amplitude_tol)
     ok = ok and math.isfinite(tp.sat_slope_factor + tp.refine_tol + tp.mismatch_tol)
+    ok = ok and tp.ms_max > 1.0 and math.isfinite(tp.ms_max)
     return ok and pp.out_max > pp.out_min and math.isfinite(pp.out_max + pp.out_min)
 
 
@@ -70,7 +71,7 @@ def _clear_results(st):
     st.slope1 = st.slope2 = nan
     st.theta = st.theta_c = st.Tm = st.a = st.b = st.T1 = st.T2 = nan
     st.ra = st.rb = st.rT1 = st.rT2 = st.omega1_eff = st.omega2_eff = nan
-    st.new_kp = st.new_ti = st.new_td = nan
+    st.new_kp = st.new_ti = st.new_td = st.ms_model = st.detune = nan
     st.fK = st.ftheta = st.fa = st.fb = nan
     st.theta_source = st.form = st.rform = st.refined = st.refine_iter = 0
     st.fform = st.fitted = st.model_used = 0
@@ -123,6 +124,7 @@ def _start_test(st, tp, pp, ps, mode_request, sp):
     st.mode_before = st.mode
     st.mode_request_at_start = mode_request
     st.old_kp, st.old_ti, st.old_td = pp.kp, pp.ti, pp.td
+    st.deriv_filter = pp.deriv_filter
     st.mode = Mode.TUNING
     st.busy = 1
     st.tune_scans = 0
@@ -163,7 +165,7 @@ def _clear_model(st):
     st.theta = st.theta_c = st.Tm = st.a = st.b = st.T1 = st.T2 = nan
     st.rtheta = st.ra = st.rb = st.rT1 = st.rT2 = nan
     st.fK = st.ftheta = st.fa = st.fb = nan
-    st.new_kp = st.new_ti = st.new_td = nan
+    st.new_kp = st.new_ti = st.new_td = st.ms_model = st.detune = nan
     st.form = st.rform = st.refined = st.fform = st.fitted = 0
     for i in range(N_CANDIDATES):
         st.cand_fit[i] = nan

@@ -174,6 +174,7 @@ class _WarningBit(NamedTuple):
     DISTURBANCE_HANDLED: int = 8
     HIGH_ORDER: int = 16
     SAMPLE_TIME_TOO_COARSE: int = 32
+    DETUNED: int = 64
 
 
 WarningBit = _WarningBit()
@@ -184,6 +185,7 @@ WARNING_NAMES = {
     8: "disturbance_handled",
     16: "high_order",
     32: "sample_time_too_coarse",
+    64: "detuned",
 }
 WARNING_MESSAGES = {
     1: "the model refinement did not converge: there is no refined model (see model_used)",
@@ -194,4 +196,6 @@ WARNING_MESSAGES = {
     "take the dead time from the paper's limit-cycle rule (theta_source) and are approximate",
     32: "the sample time is coarse for what the test measured (few scans per dead time, lag or "
     "relay period); see recommended_sample_time",
+    64: "the rule's settings gave a sensitivity peak Ms above ms_max on the model and were "
+    "detuned until they did not; see pid.detune and pid.ms_model",
 }

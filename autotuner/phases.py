@@ -80,7 +80,7 @@ from .oe_fit import (
 from .refine import Loop, model_cycle
 from .relay import ideal_relay, saturation_relay
 from .step_fit import record_reset, record_sample, refit_pretest
-from .tuning import tune
+from .sensitivity import robust_tune
 
 DISTURBANCE_EXCURSION = 3.0
 """|error| beyond this many |K B| during the cycles means a load disturbance."""
@@ -1040,14 +1040,19 @@ def _sampling_check(st, tp, theta, a, b, h):
 
 @jit
 def phase_tune(st, tp, pv, t, h):
-    """PID settings from the model chosen to tune from (autotuner.phases.used_model); then
-    the sample time is checked against what the test measured (_sampling_check)."""
+    """PID settings from the model chosen to tune from (autotuner.phases.used_model), detuned
+    until their sensitivity peak on that model is at most ms_max (autotuner.sensitivity.
+    robust_tune; the warning detuned when they were); then the sample time is checked
+    against what the test measured (_sampling_check)."""
     st.relay_out = 0.0
     K, theta, a, b, _ = used_model(st, tp)
     Tu = 2.0 * math.pi / st.omega1
-    st.new_kp, st.new_ti, st.new_td = tune(tp.rule, K, theta, a, b, tp.tau_c, st.Ku1, Tu)
+    st.new_kp, st.new_ti, st.new_td, st.ms_model, st.detune = robust_tune(
+        tp.rule, K, theta, a, b, tp.tau_c, st.Ku1, Tu, st.deriv_filter, h, tp.ms_max)
     if not (math.isfinite(st.new_kp) and math.isfinite(st.new_ti) and math.isfinite(st.new_td)):
         return _fail(st, ErrorId.MEASUREMENTS_INCONSISTENT)
+    if st.detune > 1.0:
+        st.warnings |= WarningBit.DETUNED
     fault = _sampling_check(st, tp, theta, a, b, h)
     if fault != 0:
         return _fail(st, fault)

@@ -71,6 +71,7 @@ TUNER_PARAMS = np.dtype(
         ("profile", "i8"),  # test sequence (autotuner.enums.Profile)
         ("actuator_rate", "f8"),  # the actuator's slew limit [cv/s]; 0 = none
         ("actuator_backlash", "f8"),  # its backlash, total width [cv]; 0 = none
+        ("ms_max", "f8"),  # largest sensitivity peak Ms of the new PID on the model (> 1)
     ]
 )
 
@@ -191,6 +192,9 @@ TUNER_STATE = np.dtype(
         ("new_kp", "f8"),
         ("new_ti", "f8"),
         ("new_td", "f8"),
+        ("deriv_filter", "f8"),  # the PID's derivative filter N, copied at the test start
+        ("ms_model", "f8"),  # Ms of the new PID on the model tuned from
+        ("detune", "f8"),  # factor the rule's settings were detuned by (1: none)
         # detector memories of the refinement's simulated loop (autotuner.refine.model_cycle)
         ("model_cycle", "f8", (CYCLE_SLOTS,)),
         ("model_ma", "f8", (MA_SLOTS,)),

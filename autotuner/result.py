@@ -171,6 +171,8 @@ def read_result(state: np.ndarray, rule: str, tune_from_refined: bool,
             "Kp": _num(st["new_kp"]),
             "Ti": _num(st["new_ti"]),
             "Td": _num(st["new_td"]),
+            "ms_model": _num(st["ms_model"]),
+            "detune": _num(st["detune"]),
         }
     # the test's length in ultimate periods: Tu from the first experiment (its saturation
     # relay, or the relay cycle when that phase was skipped or not reached)

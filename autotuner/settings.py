@@ -134,6 +134,9 @@ class TunerSettings:
                                    minval=0.0)
     actuator_backlash: float = setting(0.0, "cv", "the actuator's backlash, total width, when "
                                        "known (0: none), replayed the same way", minval=0.0)
+    ms_max: float = setting(1.8, "", "largest sensitivity peak Ms of the new PID on the "
+                            "identified model: the rule's settings are detuned until they "
+                            "meet it", above=1.0, maxval=10.0)
     profile: str = setting("short", "", "test sequence: short ends each phase once what it "
                            "feeds is known and skips the saturation relays (needs record_fit);"
                            " paper runs the paper's converged sequence", choices=PROFILE_NAMES)

@@ -37,7 +37,8 @@ def to_json_dict(x: ExperimentResult) -> dict:
         "candidates_fit_percent": r.candidates,
         "theta_source": r.theta_source,
         "refine_iterations": r.refine_iterations,
-        "pid": None if r.pid is None else dict(r.pid, tau_c=cfg.tuner.tau_c),
+        "pid": None if r.pid is None else dict(r.pid, tau_c=cfg.tuner.tau_c,
+                                                ms_max=cfg.tuner.ms_max),
         "plant": {
             "transfer_function": cfg.plant.describe(),
             "num": list(cfg.plant.num),
@@ -110,8 +111,15 @@ def _models_lines(x: ExperimentResult, d: dict) -> list[str]:
 def _pid_lines(p: dict | None) -> list[str]:
     if p is None:
         return ["PID: none (the settings before the test were restored)"]
-    return [f"PID ({p['rule']}, {p['form']}):",
-            f"  Kp {_f(p['Kp'])}   Ti {_f(p['Ti'])} s   Td {_f(p['Td'])} s"]
+    lines = [f"PID ({p['rule']}, {p['form']}):",
+             f"  Kp {_f(p['Kp'])}   Ti {_f(p['Ti'])} s   Td {_f(p['Td'])} s"
+             f"   Ms on the model {_f(p['ms_model'], '.3g')}"]
+    if p["detune"] is not None and p["detune"] > 1.0:
+        met = p["ms_model"] is not None and p["ms_model"] <= p["ms_max"]
+        lines.append(f"  detuned by {p['detune']:.4g} from the {p['rule']} settings: Ms on the "
+                     f"model {'within' if met else 'still above, at the most detuning,'} "
+                     f"ms_max {p['ms_max']:g}")
+    return lines
 
 
 def summary(x: ExperimentResult, d: dict | None = None) -> str:

@@ -1,0 +1,157 @@
+"""The block's check of its own loop: the sensitivity peak Ms on the identified model, and
+the rule's settings detuned until it is small enough.
+
+The loop is L = G C with the model and the block's PID (autotuner/pid.py)
+
+    G(s) = K exp(-s (theta + h/2)) / (a s^2 + b s + 1)
+    C(s) = Kp (1 + 1/(Ti s) + Td s / (Td/N s + 1))
+
+h/2 [s] is the delay of the scan's sample-and-hold; the derivative acts on the measurement,
+which leaves the loop transfer unchanged. Ms = max over w of |1 / (1 + L(jw))|.
+"""
+
+import cmath
+import math
+
+from .jit import inline, jit
+from .tuning import RULE_IMC, RULE_SIMC, tune
+
+POINTS_PER_DECADE = 100
+LOW_FACTOR = 1e-3  # the grid starts this far below the lowest corner (and the integrator's)
+HIGH_FACTOR = 10.0  # and ends beyond this many times the highest corner, once |L| is small
+GAIN_END = 0.05  # |L| below which the grid may end
+GAIN_BIG = 0.5  # |L| above which the delay's phase step per point is bounded
+PHASE_STEP = 0.2  # that bound [rad]
+ARG_STEP = 0.5  # a larger step of arg(1 + L) between points is halved [rad]
+MAX_POINTS = 400000  # more points than this: the loop is not judged (Ms inf)
+GOLDEN_STEPS = 40  # golden-section steps refining the peak between grid points
+DETUNE_STEP = 1.25  # factor of one detuning step
+DETUNE_STEPS = 80  # most detuning steps (a factor 1.25^80 = 5.6e7)
+
+
+@inline
+def loop_at(K, delay, a, b, kp, ti, td, nf, w):
+    """L(jw) (complex) of the model and the PID at w [rad/s]; nf = max(N, 1)."""
+    s = 1j * w
+    c = 1.0 + 1.0 / (ti * s)
+    if td > 0.0:
+        c += td * s / (td / nf * s + 1.0)
+    return kp * c * K * cmath.exp(-s * delay) / (a * s * s + b * s + 1.0)
+
+
+@inline
+def _sens(K, delay, a, b, kp, ti, td, nf, w):
+    return 1.0 / abs(1.0 + loop_at(K, delay, a, b, kp, ti, td, nf, w))
+
+
+@inline
+def _corner(lo, hi, t):
+    """(lo, hi) [rad/s] widened to the corner 1/t of a time constant t [s] > 0."""
+    if t > 0.0:
+        return min(lo, 1.0 / t), max(hi, 1.0 / t)
+    return lo, hi
+
+
+@inline
+def _peak(K, delay, a, b, kp, ti, td, nf, lo, hi):
+    """The largest |S| on [lo, hi] [rad/s] by golden-section search in log w."""
+    g = 0.5 * (math.sqrt(5.0) - 1.0)
+    x0, x3 = math.log(lo), math.log(hi)
+    x1, x2 = x3 - g * (x3 - x0), x0 + g * (x3 - x0)
+    f1 = _sens(K, delay, a, b, kp, ti, td, nf, math.exp(x1))
+    f2 = _sens(K, delay, a, b, kp, ti, td, nf, math.exp(x2))
+    for _ in range(GOLDEN_STEPS):
+        if f1 > f2:
+            x3, x2, f2 = x2, x1, f1
+            x1 = x3 - g * (x3 - x0)
+            f1 = _sens(K, delay, a, b, kp, ti, td, nf, math.exp(x1))
+        else:
+            x0, x1, f1 = x1, x2, f2
+            x2 = x0 + g * (x3 - x0)
+            f2 = _sens(K, delay, a, b, kp, ti, td, nf, math.exp(x2))
+    return max(f1, f2)
+
+
+@jit
+def model_ms(K, theta, a, b, kp, ti, td, n_filter, h):
+    """Ms of the block's PID (kp, ti [s], td [s], filter Td/n_filter) on the model K
+    exp(-s (theta + h/2)) / (a s^2 + b s + 1) (theta, h [s]); inf when the closed loop is
+    unstable, nan for invalid input. The model must be stable (a >= 0, b > 0; a = 0 is the FOPDT form) and the PID have
+    its integral (ti > 0; ti <= 0 gives nan).
+
+    Stability by the Nyquist argument: the model is stable and L has the integrator's pole,
+    so the closed loop is stable iff arg(1 + L) rises by exactly pi/2 (from -pi/2 where
+    |L| >> 1, to 0 where |L| << 1) over w in (0, inf); each encirclement of -1 takes 2 pi
+    off. The log grid (POINTS_PER_DECADE) is refined where |L| > GAIN_BIG so that the delay
+    turns the phase by at most PHASE_STEP per point, and it ends beyond every corner once
+    |L| < GAIN_END (1 + L stays in the right half-plane from there on)."""
+    args = K + theta + a + b + kp + ti + td + n_filter + h
+    if not math.isfinite(args) or theta < 0.0 or a < 0.0 or not b > 0.0 or h < 0.0:
+        return math.nan
+    if K == 0.0 or kp == 0.0 or not ti > 0.0 or td < 0.0:
+        return math.nan
+    if K * kp < 0.0:  # positive feedback with an integrator: a real unstable pole
+        return math.inf
+    nf = max(n_filter, 1.0)
+    delay = theta + 0.5 * h
+    gain = K * kp / ti  # L ~ gain / s at low frequency
+    lo, hi = min(1.0 / ti, gain), 1.0 / ti
+    lo, hi = _corner(lo, hi, b)
+    lo, hi = _corner(lo, hi, math.sqrt(a))
+    lo, hi = _corner(lo, hi, delay)
+    lo, hi = _corner(lo, hi, td)
+    lo, hi = _corner(lo, hi, td / nf)
+    w = LOW_FACTOR * lo
+    w_end = HIGH_FACTOR * hi
+    ratio = 10.0 ** (1.0 / POINTS_PER_DECADE)
+    z = 1.0 + loop_at(K, delay, a, b, kp, ti, td, nf, w)
+    arg = cmath.phase(z)
+    ms = 1.0 / abs(z)
+    w_ms = w_prev = w
+    w_next = w * ratio
+    for _ in range(MAX_POINTS):
+        if abs(z - 1.0) > GAIN_BIG and delay > 0.0:
+            w_next = min(w_next, w + PHASE_STEP / delay)
+        z_next = 1.0 + loop_at(K, delay, a, b, kp, ti, td, nf, w_next)
+        step = cmath.phase(z_next / z)
+        if abs(step) > ARG_STEP and w_next - w > 1e-9 * w:
+            w_next = 0.5 * (w + w_next)  # a resonance or a pass near -1: a finer step
+            continue
+        arg += step
+        s = 1.0 / abs(z_next)
+        if s > ms:
+            ms, w_ms, w_prev = s, w_next, w
+        z, w = z_next, w_next
+        w_next = w * ratio
+        if w > w_end and abs(z - 1.0) < GAIN_END:
+            if abs(arg) > math.pi:  # arg near -2 pi k: k encirclements of -1
+                return math.inf
+            return max(ms, _peak(K, delay, a, b, kp, ti, td, nf, w_prev, w_ms * ratio))
+    return math.inf
+
+
+@jit
+def robust_tune(rule, K, theta, a, b, tau_c, Ku, Tu, n_filter, h, ms_max):
+    """(Kp, Ti [s], Td [s], Ms, detune): the rule's settings (autotuner.tuning.tune), detuned
+    until model_ms <= ms_max. simc and imc raise the closed-loop time constant from tau_c
+    (theta when tau_c <= 0, one scan h when theta is 0 too), zn and amigo divide Kp and
+    multiply Ti by the same factor; detune is that factor (1.0: the rule's own settings), in
+    steps of DETUNE_STEP. After DETUNE_STEPS steps without meeting ms_max: the last (most
+    detuned) settings and their Ms. Non-finite settings from the rule: nan."""
+    lam = rule == RULE_SIMC or rule == RULE_IMC
+    tc0 = tau_c if tau_c > 0.0 else (theta if theta > 0.0 else h)
+    kp0, ti0, td0 = tune(rule, K, theta, a, b, tau_c, Ku, Tu)
+    kp = ti = td = ms = math.nan
+    factor = 1.0
+    for k in range(DETUNE_STEPS + 1):
+        factor = DETUNE_STEP ** k
+        if lam:
+            kp, ti, td = tune(rule, K, theta, a, b, tc0 * factor, Ku, Tu)
+        else:
+            kp, ti, td = kp0 / factor, ti0 * factor, td0
+        if not (math.isfinite(kp) and math.isfinite(ti) and math.isfinite(td)):
+            return math.nan, math.nan, math.nan, math.nan, factor
+        ms = model_ms(K, theta, a, b, kp, ti, td, n_filter, h)
+        if ms <= ms_max:
+            break
+    return kp, ti, td, ms, factor
