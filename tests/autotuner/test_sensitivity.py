@@ -1,0 +1,148 @@
+"""The robustness guard: Ms of the block's PID on the identified model (against python-control
+on the same loop) and the detuning search that brings it within ms_max."""
+
+import dataclasses
+import math
+from pathlib import Path
+
+import pytest
+
+from autotuner.sensitivity import DETUNE_STEP, model_ms, robust_tune
+from autotuner.tuning import RULE_AMIGO, RULE_IMC, RULE_SIMC, RULE_ZN, tune
+from plant_sim.model import PlantSpec
+from plant_sim.robustness import loop_robustness
+from scan_cycle.config import load_config
+from scan_cycle.experiment import run_experiment
+from scan_cycle.report.result import summary, to_json_dict
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+N = 10.0
+H = 0.01
+
+# (K, theta, a, b, kp, ti, td, h): FOPDT (a = 0) PI and PID, paper plant 1 with SIMC, an
+# underdamped model near its stability limit, no dead time with and without the hold, a
+# reverse-acting plant, a tiny a
+LOOPS = [
+    (2.0, 3.0, 20.0, 12.0, 1.0, 12.0, 5.0 / 3.0, H),
+    (1.0, 1.0, 0.0, 5.0, 2.0, 5.0, 0.0, H),
+    (1.0, 1.0, 0.0, 5.0, 2.0, 5.0, 0.4, 0.0),
+    (1.0, 0.5, 4.0, 0.8, 0.5, 2.0, 0.5, H),
+    (1.0, 0.0, 10.0, 11.0, 20.0, 5.0, 1.0, 0.0),
+    (1.0, 0.0, 10.0, 11.0, 20.0, 5.0, 1.0, 0.02),
+    (-1.5, 0.3, 2.0, 3.0, -1.0, 3.0, 0.5, H),
+    (1.0, 1e-4, 1e-14, 0.05, 50.0, 0.05, 0.0, 0.001),
+]
+
+
+def reference_ms(K, theta, a, b, kp, ti, td, h):
+    den = [a, b, 1.0] if a > 0.0 else [b, 1.0]
+    return loop_robustness([K], den, theta + 0.5 * h, kp, ti, td, N)
+
+
+@pytest.mark.parametrize("loop", LOOPS)
+def test_model_ms_matches_python_control(loop):
+    ref = reference_ms(*loop)
+    assert ref["stable"]
+    assert model_ms(*loop[:7], N, loop[7]) == pytest.approx(ref["Ms"], rel=1e-5)
+
+
+@pytest.mark.parametrize("kp", [2.9, 2.95, 4.0, 1100.0])
+def test_unstable_loop_is_inf(kp):
+    # paper plant 1 with SIMC's Ti and Td: Kp 1 gives Ms 1.63, Kp 2.9 Ms 122, and between
+    # 2.9 and 2.95 the loop loses stability
+    K, theta, a, b, ti, td = 2.0, 3.0, 20.0, 12.0, 12.0, 5.0 / 3.0
+    ref = reference_ms(K, theta, a, b, kp, ti, td, H)
+    ms = model_ms(K, theta, a, b, kp, ti, td, N, H)
+    if kp < 2.92:
+        assert ref["stable"] and ms == pytest.approx(ref["Ms"], rel=1e-5) and ms > 100.0
+    else:
+        assert not ref["stable"] and ms == math.inf
+
+
+def test_positive_feedback_is_inf_and_invalid_input_nan():
+    assert model_ms(1.0, 1.0, 0.0, 5.0, -2.0, 5.0, 0.0, N, H) == math.inf
+    assert math.isnan(model_ms(1.0, 1.0, 0.0, 5.0, 2.0, 0.0, 0.0, N, H))  # no integral
+    assert math.isnan(model_ms(1.0, 1.0, 1.0, -1.0, 2.0, 5.0, 0.0, N, H))  # unstable model
+    assert math.isnan(model_ms(1.0, math.nan, 1.0, 2.0, 2.0, 5.0, 0.0, N, H))
+
+
+def test_rule_settings_kept_when_robust():
+    # paper plant 1: SIMC gives Kp 1, Ti 12, Td 5/3 with Ms 1.63 on the model
+    kp, ti, td, ms, detune = robust_tune(RULE_SIMC, 2.0, 3.0, 20.0, 12.0, 0.0, 1.0, 1.0, N,
+                                         H, 1.8)
+    assert (kp, ti, td) == tune(RULE_SIMC, 2.0, 3.0, 20.0, 12.0, 0.0, 1.0, 1.0)
+    assert (kp, ti, td) == pytest.approx((1.0, 12.0, 5.0 / 3.0), rel=1e-12)
+    assert detune == 1.0
+    assert ms == model_ms(2.0, 3.0, 20.0, 12.0, kp, ti, td, N, H) < 1.8
+
+
+# lag-dominant SOPDT (K 1, theta 0.01, T1 10, T2 1) and a second-order lag with theta ~ 0
+LAGGY = [(1.0, 0.01, 10.0, 11.0), (1.0, 1e-6, 10.0, 11.0), (1.0, 0.0, 10.0, 11.0)]
+
+
+@pytest.mark.parametrize("rule", [RULE_SIMC, RULE_IMC])
+@pytest.mark.parametrize("model", LAGGY)
+def test_detuning_meets_ms_max(rule, model):
+    K, theta, a, b = model
+    ms_max = 1.8
+    rule_kp, rule_ti, rule_td = tune(rule, K, theta, a, b, 0.0, 1.0, 1.0)
+    if math.isfinite(rule_kp):  # theta = 0: the rule has no design (tau_c = theta = 0)
+        assert not model_ms(K, theta, a, b, rule_kp, rule_ti, rule_td, N, H) <= ms_max
+    kp, ti, td, ms, detune = robust_tune(rule, K, theta, a, b, 0.0, 1.0, 1.0, N, H, ms_max)
+    assert detune > 1.0
+    assert ms == model_ms(K, theta, a, b, kp, ti, td, N, H) <= ms_max
+    # the step before was not enough: the search stops at the first setting that meets it
+    tc0 = theta if theta > 0.0 else H
+    prev = tune(rule, K, theta, a, b, tc0 * detune / DETUNE_STEP, 1.0, 1.0)
+    assert not model_ms(K, theta, a, b, *prev, N, H) <= ms_max
+    assert (kp, ti, td) == tune(rule, K, theta, a, b, tc0 * detune, 1.0, 1.0)
+    # the loop on the model (with the hold's h/2) as python-control sees it
+    ref = reference_ms(K, theta, a, b, kp, ti, td, H)
+    assert ref["stable"] and ref["Ms"] == pytest.approx(ms, rel=1e-5)
+
+
+@pytest.mark.parametrize("rule", [RULE_ZN, RULE_AMIGO])
+def test_gain_rules_detune_kp_and_ti_together(rule):
+    K, theta, a, b, ku, tu = 2.0, 3.0, 20.0, 12.0, 1.3, 16.2
+    ms_max = 1.2
+    kp0, ti0, td0 = tune(rule, K, theta, a, b, 0.0, ku, tu)
+    assert model_ms(K, theta, a, b, kp0, ti0, td0, N, H) > ms_max
+    kp, ti, td, ms, detune = robust_tune(rule, K, theta, a, b, 0.0, ku, tu, N, H, ms_max)
+    assert detune > 1.0 and ms <= ms_max
+    assert (kp, ti, td) == pytest.approx((kp0 / detune, ti0 * detune, td0), rel=1e-12)
+
+
+def test_unreachable_ms_max_returns_the_most_detuned():
+    # ms_max just above 1: no setting meets it; the search ends after its bounded steps
+    kp, ti, td, ms, detune = robust_tune(RULE_ZN, 2.0, 3.0, 20.0, 12.0, 0.0, 1.3, 16.2, N, H,
+                                         1.0 + 1e-9)
+    assert math.isfinite(ms) and ms > 1.0 + 1e-9
+    assert detune > 1e6 and math.isfinite(kp)
+
+
+def test_block_detunes_and_reports(tmp_path):
+    """A lag-dominant plant, e^-0.1s / ((10 s + 1)(s + 1)): the model is almost exact, SIMC's
+    settings have Ms above 1.8 on it, the block detunes them and says so."""
+    cfg = load_config(CONFIGS / "plant1.toml")
+    plant = PlantSpec(num=(1.0,), den=(10.0, 11.0, 1.0), delay=0.1)
+    cfg = dataclasses.replace(cfg, plant=plant,
+                              tuner=dataclasses.replace(cfg.tuner, relay_amplitude=0.5))
+    x = run_experiment(cfg)
+    r = x.result
+    assert r.status == "done"
+    m = r.model
+    assert m.theta == pytest.approx(0.1, abs=0.01)
+    p = r.pid
+    assert p["detune"] > 1.0
+    assert "detuned" in [w["name"] for w in r.warnings]
+    rule = tune(RULE_SIMC, m.K, m.theta, m.a, m.b, 0.0, 1.0, 1.0)
+    assert model_ms(m.K, m.theta, m.a, m.b, *rule, N, H) > cfg.tuner.ms_max
+    assert p["ms_model"] == pytest.approx(model_ms(m.K, m.theta, m.a, m.b, p["Kp"], p["Ti"],
+                                                   p["Td"], N, H), rel=1e-9)
+    assert p["ms_model"] <= cfg.tuner.ms_max
+    true = loop_robustness(plant.num, plant.den, plant.delay + 0.5 * H, p["Kp"], p["Ti"],
+                           p["Td"], N)
+    assert true["stable"] and true["Ms"] <= 2.0
+    d = to_json_dict(x)
+    assert d["pid"]["detune"] == p["detune"] and d["pid"]["ms_max"] == cfg.tuner.ms_max
+    assert "detuned by" in summary(x, d)
