@@ -1051,11 +1051,11 @@ def phase_tune(st, tp, pv, t, h):
         tp.rule, K, theta, a, b, tp.tau_c, st.Ku1, Tu, st.deriv_filter, h, tp.ms_max)
     if not (math.isfinite(st.new_kp) and math.isfinite(st.new_ti) and math.isfinite(st.new_td)):
         return _fail(st, ErrorId.MEASUREMENTS_INCONSISTENT)
-    if st.detune > 1.0:
-        st.warnings |= WarningBit.DETUNED
     fault = _sampling_check(st, tp, theta, a, b, h)
     if fault != 0:
         return _fail(st, fault)
+    if st.detune > 1.0:
+        st.warnings |= WarningBit.DETUNED
     return Phase.IDLE
 
 

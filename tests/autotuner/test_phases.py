@@ -60,7 +60,7 @@ from autotuner.phases import (
 from autotuner.records import RECORD_BLOCKS, TUNER_STATE, new_record
 from autotuner.refine import Loop, model_cycle
 from autotuner.relay import ideal_relay, saturation_relay
-from autotuner.settings import TunerSettings
+from autotuner.settings import PidSettings, TunerSettings
 from autotuner.step_fit import (
     REC_COUNT,
     REC_DECIM,
@@ -89,12 +89,13 @@ def params(**kw):
 
 def state(**fields):
     """A state record as the block leaves it for the phase under test: detectors and record
-    reset, results not measured yet (NaN), no noise and no filter (as _start_test sets)."""
+    reset, results not measured yet (NaN), no noise and no filter, the PID's default
+    derivative filter N (as _start_test sets)."""
     st = new_record(TUNER_STATE)
     cycle_reset(st[0]["cycle"])
     record_reset(st[0]["record_info"])
     defaults = dict(dead_time=math.nan, K_pretest=math.nan, noise_std=0.0, filter_scans=1,
-                    hysteresis=0.0)
+                    hysteresis=0.0, deriv_filter=PidSettings().deriv_filter)
     defaults.update(fields)
     for k, v in defaults.items():
         st[0][k] = v
@@ -1772,7 +1773,8 @@ def test_tune_warns_a_coarse_sample_time_and_recommends_one(fields, recommended)
     assert scan(phase_tune, st, params(), 0.0) == Phase.IDLE
     s = st[0]
     assert s["error_id"] == ErrorId.NONE
-    assert s["warnings"] == WarningBit.SAMPLE_TIME_TOO_COARSE
+    # a dead time of a few scans on these lags: the guard may detune (its own bit)
+    assert s["warnings"] & ~WarningBit.DETUNED == WarningBit.SAMPLE_TIME_TOO_COARSE
     assert s["recommended_sample_time"] == pytest.approx(recommended, rel=1e-9)
 
 
@@ -1794,7 +1796,8 @@ def test_tune_warns_a_coarse_sample_time_and_recommends_one(fields, recommended)
 def test_tune_does_not_warn_what_is_not_counted_in_scans(fields):
     st = _sampling_state(**fields)
     assert scan(phase_tune, st, params(), 0.0) == Phase.IDLE
-    assert st[0]["error_id"] == ErrorId.NONE and st[0]["warnings"] == 0
+    # (a dead time of a few scans on these lags: the guard may detune, its own bit)
+    assert st[0]["error_id"] == ErrorId.NONE and st[0]["warnings"] & ~WarningBit.DETUNED == 0
 
 
 COARSE_MODELS = [
@@ -1821,7 +1824,8 @@ def test_tune_from_a_model_checked_on_the_record_only_warns(fields, recommended)
     assert scan(phase_tune, st, params(), 0.0) == Phase.IDLE
     s = st[0]
     assert s["error_id"] == ErrorId.NONE
-    assert s["warnings"] == WarningBit.SAMPLE_TIME_TOO_COARSE
+    # a dead time of a few scans on these lags: the guard may detune (its own bit)
+    assert s["warnings"] & ~WarningBit.DETUNED == WarningBit.SAMPLE_TIME_TOO_COARSE
     assert s["recommended_sample_time"] == pytest.approx(recommended, rel=1e-9)
 
 
