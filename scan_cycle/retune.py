@@ -3,7 +3,8 @@
 ``autotune tune RESULT.json --rule R [--tau-c X]`` reads the JSON of ``autotune run --json``
 (its ``model``: K, theta, a, b and its ``measurements``: Ku1, omega1), computes the PID by the
 same jitted rule the block uses (``autotuner.tuning.tune``, so the numbers equal the block's
-for the same rule and tau_c) and predicts on the model
+for the same rule and tau_c, before the block's robustness guard: docs/method.md 7.6) and
+predicts on the model
 
     G(s) = K e^{-theta s} / (a s^2 + b s + 1),
     C(s) = Kp (1 + 1/(Ti s) + Td s / (Td/N s + 1)),   N = 10 (the block's derivative filter),
