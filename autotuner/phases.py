@@ -79,8 +79,8 @@ from .oe_fit import (
 )
 from .refine import Loop, model_cycle
 from .relay import ideal_relay, saturation_relay
-from .step_fit import record_reset, record_sample, refit_pretest
 from .sensitivity import robust_tune
+from .step_fit import record_reset, record_sample, refit_pretest
 
 DISTURBANCE_EXCURSION = 3.0
 """|error| beyond this many |K B| during the cycles means a load disturbance."""

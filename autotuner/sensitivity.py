@@ -76,8 +76,8 @@ def _peak(K, delay, a, b, kp, ti, td, nf, lo, hi):
 def model_ms(K, theta, a, b, kp, ti, td, n_filter, h):
     """Ms of the block's PID (kp, ti [s], td [s], filter Td/n_filter) on the model K
     exp(-s (theta + h/2)) / (a s^2 + b s + 1) (theta, h [s]); inf when the closed loop is
-    unstable, nan for invalid input. The model must be stable (a >= 0, b > 0; a = 0 is the FOPDT form) and the PID have
-    its integral (ti > 0; ti <= 0 gives nan).
+    unstable, nan for invalid input. The model must be stable (a >= 0, b > 0; a = 0 is the
+    FOPDT form) and the PID have its integral (ti > 0; ti <= 0 gives nan).
 
     Stability by the Nyquist argument: the model is stable and L has the integrator's pole,
     so the closed loop is stable iff arg(1 + L) rises by exactly pi/2 (from -pi/2 where
