@@ -329,6 +329,8 @@ def test_nan_setpoint_during_the_test_aborts_as_a_setpoint_change():
         ("tp", "sat_slope_factor", 1.0),
         ("tp", "dead_time_threshold", 0.0),
         ("tp", "cycle_timeout_factor", 0.0),
+        ("tp", "ms_max", 1.0),
+        ("tp", "ms_max", math.nan),
         ("pp", "out_max", 0.0),
         ("pp", "out_max", math.inf),
     ],

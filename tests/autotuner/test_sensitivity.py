@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from autotuner.sensitivity import DETUNE_STEP, model_ms, robust_tune
+from autotuner.settings import SettingsError, TunerSettings
 from autotuner.tuning import RULE_AMIGO, RULE_IMC, RULE_SIMC, RULE_ZN, tune
 from plant_sim.model import PlantSpec
 from plant_sim.robustness import loop_robustness
@@ -120,7 +121,13 @@ def test_unreachable_ms_max_returns_the_most_detuned():
     assert detune > 1e6 and math.isfinite(kp)
 
 
-def test_block_detunes_and_reports(tmp_path):
+@pytest.mark.parametrize("value", [1.0, 0.5, 11.0, math.inf])
+def test_ms_max_out_of_bounds_is_a_settings_error(value):
+    with pytest.raises(SettingsError, match="ms_max"):
+        TunerSettings(ms_max=value)
+
+
+def test_block_detunes_and_reports():
     """A lag-dominant plant, e^-0.1s / ((10 s + 1)(s + 1)): the model is almost exact, SIMC's
     settings have Ms above 1.8 on it, the block detunes them and says so."""
     cfg = load_config(CONFIGS / "plant1.toml")
