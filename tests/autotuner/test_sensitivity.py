@@ -14,6 +14,7 @@ from plant_sim.model import PlantSpec
 from plant_sim.robustness import loop_robustness
 from scan_cycle.config import load_config
 from scan_cycle.experiment import run_experiment
+from scan_cycle.report.markdown import _pid_line as pid_line
 from scan_cycle.report.result import summary, to_json_dict
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
@@ -153,3 +154,4 @@ def test_block_detunes_and_reports():
     d = to_json_dict(x)
     assert d["pid"]["detune"] == p["detune"] and d["pid"]["ms_max"] == cfg.tuner.ms_max
     assert "detuned by" in summary(x, d)
+    assert f"detuned by {p['detune']:.4g} (ms_max 1.8)" in pid_line(d["pid"])  # the report's
