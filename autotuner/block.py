@@ -226,8 +226,9 @@ def _after_phase(st, tp, pp, ps, pv, sp, h, current, nxt):
         st.phase = nxt
         st.phase_scans = 0
     st.cv = clip(st.u0 + st.u_bias + st.relay_out, pp.out_min, pp.out_max)
-    if current <= Phase.SAT_RELAY2 or st.oe_info[OE_LIMIT] > 0.0:  # the experiment (and a
-        # relay still cycling while the fit decides on a second one): the output and its pv
+    experiment = current <= Phase.SAT_RELAY2 or Phase.FREEZE <= nxt <= Phase.SAT_RELAY2
+    if experiment or st.oe_info[OE_LIMIT] > 0.0:  # the experiment (and the scans in which
+        # the fit decides on a second one): the output this scan and its pv
         u = actuator_input(st, tp, st.cv, h)  # the plant's input (autotuner.conditioning)
         oe_record_sample(st.oe_u, st.oe_y, st.oe_info, u - st.u0, pv)
         if current >= Phase.GAIN_PRETEST:  # the process upset, from y0 (known after freeze)

@@ -550,22 +550,12 @@ def _defer_second_experiment(st):
     """Short profile: the record so far (the pretest's step, the relay cycles) may already
     hold what the second experiment measures, its -90 deg point being low-frequency
     information like the step response. The model is computed and fitted to that record
-    while the relay goes on cycling (and the test recording); the fit then decides
+    with the output back at u0 (the test goes on recording); the fit then decides
     (_second_experiment_needed)."""
     st.omega1 = 2.0 * math.pi / st.period1
     st.second_skipped = 1
     st.oe_info[OE_LIMIT] = max(1.0, float(fit_blocks(st.oe_info)))
     return _end_experiment(st)
-
-
-@inline
-def _relay_pending(st, tp, pv):
-    """The output of compute and fit: the first experiment's relay while the second
-    experiment is pending (_defer_second_experiment), else none."""
-    if st.oe_info[OE_LIMIT] > 0.0:
-        s_f = _filtered(st, _error_signal(st, pv))
-        return ideal_relay(s_f, st.relay_out, tp.relay_amplitude, st.hysteresis)
-    return 0.0
 
 
 @inline
@@ -729,7 +719,7 @@ def _closed_form(st, theta):
 def phase_compute(st, tp, pv, t, h):
     """Closed form from the pretest dead time: a and b, T1 and T2; the critically damped
     model (its theta_c caps the dead time in the refinement)."""
-    st.relay_out = _relay_pending(st, tp, pv)
+    st.relay_out = 0.0
     st.Tm, st.theta_c = critically_damped(abs(st.K), st.Ku1, st.omega1)
     st.theta_c -= st.filter_delay  # the first loop's filter delay is not the plant's
     st.theta_source = THETA_PRETEST
@@ -737,13 +727,13 @@ def phase_compute(st, tp, pv, t, h):
     st.record_theta = math.nan  # no fit yet: the first is a full search
     st.record_w1 = math.nan
     st.amplitude_slope = math.nan
-    if st.noise_std > 0.0:  # the timer is late with noise: fit the recorded pretest
-        theta = _fit_record(st, tp, st.omega1, st.omega2, h)
-        st.theta_source = THETA_STEP_FIT
     st.refine_iter = 0
     st.refined = 0
     if st.second_skipped == 1:  # one frequency: the closed form from K and the ultimate point
-        return _one_point_model(st, theta)
+        return _one_point_model(st, theta)  # (the record fit takes the dead time)
+    if st.noise_std > 0.0:  # the timer is late with noise: fit the recorded pretest
+        theta = _fit_record(st, tp, st.omega1, st.omega2, h)
+        st.theta_source = THETA_STEP_FIT
     if not (theta > 0.0 and _closed_form(st, theta) == 1):
         st.form = ModelForm.NONE
         if tp.record_fit == 1:  # the record fit still finds the model that fits
@@ -1026,7 +1016,7 @@ def phase_fit(st, tp, pv, t, h):
     freeze and the pretest (where the record shows the static response) better: a noisy
     pretest of a slow process can end before the settling is seen, while a gain fitted to a
     high-order process trades the static gain for the shape of the cycles."""
-    st.relay_out = _relay_pending(st, tp, pv)
+    st.relay_out = 0.0
     fit = st.oe_fit
     drift = fit_drift(st)  # (autotuner.conditioning)
     gain = fit_gain(st, tp) if st.fit_stage == 0 else math.nan
@@ -1078,7 +1068,7 @@ def phase_fit(st, tp, pv, t, h):
     if st.oe_info[OE_LIMIT] > 0.0:  # a deferred second experiment: decided on this fit
         st.oe_info[OE_LIMIT] = 0.0
         if _second_experiment_needed(st, tp) == 1:
-            st.second_skipped = 0  # the relay cycled through compute and fit: relay1's time
+            st.second_skipped = 0  # compute and fit were part of the first experiment
             st.phase_end[Phase.RELAY1] = t
             for ph in (Phase.COMPUTE, Phase.FIT):  # (they run again after the experiment)
                 st.phase_start[ph] = math.nan

@@ -5,12 +5,13 @@
 Table 1 (plant 2, e^-2s/((10s+1)(s+1))): the five published models (docs/method.md 8.3) with their
 index I (``plant_sim.quality.quality_index``: integral of |y_plant - y_model| over 10 S for
 unit steps, divided by S = 11 s), and the model of a full simulated ``autotune run`` on
-configs/plant2.toml, printed as Markdown. With --out DIR, PNG figures like the paper's:
+configs/plant2.toml in the paper's sequence (``profile = "paper"``), printed as Markdown. With --out DIR, PNG figures like the paper's:
 fig4 step responses of plant 1 and its models, fig5 plant 3, fig6 plant 4, fig7 the Nyquist
 plot of plant 2 and selected models, fig8 plant 1 with the robustness-case models.
 """
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -27,6 +28,14 @@ from scan_cycle.experiment import run_experiment  # noqa: E402
 
 CONFIGS = ROOT / "configs"
 PLANT2 = PlantSpec.from_factored(1.0, lags=(10.0, 1.0), delay=2.0)
+
+
+def paper_run(n: int):
+    """The autotune of configs/plant{n}.toml in the paper's sequence: every phase runs, as in
+    the paper whose tables and figures this redraws."""
+    cfg = load_config(CONFIGS / f"plant{n}.toml")
+    return run_experiment(dataclasses.replace(
+        cfg, tuner=dataclasses.replace(cfg.tuner, profile="paper")))
 
 # (name, K, theta, T1, T2, I as published): Table 1 (docs/method.md 8.3)
 PUBLISHED = (
@@ -57,9 +66,10 @@ def published_rows() -> list[dict]:
 
 
 def our_row(x=None) -> dict:
-    """The model of a full simulated autotune on configs/plant2.toml, with its index I."""
+    """The model of a full simulated autotune on configs/plant2.toml (paper_run), with its
+    index I."""
     if x is None:
-        x = run_experiment(load_config(CONFIGS / "plant2.toml"))
+        x = paper_run(2)
     m = x.result.model
     t1, t2 = sorted((m.T1, m.T2))
     return {"model": "this autotuner (simulated run)", "K": m.K, "theta": m.theta, "T1": t1,
@@ -159,7 +169,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", metavar="DIR", help="also write the figures (PNG) to DIR")
     args = ap.parse_args(argv)
-    runs = {2: run_experiment(load_config(CONFIGS / "plant2.toml"))}
+    runs = {2: paper_run(2)}
     rows = published_rows() + [our_row(runs[2])]
     print(table1_markdown(rows))
     ours = rows[-1]["I"]
@@ -177,7 +187,7 @@ def main(argv=None) -> int:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         for n in (1, 3, 4):
-            runs[n] = run_experiment(load_config(CONFIGS / f"plant{n}.toml"))
+            runs[n] = paper_run(n)
         for name, fig in figures(runs).items():
             fig.savefig(out / name, dpi=110)
             plt.close(fig)

@@ -80,6 +80,7 @@ def write_report(x: ExperimentResult, path: str | Path, figure_dir: str | Path |
         "|---|---|---|---|---|---|---|---|",
         _model_row("closed form", d["model_closed_form"], q.get("model_closed_form")),
         _model_row("refined", d["model_refined"], q.get("model_refined")),
+        _model_row("record fit", d["model_record_fit"], q.get("model_record_fit")),
         "",
         _used_model(d),
         "",

@@ -2,11 +2,11 @@
 
 - ``trace.png``: pv and cv over the test, the phases shaded, the measured quantities drawn
   (K from the pretest step, the dead time, the cycle periods) and named in a key beside it;
-- ``step_responses.png``: unit-step responses of the process and of the closed-form, refined
-  and critically damped models;
-- ``nyquist.png``: the process and the models, with the two describing-function estimates
-  G(j w1) = -1/Ku1 and G(j w2) = -j w2/Ku2 (open markers) and the refined model's -180 and
-  -90 degree points (filled);
+- ``step_responses.png``: unit-step responses of the process and of the closed-form, refined,
+  record-fit and critically damped models (those the test produced);
+- ``nyquist.png``: the process and the models, with the describing-function estimates
+  G(j w1) = -1/Ku1 and G(j w2) = -j w2/Ku2 (open markers; w2 when the second experiment ran)
+  and the tuned model's -180 and -90 degree points (filled);
 - ``closed_loop.png``: the new PID against the old one on the process, a setpoint step and a
   load step at the plant input (linear loop, deviation variables).
 
@@ -54,7 +54,8 @@ def _models(x: ExperimentResult) -> list[tuple[str, PlantSpec, str]]:
     r = x.result
     out = []
     for label, m, style in (("closed form", r.model_closed_form, "b:"),
-                            ("refined", r.model_refined, "r--")):
+                            ("refined", r.model_refined, "r--"),
+                            ("record fit", r.model_record_fit, "m-")):
         if m is not None and m.a is not None and m.b is not None:
             out.append((label, sopdt(m.K, m.theta, a=m.a, b=m.b), style))
     c = r.model_critical
@@ -190,21 +191,21 @@ def nyquist_figure(x: ExperimentResult):
         ax.plot([0.0], [-m["omega2"] / m["Ku2"]], "s", mfc="none", mec="tab:green", mew=1.5,
                 ms=8, label=f"-j w2/Ku2 at w2 = {m['omega2']:.4g} rad/s: "
                             "describing-function estimate")
-    refined = x.result.model_refined
-    if refined is not None and refined.a is not None and refined.b is not None:
-        spec = sopdt(refined.K, refined.theta, a=refined.a, b=refined.b)
+    tuned = x.result.model
+    if tuned is not None and tuned.a is not None and tuned.b is not None:
+        spec = sopdt(tuned.K, tuned.theta, a=tuned.a, b=tuned.b)
         for lag, marker, color, name in ((math.pi, "o", "tab:red", "-180 deg"),
                                          (0.5 * math.pi, "s", "tab:green", "-90 deg")):
             hit = phase_point(spec, w, lag)
             if hit is not None:
                 ax.plot([hit[1].real], [hit[1].imag], marker, color=color, ms=4,
-                        label=f"refined model at its {name} point, w = {hit[0]:.4g} rad/s")
+                        label=f"tuned model at its {name} point, w = {hit[0]:.4g} rad/s")
     ax.axhline(0.0, color="0.6", lw=0.5)
     ax.axvline(0.0, color="0.6", lw=0.5)
     ax.set_xlabel("Re G(jw)")
     ax.set_ylabel("Im G(jw)")
     ax.set_title("Nyquist plot: process, models and the measured points\n"
-                 "(open markers: describing-function estimates; filled: refined model)",
+                 "(open markers: describing-function estimates; filled: tuned model)",
                  fontsize=10)
     ax.axis("equal")
     ax.grid(True, alpha=0.3)

@@ -428,7 +428,7 @@ def plant1_run(profile="short"):
 
 
 SHORT_ORDER = [Phase.IDLE, Phase.FREEZE, Phase.GAIN_PRETEST, Phase.DEAD_TIME, Phase.RELAY1,
-               Phase.RELAY2, Phase.COMPUTE, Phase.REFINE, Phase.FIT, Phase.TUNE, Phase.IDLE]
+               Phase.COMPUTE, Phase.FIT, Phase.TUNE, Phase.IDLE]  # (the record needs no relay2)
 PAPER_ORDER = [Phase.IDLE, Phase.FREEZE, Phase.GAIN_PRETEST, Phase.DEAD_TIME, Phase.RELAY1,
                Phase.SAT_RELAY1, Phase.RELAY2, Phase.SAT_RELAY2, Phase.COMPUTE, Phase.REFINE,
                Phase.FIT, Phase.TUNE, Phase.IDLE]
@@ -456,9 +456,10 @@ def test_plant1_short_profile_identification_is_accurate():
     assert s["K"] == pytest.approx(2.0, rel=1e-6)
     assert s["dead_time"] == pytest.approx(3.0, abs=1e-9)
     assert s["pretest_predicted"] == 1
-    # the relay periods' frequencies (describing-function estimates, no saturation relay)
+    # the relay period's frequency (describing-function estimate, no saturation relay); the
+    # step and the relay cycles explain the record, so there is no second experiment
     assert s["omega1"] == pytest.approx(0.387816, rel=3e-3)
-    assert s["omega2"] == pytest.approx(0.131322, rel=0.05)
+    assert s["second_skipped"] == 1 and math.isnan(s["omega2"])
     # the record fit tunes: exact
     assert s["model_used"] == Candidate.RECORD_FIT
     assert (s["fK"], s["ftheta"]) == (pytest.approx(2.0, rel=1e-5), pytest.approx(3.0, abs=1e-3))
@@ -504,8 +505,14 @@ def test_plant1_return_to_auto_is_bumpless_and_start_held_does_not_restart():
     # finishes the test is the first one traced idle again
     finish = int(np.nonzero(ph != Phase.IDLE)[0][-1]) + 1
     assert cv[finish] == u0
-    assert cv[finish + 1] == pytest.approx(u0, abs=1e-3)  # first automatic output
-    assert np.all(np.abs(np.diff(cv[finish:finish + 50])) < 1e-3)
+    # the automatic outputs move by the PID's own reaction to pv's moves and nothing more: no
+    # jump from the hand-back (pv is still settling from the relay's last switches)
+    kp, ti, td = blk.pid()
+    tf = td / 10.0  # the derivative filter of the block's default N
+    dpv = np.abs(np.diff(pv[finish - 1:finish + 51]))
+    e = np.abs(2.0 - pv[finish + 1:finish + 51])  # (setpoint K u0 = 2)
+    reaction = kp * (dpv[1:] + H / ti * e + 2.0 * td / (tf + H) * np.maximum(dpv[1:], dpv[:-1]))
+    assert np.all(np.abs(np.diff(cv[finish:finish + 51])) <= reaction + 1e-12)
     # start stays high for post_scans after the test: no restart
     assert n == finish + 1 + 500
     assert np.all(ph[finish:] == Phase.IDLE)
@@ -547,16 +554,16 @@ def test_noisy_plant1_test_completes_with_the_dead_time_fitted_to_the_record():
     s = blk.s
     assert s["done"] == 1 and s["error_id"] == ErrorId.NONE
     assert s["noise_std"] == pytest.approx(1e-3, rel=0.1)
-    # the threshold detector is late in the noise; the fit to the record is not
+    # the threshold detector is late in the noise; the fit to the record is not. The step
+    # and the relay cycles explain the record to its noise floor: no second experiment
     assert s["dead_time"] > 3.0
-    assert s["theta_source"] == THETA_SOURCES.index("step_fit")
-    rtheta = s["rtheta"] if s["refined"] == 1 else s["theta"]
-    assert rtheta == pytest.approx(3.0, abs=0.05)
-    assert s["K"] == pytest.approx(2.0, rel=0.01)
+    assert s["second_skipped"] == 1 and s["model_used"] == Candidate.RECORD_FIT
+    assert s["ftheta"] == pytest.approx(3.0, abs=0.05)
+    assert s["fK"] == pytest.approx(2.0, rel=0.01)
     assert s["K_pretest"] == pytest.approx(2.0, rel=0.02)
-    assert s["refined"] == 1
-    assert s["rT1"] == pytest.approx(10.0, rel=0.03)
-    assert s["rT2"] == pytest.approx(2.0, rel=0.05)
+    t1, t2 = time_constants(s["fa"], s["fb"])
+    assert t1 == pytest.approx(10.0, rel=0.03)
+    assert t2 == pytest.approx(2.0, rel=0.05)
     assert blk_pid(s) == pytest.approx((1.0, 12.0, 20.0 / 12.0), rel=0.03)
 
 
@@ -624,6 +631,7 @@ def test_noisy_refinement_converges_when_the_amplitude_dead_time_jitters(seed):
     cfg = parse_config(
         "[plant]\nnum = [2.0]\nden = [20.0, 12.0, 1.0]\ndelay = 3.0\n"
         f"noise_std = 0.002\nseed = {seed}\n[autotune]\nrelay_amplitude = 0.1\n"
+        'profile = "paper"\n'  # (the short profile needs no refinement here: no relay2)
     )
     r = run_experiment(cfg, quality=False).result
     assert r.status == "done"

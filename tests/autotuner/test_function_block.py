@@ -38,7 +38,7 @@ def test_scan_equals_the_kernel_on_copies_of_the_records_through_a_test():
     records = [r.copy() for r in (fb.state, fb.tuner_params, fb.pid_params, fb.pid_state)]
     dp = discretize(PlantSpec.from_factored(2.0, (10.0, 2.0), delay=3.0), H)
     x_fb, x_k = dp.new_state(U0), dp.new_state(U0)
-    for k in range(13_000):
+    for k in range(8_000):
         cv_fb = fb.scan(output(dp, x_fb), SP, Mode.AUTO, start=k >= 5, manual_value=U0)
         cv_k = scan_step(*records, output(dp, x_k), SP, Mode.AUTO, k >= 5, False, U0, True)
         assert cv_fb == cv_k, k

@@ -1968,7 +1968,7 @@ def test_dead_time_after_an_extrapolated_pretest_is_the_rising_step_delay():
 
 def test_compute_without_the_second_experiment_fits_from_the_one_point_model():
     """Pending second experiment: the closed form through the -180 deg point alone, then the
-    fit; the relay goes on cycling on the error meanwhile."""
+    fit, the output back at u0."""
     tp = params(profile="short")
     st = state(K=P1_K, K_pretest=P1_K, plant_sign=1.0, step_sign=1.0, y0=Y0,
                dead_time=P1_THETA, omega1=P1_W1, Ku1=P1_KU, second_skipped=1,
@@ -1978,10 +1978,6 @@ def test_compute_without_the_second_experiment_fits_from_the_one_point_model():
     s = st[0]
     assert (s["a"], s["b"]) == pytest.approx((20.0, 12.0), rel=1e-9)
     assert s["form"] == ModelForm.OVERDAMPED and s["refined"] == 0
-    assert s["relay_out"] == B  # pv below y0: the relay's +B
-    s["oe_info"][OE_LIMIT] = 0.0  # nothing pending: no output
-    st[0]["phase_scans"] = 0
-    scan(phase_compute, st, tp, Y0 - 0.01)
     assert s["relay_out"] == 0.0
 
 

@@ -309,7 +309,7 @@ def test_the_emulator_compiles_before_it_sends_y0(monkeypatch, slow_scan_referen
 
 def test_emulator_stop_is_a_stale_input_fault_with_u0_restored():
     cfg = load_config(SLOW_SCAN)
-    x, io, _, _ = over_the_bus(cfg, timeout_s=0.05, stop_after=1000)  # 200 s in: relay runs
+    x, io, _, _ = over_the_bus(cfg, timeout_s=0.05, stop_after=450)  # 90 s in: relay1 runs
     r = x.result
     assert r.status == "error" and r.error["code"] == ErrorId.STALE_INPUT
     assert x.trace.cv[-1] == pytest.approx(cfg.process.operating_point, abs=1e-9)
@@ -320,12 +320,12 @@ def test_emulator_stop_is_a_stale_input_fault_with_u0_restored():
 def test_a_bus_error_ends_the_test_through_the_block_with_io_fault(side):
     cfg = load_config(SLOW_SCAN)
     u0 = cfg.process.operating_point
-    # scan 800 of 5,477, in the first relay cycles (two receive calls a scan)
-    after = {"recv_after": 1600} if side == "recv" else {"send_after": 800}
+    # scan 450 of the test's 590, in the relay cycles (two receive calls a scan)
+    after = {"recv_after": 900} if side == "recv" else {"send_after": 450}
     x, io, emulator, seen = over_the_bus(cfg, wrap=lambda b: FailingBus(b, **after), spy=True)
     r = x.result
     assert r.status == "error" and r.error["name"] == "io_fault"
-    assert len(x.trace) == 801 and x.trace.cv[-1] == pytest.approx(u0, abs=1e-12)
+    assert len(x.trace) == 451 and x.trace.cv[-1] == pytest.approx(u0, abs=1e-12)
     assert x.trace.phase[-1] == 0 and not np.isnan(x.trace.cv).any()
     assert f"failed to {side}" in io.counters.fault.replace("receive", "recv")
     assert "Network is down" in io.counters.fault
@@ -400,7 +400,7 @@ def test_realtime_session_bus_error_is_an_io_fault():
 
 def test_stuck_alive_counter_is_a_stale_input_fault():
     cfg = load_config(SLOW_SCAN)
-    x, io, _, _ = over_the_bus(cfg, timeout_s=0.05, stuck_counter_after=750)
+    x, io, _, _ = over_the_bus(cfg, timeout_s=0.05, stuck_counter_after=430)
     assert x.result.error["code"] == ErrorId.STALE_INPUT
     assert io.counters.alive_repeated > cfg.tuner.stale_scans
     assert x.trace.cv[-1] == pytest.approx(cfg.process.operating_point, abs=1e-9)
@@ -496,7 +496,7 @@ def test_cli_bus_log_is_written_whole_or_not_at_all(tmp_path, capsys):
 def test_cli_can_bus_fault_is_one_line_exit_1_with_the_outputs(tmp_path, capsys, monkeypatch):
     from scan_cycle.cli import main
 
-    _first_bus_fails(monkeypatch, recv_after=1600)  # scan 800, in the first relay cycles
+    _first_bus_fails(monkeypatch, recv_after=900)  # scan 450, in the relay cycles
     paths = {k: tmp_path / n for k, n in (("json", "r.json"), ("trace", "t.csv"),
                                           ("log", "bus.asc"))}
     rc = main(["can", str(SLOW_SCAN), "--interface", "virtual", "--channel",
@@ -510,7 +510,7 @@ def test_cli_can_bus_fault_is_one_line_exit_1_with_the_outputs(tmp_path, capsys,
     assert d["status"] == "error" and d["error"]["name"] == "io_fault"
     assert "Network is down" in d["bus"]["fault"]
     rows = paths["trace"].read_text().splitlines()
-    assert len(rows) == 1 + 801
+    assert len(rows) == 1 + 451
     frames = list(can.LogReader(str(paths["log"])))
     assert decoded(frames, U_ID)[-1]["U"] == pytest.approx(50.0, abs=1e-12)
 

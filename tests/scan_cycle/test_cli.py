@@ -82,7 +82,7 @@ def test_run_default_writes_json_and_trace(tmp_path, capsys):
         rows = list(csv.reader(f))
     assert rows[0] == ["t", "sp", "pv", "cv", "phase", "phase_name"]
     assert len(rows) - 1 == d["experiment"]["scans"]
-    assert {r[5] for r in rows[1:]} >= {"freeze", "gain_pretest", "relay1", "relay2", "fit"}
+    assert {r[5] for r in rows[1:]} >= {"freeze", "gain_pretest", "relay1", "fit"}
 
 
 @pytest.mark.slow

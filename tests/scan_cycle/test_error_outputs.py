@@ -45,7 +45,8 @@ class StaleInRefine:
 
 @pytest.fixture(scope="module")
 def stale_in_refine():
-    cfg = parse_config(PLANT1_02 + "stale_scans = 1\n")
+    # the paper profile: both experiments run, and the refinement after them
+    cfg = parse_config(PLANT1_02 + 'stale_scans = 1\nprofile = "paper"\n')
     return run_experiment(cfg, process=StaleInRefine(cfg))
 
 

@@ -57,9 +57,9 @@ def test_a_trace_grown_in_small_chunks_gives_the_same_run(monkeypatch):
     stop scan (set in one chunk, reached 3000 scans later) carry over, bit for bit."""
     cfg = parse_config(NOISY_LOAD_POST)
     whole = run_experiment(cfg, quality=False)
-    monkeypatch.setattr(experiment, "TRACE_SCANS", 1000)
+    monkeypatch.setattr(experiment, "TRACE_SCANS", 500)
     chunked = run_experiment(cfg, quality=False)
-    assert chunked.scans == whole.scans > 1000 * 32  # the trace doubled 5 times or more
+    assert chunked.scans == whole.scans > 500 * 32  # the trace doubled 5 times or more
     for name in ("pv", "cv", "phase"):
         assert np.array_equal(getattr(chunked.trace, name), getattr(whole.trace, name))
     assert chunked.result.to_dict() == whole.result.to_dict()

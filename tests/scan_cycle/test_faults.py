@@ -89,12 +89,12 @@ def test_pv_not_finite():
 
 
 def test_abort_command():
-    fb, before, cvs = run(abort=lambda fb, k: fb.phase == Phase.RELAY2)
+    fb, before, cvs = run(abort=lambda fb, k: fb.phase == Phase.RELAY1)
     assert_aborted(fb, before, cvs, ErrorId.ABORTED)
 
 
 def test_manual_override_returns_to_manual():
-    fb, before, cvs = run(mode=lambda fb, k: Mode.MANUAL if fb.phase == Phase.RELAY2
+    fb, before, cvs = run(mode=lambda fb, k: Mode.MANUAL if fb.phase == Phase.RELAY1
                           or fb.mode == Mode.MANUAL else Mode.AUTO)
     assert_aborted(fb, before, cvs, ErrorId.MANUAL_OVERRIDE)
 
@@ -185,8 +185,10 @@ def test_load_step_of_5_percent_in_the_first_limit_cycle():
 
 
 def test_short_profile_load_step_in_the_second_experiment_is_a_load_disturbance():
-    # the duty cycle of the cycles it would measure is biased: no model from them
-    fb, before, cvs = run(when=in_phase(Phase.RELAY2, 20.0), load=0.03)
+    # the duty cycle of the cycles it would measure is biased: no model from them. (Three
+    # lags: the step and the first experiment do not explain the record, relay2 runs.)
+    plant = PlantSpec.from_factored(2.0, (10.0, 2.0, 1.0), (), 2.0)
+    fb, before, cvs = run(when=in_phase(Phase.RELAY2, 20.0), load=0.03, plant=plant)
     assert_aborted(fb, before, cvs, ErrorId.LOAD_DISTURBANCE)
 
 

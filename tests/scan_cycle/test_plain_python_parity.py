@@ -43,7 +43,7 @@ relay_amplitude = 0.1
 """
 CONFIGS = {
     # the paper profile runs every phase (the saturation relays too), the default short
-    # profile its own transitions and the noisy path
+    # profile its own transitions (the deferred second experiment) and the noisy path
     "noise-free": PLANT1_COARSE.format(noise="", profile='profile = "paper"'),
     "noisy": PLANT1_COARSE.format(noise="noise_std = 0.002\nseed = 3", profile=""),
 }
@@ -87,12 +87,14 @@ def test_plain_python_experiment_equals_the_jitted_one_bit_for_bit(plain_python,
     scans, result, trace = plain_python[name]
     x = run_experiment(parse_config(CONFIGS[name]), quality=False)
     assert x.result.status == "done"
-    assert x.result.model_refined is not None and x.result.model_record_fit is not None
+    assert x.result.model_record_fit is not None
+    # the paper profile refines; the short one needs no second experiment on plant 1
+    assert (x.result.model_refined is not None) == (name == "noise-free")
     assert scans == x.scans > 1000
     jitted = np.stack([x.trace.pv, x.trace.cv, x.trace.phase])
     np.testing.assert_array_equal(trace, jitted)  # every scan, exactly
     # the model, the measurements, the PID and the timeline, exactly (JSON keeps every bit)
     assert result == json.loads(json.dumps(x.result.to_dict()))
     if name == "noisy":
-        assert x.result.theta_source == "step_fit"
+        assert "relay2" in x.result.test["skipped_phases"]
         assert x.result.measurements["filter_scans"] > 1

@@ -54,8 +54,10 @@ def test_trace_figure(experiment):
     m = experiment.result.measurements
     assert signals[2] == f"K step: dy = {0.1 * m['K']:.4g}, K = {m['K']:.4g}"
     assert signals[3].startswith(f"dead time {m['dead_time']:.4g} s")
-    assert signals[4:6] == [f"period 1: T = {m['period1']:.4g} s",
-                            f"period 2: T = {m['period2']:.4g} s"]
+    # one period bar: the record needed no second experiment
+    assert m["period2"] is None
+    assert signals[4] == f"period 1: T = {m['period1']:.4g} s"
+    assert not any(sig.startswith("period 2") for sig in signals)
     assert len(_inside_figure_and_apart(fig)) == len(signals) + len(phases)
     assert len(ax.get_lines()[0].get_xdata()) == experiment.scans
     # each period bar spans one period and lies above the pv of its phase
@@ -73,25 +75,27 @@ def test_step_and_nyquist_figures(experiment):
 
     ax = step_figure(experiment).axes[0]
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    # no refinement without the second experiment: the closed form, the record fit and the
+    # critically damped model
     assert len(ax.get_lines()) == 4
     assert labels[0].startswith("process") and labels[1].startswith("closed form")
-    assert labels[2].startswith("refined") and labels[3].startswith("critically damped")
+    assert labels[2].startswith("record fit") and labels[3].startswith("critically damped")
     assert ax.get_lines()[0].get_ydata()[-1] == pytest.approx(2.0, rel=1e-3)
     fig = nyquist_figure(experiment)
     ax = fig.axes[0]
     labels = _inside_figure_and_apart(fig)
-    assert len(labels) == 8
-    assert labels[4].startswith("-1/Ku1 at w1") and labels[5].startswith("-j w2/Ku2 at w2")
-    assert all(la.endswith("describing-function estimate") for la in labels[4:6])
-    assert labels[6].startswith("refined model at its -180 deg point")
-    assert labels[7].startswith("refined model at its -90 deg point")
+    assert len(labels) == 7  # (no w2: one describing-function estimate)
+    assert labels[4].startswith("-1/Ku1 at w1")
+    assert labels[4].endswith("describing-function estimate")
+    assert labels[5].startswith("tuned model at its -180 deg point")
+    assert labels[6].startswith("tuned model at its -90 deg point")
     m = experiment.result.measurements
     def point(start):
         return [ln for ln in ax.get_lines() if ln.get_label().startswith(start)][0]
 
     assert point("-1/Ku1 at w1").get_xdata()[0] == pytest.approx(-1 / m["Ku1"])
-    # the refined model's points lie on its axes crossings: phase -180 and -90 degrees
-    p180, p90 = point("refined model at its -180"), point("refined model at its -90")
+    # the tuned model's points lie on its axes crossings: phase -180 and -90 degrees
+    p180, p90 = point("tuned model at its -180"), point("tuned model at its -90")
     assert p180.get_ydata()[0] == pytest.approx(0.0, abs=1e-4)
     assert p90.get_xdata()[0] == pytest.approx(0.0, abs=1e-4)
     assert p180.get_xdata()[0] == pytest.approx(-1 / m["Ku1"], rel=0.05)

@@ -63,17 +63,34 @@ def test_short_profile_high_order_index(runs, n):
     assert x.quality["model"] <= PAPER_INDEX[n]
 
 
-def test_short_profile_skips_the_saturation_relays_and_says_so(runs):
+def test_short_profile_skips_what_the_record_holds_and_says_so(runs):
+    # plant 1 is of the SOPDT form: the step and the relay cycles explain the record, so
+    # neither the saturation relays nor the second experiment run (and nothing is refined)
     x = experiment(runs, 1)
     r = x.result
     ran = [p["phase"] for p in r.phases]
-    assert ran == [p for p in EVERY_PHASE if not p.startswith("sat_")]
-    assert r.test["skipped_phases"] == ["sat_relay1", "sat_relay2"]
-    # w1 and w2 then come from the relay cycles
+    assert ran == ["freeze", "gain_pretest", "dead_time", "relay1", "compute", "fit", "tune"]
+    assert r.test["skipped_phases"] == ["sat_relay1", "relay2", "sat_relay2"]
+    # w1 then comes from the relay cycles, and there is no w2
     assert r.measurements["period1"] == r.measurements["period1_relay"]
+    assert r.measurements["omega2"] is None
     text = summary(x)
     assert "saturation relay not run" in text
-    assert "sat_relay1, sat_relay2 not run" in text
+    assert "sat_relay1, relay2, sat_relay2 not run: the record fit" in text
+
+
+@pytest.mark.parametrize("n", [3, 4])
+def test_short_profile_runs_the_second_experiment_on_a_high_order_plant(runs, n):
+    # plants 3 and 4 have more than the SOPDT form in them: the fit of the step and the first
+    # experiment leaves a residual, so relay2 runs (without its saturation relay) and the
+    # model is refined; the timeline stays contiguous
+    r = experiment(runs, n).result
+    ran = [p["phase"] for p in r.phases]
+    assert ran == [p for p in EVERY_PHASE if not p.startswith("sat_")]
+    assert r.test["skipped_phases"] == ["sat_relay1", "sat_relay2"]
+    assert r.measurements["omega2"] is not None
+    for before, after in zip(r.phases, r.phases[1:]):
+        assert after["start_s"] == pytest.approx(before["start_s"] + before["duration_s"])
 
 
 def test_paper_profile_runs_every_phase_and_takes_longer(runs):

@@ -36,13 +36,14 @@ def test_validate_plant1_run_agrees_with_the_blocks_choice():
 
     x = run_experiment(load_config(None))
     v = validate(x)
-    assert set(v["models"]) == {"closed_form", "refined", "record_fit", "critical"}
+    # (no refined model: the record needed no second experiment)
+    assert set(v["models"]) == {"closed_form", "record_fit", "critical"}
     # the model the block chose on its (block-mean) record replays the record, exactly at the
     # scan period, as well as the best candidate does, to the record's resolution
     chosen = v["models"][x.result.model_used]
     assert chosen["fit_percent"] >= v["models"][v["best"]]["fit_percent"] - 1e-3
     assert chosen["nrmse"] < 1e-5
-    assert v["models"]["refined"]["fit_percent"] > 99.9
+    assert v["models"]["record_fit"]["fit_percent"] > 99.9
     assert v["models"]["critical"]["fit_percent"] < v["models"]["closed_form"]["fit_percent"]
     # the true plant replays the record exactly (noise-free simulation)
     true = replay(sopdt(2.0, 3.0, a=20.0, b=12.0), 0.01, x.trace.cv, x.trace.pv[0])

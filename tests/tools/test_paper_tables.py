@@ -26,10 +26,7 @@ def test_published_rows_reproduce_to_3_significant_digits():
 
 @pytest.fixture(scope="module")
 def runs():
-    from scan_cycle.config import load_config
-    from scan_cycle.experiment import run_experiment
-
-    return {n: run_experiment(load_config(pt.CONFIGS / f"plant{n}.toml")) for n in (1, 2, 3, 4)}
+    return {n: pt.paper_run(n) for n in (1, 2, 3, 4)}
 
 
 @pytest.mark.slow
