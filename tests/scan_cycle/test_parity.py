@@ -18,7 +18,7 @@ delay = 2.0
 noise_std = 0.0005
 seed = 7
 load_step = 0.2
-load_time = 400.0
+load_time = 300.0
 [autotune]
 relay_amplitude = 0.1
 period_tol = 2e-3
