@@ -145,6 +145,9 @@ SCANS_PER_PERIOD = 20.0
 moves its mean relay output by B/n, half the bias test's DISTURBANCE_BIAS at 20 scans (below
 10 it reads the sampling as a load step); and the relay switches up to one scan late, 5 % of
 the period at 20 scans (a pattern detectors.QUANTUM allows)."""
+MIN_PERIOD_SCANS = 4.0
+"""Fewest scans of a relay-1 period: below, the relay switches on the sampling, and the cycle
+has no -180 deg point to measure (sample_time_too_coarse)."""
 SAMPLE_TIME_SLACK = 1.01
 """The diagnosis needs h above this many times the largest sample time the measurements
 support: they are measured, and a hair's difference (T2 = 0.999 s at h = 0.1 s) is no
@@ -164,6 +167,9 @@ SKIP_NOISE_RATIO = 1.1
 """Short profile: the second experiment is skipped when the record fit's mean square
 residual is at most this many times the noise floor (white noise and LSB; chi-square
 spread and the freeze window's noise estimate) ..."""
+SKIP_CYCLE_NOISE = 10.0
+"""... and only when relay1's first-harmonic amplitude is at least this many times the pv
+noise (a lag-dominant process at 1 % noise cycles below it) ..."""
 SKIP_MISMATCH = 1e-4
 """... plus the square of this share of |K B|: what a noise-free record of a process of the
 SOPDT form leaves (1e-7 and below on the plant family; a lag, lead or zero more leaves 1e-3
@@ -495,6 +501,10 @@ def phase_relay1(st, tp, pv, t, h):
     if st.cycle[CY_CONVERGED] == 1.0:
         if actuator_limited(tp, 0.5 * st.cycle[CY_PERIOD]):  # (autotuner.conditioning)
             return _fail(st, ErrorId.ACTUATOR_LIMITED)
+        if not (st.cycle[CY_AMPLITUDE] > 0.0 and st.cycle[CY_PERIOD] >= MIN_PERIOD_SCANS * h):
+            st.period1_relay = st.cycle[CY_PERIOD]  # a cycle of a few scans: no -180 deg point
+            st.recommended_sample_time = _sample_time_limit(st, h, h)
+            return _fail(st, ErrorId.SAMPLE_TIME_TOO_COARSE)
         st.amplitude1 = st.cycle[CY_AMPLITUDE]
         st.Ku1 = ultimate_gain(tp.relay_amplitude, st.amplitude1)
         st.period1_relay = st.cycle[CY_PERIOD]
@@ -564,8 +574,11 @@ def _second_experiment_needed(st, tp):
     noise floor, mean square residual per block at most SKIP_NOISE_RATIO times the block
     mean's noise (white noise sigma^2 / scans per block, and the quantization's LSB^2/12) plus
     (SKIP_MISMATCH |K B|)^2; then the record holds what the second experiment would add.
-    Else 1: the process has more than the SOPDT form in it, and the second experiment's
+    Else 1: the process has more than the SOPDT form in it, or the first experiment's cycles
+    are too small against the noise (SKIP_CYCLE_NOISE), and the second experiment's
     low-frequency point is measured."""
+    if not st.amplitude1 >= SKIP_CYCLE_NOISE * st.noise_std:
+        return 1  # cycles in the noise: their shape pins no dead time, the -90 deg point does
     best = -math.inf
     for i in range(N_CANDIDATES):
         f = st.cand_fit[i]

@@ -2022,3 +2022,28 @@ def test_short_relay2_ends_when_its_cycles_converge_before_the_count():
     assert nxt == Phase.COMPUTE
     assert st[0]["cycle"][CY_N] < SHORT_CYCLES_NOISY
     assert st[0]["period2"] == pytest.approx(PERIOD, abs=1e-3 * H)
+
+
+def test_relay1_cycling_on_the_sampling_is_a_too_coarse_sample_time():
+    # a period of two scans (the relay switches every scan): no -180 deg point to measure
+    tp = params(profile="short")
+    st = _cycle_state()
+    nxt, _ = drive(phase_relay1, Phase.RELAY1, st, tp,
+                   lambda j: Y0 - AMP * (1.0 if j % 2 else -1.0), 5_000)
+    assert nxt == Phase.IDLE
+    assert st[0]["error_id"] == ErrorId.SAMPLE_TIME_TOO_COARSE
+    assert st[0]["recommended_sample_time"] < H
+
+
+def test_cycles_in_the_noise_need_the_second_experiment():
+    # the record of plant 1 is explained, but relay1's cycles were smaller than
+    # SKIP_CYCLE_NOISE times the pv noise: their shape pins no dead time
+    spec = PlantSpec.from_factored(P1_K, (10.0, 2.0), (), P1_THETA)
+    st = _oe_state((P1_K, 0.0, 1.0, 1.0), 40000, spec=spec, K=P1_K, K_pretest=P1_K,
+                   plant_sign=1.0, dead_time=P1_THETA, form=ModelForm.NONE, omega1=0.4,
+                   Tm=math.nan, theta_c=math.nan, second_skipped=1, amplitude1=0.05,
+                   period1_relay=16.0, period1=16.0, Ku1=2.5, noise_std=0.006)
+    s = st[0]
+    s["oe_info"][OE_LIMIT] = s["oe_info"][OE_COUNT]
+    nxt, _ = drive(phase_fit, Phase.FIT, st, params(profile="short"), lambda j: 0.0, 400)
+    assert nxt == Phase.RELAY2 and s["second_skipped"] == 0
