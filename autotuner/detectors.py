@@ -10,6 +10,8 @@ The memories are sub-arrays of the block state (or local arrays in the refinemen
 same code measures the process and the simulated model.
 """
 
+import math
+
 import numpy as np
 
 from .jit import inline, jit
@@ -30,7 +32,8 @@ SS_R_LAST = 11  # ratio of window changes at the last doubling (0: none yet)
 SS_FLAT = 12  # successive doublings whose slowing did not grow (no time constant in sight)
 SS_GROW = 13  # successive windows whose change grew by more than GROWTH (unstable)
 SS_FINAL_LAST = 14  # the final value extrapolated at the window before (NaN: none)
-STEADY_SLOTS = 15
+SS_PEAK = 15  # largest |window mean - y_start| so far
+STEADY_SLOTS = 16
 PREDICT_AGREEMENT = 0.1
 """An extrapolated final value counts when two successive ones agree to this share of tol:
 the value the change would still make settles an order of magnitude inside it."""
@@ -39,6 +42,9 @@ SLOW_RATIO = 0.9
 """Ratio of successive window changes above which no slowing shows: the window doubles."""
 GROWTH = 1.02
 """Ratio of successive window changes that means the response accelerates."""
+GROW_POWER = 1.5
+"""An unstable process's ratio of successive window changes, r = e^(lambda w), squares when
+the window doubles; GROW counts a doubling whose ratio is at least r_last^GROW_POWER."""
 RATIO_RESOLUTION = 1e-6
 """Differences of window-change ratios below this are rounding, not slowing."""
 
@@ -101,18 +107,21 @@ def steady_reset(m):
 
 
 @inline
-def _double_window(m, r):
+def _double_window(m, r, extreme):
     """No slowing shows over the window (ratio r of successive changes >= SLOW_RATIO): look
     over twice the window. Against the ratio at the last doubling: a lag slows twice as much
     over twice the window, while an integrating process's ratio tends to 1 (m[SS_FLAT]
-    counts such doublings in a row); a change that grows by more than GROWTH and faster than
-    at the last doubling is an unstable process's (m[SS_GROW])."""
+    counts such doublings in a row); a change that grows by more than GROWTH, and over twice
+    the window by at least the power GROW_POWER of the last ratio, while pv is further from
+    its start than ever (``extreme``), is an unstable process's (m[SS_GROW]): an exponential's
+    ratio squares when the window doubles, while the onset of a stable high-order response (a
+    power of t) keeps about the same ratio and an underdamped one swings back."""
     last = m[SS_R_LAST]
     if last > 0.0 and r <= GROWTH and abs(1.0 - r) <= abs(1.0 - last) + RATIO_RESOLUTION:
         m[SS_FLAT] += 1.0
     else:
         m[SS_FLAT] = 0.0
-    if last > 0.0 and r > GROWTH and r >= last:
+    if extreme and last > 0.0 and r > GROWTH and math.log(r) >= GROW_POWER * math.log(last):
         m[SS_GROW] += 1.0
     else:
         m[SS_GROW] = 0.0
@@ -152,6 +161,8 @@ def steady_update(m, y, window, y_start, tol, noise, max_window=0.0, predict=0.0
     m[SS_M0] = m[SS_M1]
     m[SS_M1] = m[SS_M2]
     m[SS_M2] = mean
+    extreme = abs(mean - y_start) > m[SS_PEAK]  # (pv further from its start than ever)
+    m[SS_PEAK] = max(m[SS_PEAK], abs(mean - y_start))
     m[SS_COUNT] += 1.0
     if m[SS_COUNT] < 3.0:
         return 0
@@ -182,7 +193,7 @@ def steady_update(m, y, window, y_start, tol, noise, max_window=0.0, predict=0.0
     if abs(d1) > 10.0 * noise_floor and d1 * d2 > 0.0:
         r = d2 / d1
         if r >= SLOW_RATIO and 2.0 * n_window <= max_window:
-            _double_window(m, r)
+            _double_window(m, r, extreme)
     return 0
 
 

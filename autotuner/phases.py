@@ -602,6 +602,7 @@ def _start_second_experiment(st, tp):
     the ripple does not start a cycle at the first experiment's period."""
     st.omega1 = 2.0 * math.pi / st.period1
     _start_cycles(st)
+    st.bias_recounts = 0
     st.integrator = 0.0
     st.ripple_band = 0.0
     if tp.profile == Profile.SHORT:
@@ -640,8 +641,11 @@ def phase_relay2(st, tp, pv, t, h):
     if fault != 0:
         return _fail(st, fault)
     short = _short_settled(st, tp, cycles_before)
-    if short == -1:  # the first experiment re-centres the relay; here it is too late
-        return _fail(st, _named(st, h, ErrorId.LOAD_DISTURBANCE))
+    if short == -1:  # biased cycles: the integrator's own transient, or a load step
+        if st.bias_recounts >= tp.max_disturbance_retries:
+            return _fail(st, _named(st, h, ErrorId.LOAD_DISTURBANCE))
+        st.bias_recounts += 1  # the transient's bias decays, a load's stays: count anew
+        cycle_reset(st.cycle)
     if st.cycle[CY_CONVERGED] == 1.0:
         st.amplitude2 = st.cycle[CY_AMPLITUDE]
         st.Ku2 = ultimate_gain(tp.relay_amplitude, st.amplitude2)

@@ -146,6 +146,7 @@ TUNER_STATE = np.dtype(
         ("integrator", "f8"),  # integral of the error in the second experiment [pv*s]
         ("ripple_band", "f8"),  # hysteresis until the second experiment's first switch [pv*s]
         ("second_skipped", "i8"),  # 1: the short profile skipped the second experiment
+        ("bias_recounts", "i8"),  # relay2 cycles counted anew after a biased count
         ("slope", "f8"),  # saturation relay slope of the phase
         ("lc", "f8", (LC_SLOTS,)),
         # measurements

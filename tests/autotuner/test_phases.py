@@ -392,6 +392,25 @@ def test_gain_pretest_ramp_is_an_integrating_plant():
     assert j * H <= 2.0 + 3 * (2.01 + 4.02 + 8.04) + H
 
 
+def test_gain_pretest_of_an_underdamped_process_is_not_taken_for_an_unstable_one():
+    # an underdamped pair with a lag (zeta 0.53, the lag 0.23 of the pair's time constant;
+    # underdamped-04 of the plant family in time units of its scan): its onset is a power of t
+    # and then it overshoots; the window doublings of the rise do not square the ratio, and
+    # pv swings back
+    spec = PlantSpec((1.0,), (3.308, 7.303, 3.115, 1.0), 0.05)
+    dp = discretize(spec, H)
+    ps = dp.new_state(0.0)
+    ys = []
+    for _ in range(20_000):
+        ys.append(output(dp, ps))
+        advance(dp, ps, B)
+    tp = params(steady_window=0.211, pretest_timeout=3600.0)
+    st = state(y0=0.0, step_sign=1.0, plant_sign=1.0, relay_out=B)
+    nxt, _ = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, tp, lambda j: ys[j], 19_000)
+    assert nxt == Phase.DEAD_TIME, st[0]["error_id"]
+    assert st[0]["K"] == pytest.approx(1.0, rel=1e-3)
+
+
 def test_gain_pretest_exponential_growth_is_an_unstable_plant():
     tp = params(steady_window=1.0, pretest_timeout=3600.0)
     st = state(y0=0.0, step_sign=1.0, plant_sign=1.0, relay_out=B)

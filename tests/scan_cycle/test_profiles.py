@@ -143,3 +143,15 @@ def test_a_model_never_answers_before_the_measured_dead_time():
     assert row["status"] == "done", row["error"]
     assert row["theta"] >= 0.98 * fp.plant.delay
     assert row["stable"] is True and row["Ms"] <= 2.0
+
+
+def test_the_integrators_transient_bias_is_counted_anew_not_a_load_step():
+    # underdamped-43 of the plant family (zeta 0.42, delay-dominant): relay2's first counted
+    # cycles are biased by the integrator's own transient, which decays; no load acts
+    from plant_sim.family import plant_family
+    from scan_cycle.sweep.family import family_config
+
+    fp = next(p for p in plant_family() if p.name == "underdamped-43")
+    r = run_experiment(family_config(fp), quality=False).result
+    assert r.status == "done", r.error
+    assert "relay2" not in r.test["skipped_phases"]
