@@ -42,6 +42,10 @@ SLOW_RATIO = 0.9
 """Ratio of successive window changes above which no slowing shows: the window doubles."""
 GROWTH = 1.02
 """Ratio of successive window changes that means the response accelerates."""
+FLAT_RATIO = 0.95
+"""A doubling counts as flat (an integrating process's ramp) only with its ratio of window
+changes at least this: a ramp's tends to 1, while the rise of a slow underdamped process can
+keep a ratio near 0.92 over several doublings before it slows."""
 GROW_POWER = 1.5
 """An unstable process's ratio of successive window changes, r = e^(lambda w), squares when
 the window doubles; GROW counts a doubling whose ratio is at least r_last^GROW_POWER."""
@@ -111,13 +115,14 @@ def _double_window(m, r, extreme):
     """No slowing shows over the window (ratio r of successive changes >= SLOW_RATIO): look
     over twice the window. Against the ratio at the last doubling: a lag slows twice as much
     over twice the window, while an integrating process's ratio tends to 1 (m[SS_FLAT]
-    counts such doublings in a row); a change that grows by more than GROWTH, and over twice
+    counts such doublings in a row, at FLAT_RATIO or above); a change that grows by more than GROWTH, and over twice
     the window by at least the power GROW_POWER of the last ratio, while pv is further from
     its start than ever (``extreme``), is an unstable process's (m[SS_GROW]): an exponential's
     ratio squares when the window doubles, while the onset of a stable high-order response (a
     power of t) keeps about the same ratio and an underdamped one swings back."""
     last = m[SS_R_LAST]
-    if last > 0.0 and r <= GROWTH and abs(1.0 - r) <= abs(1.0 - last) + RATIO_RESOLUTION:
+    flat = r >= FLAT_RATIO and abs(1.0 - r) <= abs(1.0 - last) + RATIO_RESOLUTION
+    if last > 0.0 and r <= GROWTH and flat:
         m[SS_FLAT] += 1.0
     else:
         m[SS_FLAT] = 0.0

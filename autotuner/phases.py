@@ -90,6 +90,11 @@ DISTURBANCE_EXCURSION = 3.0
 """|error| beyond this many |K B| during the cycles means a load disturbance."""
 DISTURBANCE_BIAS = 0.1
 """Mean relay output over a cycle, as a fraction of B, that means a biased cycle."""
+BIAS_DECAY = 0.7
+"""The relay is re-centred on a load step's bias: two cycles in a row biased the same way
+beyond DISTURBANCE_BIAS, the second by more than this share of the first. Cycles that
+alternate (an underdamped delay-dominant process's) or a bias that decays (the transient of
+the relay's start) are not a load."""
 QUIET_PERIODS = 3.0
 """Periods without a crossing that mean the oscillation stopped."""
 CYCLE_BUDGET = 1.5
@@ -411,6 +416,7 @@ def _cycle(st, tp, s, e, s_cross, t, h, eps, cross_noise, limit):
     st.relay_sum += st.relay_out
     st.relay_count += 1.0
     if ended == 1:  # the mean relay output over the cycle that ended [cv]
+        st.cycle_bias_prev = st.cycle_bias
         st.cycle_bias = st.relay_sum / st.relay_count
         st.relay_sum = 0.0
         st.relay_count = 0.0
@@ -428,7 +434,10 @@ def _cycle(st, tp, s, e, s_cross, t, h, eps, cross_noise, limit):
         if c[CY_A_LAST] > max_amp:
             return ErrorId.AMPLITUDE_TOO_LARGE
         bias = st.cycle_bias
-        if c[CY_N] >= 3.0 and abs(bias) > DISTURBANCE_BIAS * tp.relay_amplitude:
+        prev = st.cycle_bias_prev  # a load's bias stays; a transient's decays or alternates
+        limit = DISTURBANCE_BIAS * tp.relay_amplitude
+        lasting = bias * prev > 0.0 and abs(prev) > limit and abs(bias) > BIAS_DECAY * abs(prev)
+        if c[CY_N] >= 3.0 and abs(bias) > limit and lasting:
             if st.disturbance_retries >= tp.max_disturbance_retries:
                 return _named(st, h, ErrorId.LOAD_DISTURBANCE)
             st.disturbance_retries += 1

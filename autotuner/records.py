@@ -102,6 +102,7 @@ TUNER_STATE = np.dtype(
         ("relay_sum", "f8"),  # sum and count of the relay output over the running cycle
         ("relay_count", "f8"),
         ("cycle_bias", "f8"),  # mean relay output over the last cycle [cv]
+        ("cycle_bias_prev", "f8"),  # the same over the cycle before [cv]
         ("stale_count", "i8"),
         ("pv_good", "f8"),  # last fresh pv of the test [pv units]
         ("pv_slope", "f8"),  # its change per scan over the last fresh pair [pv units]

@@ -392,21 +392,23 @@ def test_gain_pretest_ramp_is_an_integrating_plant():
     assert j * H <= 2.0 + 3 * (2.01 + 4.02 + 8.04) + H
 
 
-def test_gain_pretest_of_an_underdamped_process_is_not_taken_for_an_unstable_one():
-    # an underdamped pair with a lag (zeta 0.53, the lag 0.23 of the pair's time constant;
-    # underdamped-04 of the plant family in time units of its scan): its onset is a power of t
-    # and then it overshoots; the window doublings of the rise do not square the ratio, and
-    # pv swings back
-    spec = PlantSpec((1.0,), (3.308, 7.303, 3.115, 1.0), 0.05)
-    dp = discretize(spec, H)
+@pytest.mark.parametrize("den, window, timeout", [((3.308, 7.303, 3.115, 1.0), 0.211, 759.6),
+                                                  ((0.5251, 1.2153, 1.68, 1.0), 0.1153, 415.2)])
+def test_gain_pretest_of_an_underdamped_process_is_neither_unstable_nor_integrating(
+        den, window, timeout):
+    # underdamped pairs with a lag (underdamped-04 and -08 of the plant family in time units
+    # of their scan): the onset of the first is a power of t and it overshoots, so its window
+    # doublings do not square the ratio (not unstable); the second's rise keeps a ratio near
+    # 0.92 over several doublings before it slows (not a ramp)
+    dp = discretize(PlantSpec((1.0,), den, 0.05), H)
     ps = dp.new_state(0.0)
     ys = []
-    for _ in range(20_000):
+    for _ in range(40_000):
         ys.append(output(dp, ps))
         advance(dp, ps, B)
-    tp = params(steady_window=0.211, pretest_timeout=3600.0)
+    tp = params(steady_window=window, pretest_timeout=timeout)
     st = state(y0=0.0, step_sign=1.0, plant_sign=1.0, relay_out=B)
-    nxt, _ = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, tp, lambda j: ys[j], 19_000)
+    nxt, _ = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, tp, lambda j: ys[j], 39_000)
     assert nxt == Phase.DEAD_TIME, st[0]["error_id"]
     assert st[0]["K"] == pytest.approx(1.0, rel=1e-3)
 
