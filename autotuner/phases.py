@@ -1145,6 +1145,17 @@ def _sampling_check(st, tp, theta, a, b, h):
     return 0
 
 
+@inline
+def _lag_as_dead_time(st, theta, a, b):
+    """(theta, a, b) of the model's alternative with its smaller lag T2 as dead time, when a
+    noisy record cannot tell them apart: with noise and T2 above the model's dead time (a
+    lag-dominant process's few-scan dead time is easily fitted as a short lag); else NaNs."""
+    t1, t2 = time_constants(a, b)
+    if st.noise_std > 0.0 and t2 > theta:
+        return theta + t2, 0.0, t1
+    return math.nan, math.nan, math.nan
+
+
 @jit
 def phase_tune(st, tp, pv, t, h):
     """PID settings from the model chosen to tune from (autotuner.phases.used_model), detuned
@@ -1154,8 +1165,10 @@ def phase_tune(st, tp, pv, t, h):
     st.relay_out = 0.0
     K, theta, a, b, _ = used_model(st, tp)
     Tu = 2.0 * math.pi / st.omega1
+    theta_alt, a_alt, b_alt = _lag_as_dead_time(st, theta, a, b)
     st.new_kp, st.new_ti, st.new_td, st.ms_model, st.detune = robust_tune(
-        tp.rule, K, theta, a, b, tp.tau_c, st.Ku1, Tu, st.deriv_filter, h, tp.ms_max)
+        tp.rule, K, theta, a, b, tp.tau_c, st.Ku1, Tu, st.deriv_filter, h, tp.ms_max,
+        theta_alt, a_alt, b_alt)
     if not (math.isfinite(st.new_kp) and math.isfinite(st.new_ti) and math.isfinite(st.new_td)):
         return _fail(st, ErrorId.MEASUREMENTS_INCONSISTENT)
     fault = _sampling_check(st, tp, theta, a, b, h)

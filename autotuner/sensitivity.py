@@ -131,9 +131,12 @@ def model_ms(K, theta, a, b, kp, ti, td, n_filter, h):
 
 
 @jit
-def robust_tune(rule, K, theta, a, b, tau_c, Ku, Tu, n_filter, h, ms_max):
+def robust_tune(rule, K, theta, a, b, tau_c, Ku, Tu, n_filter, h, ms_max, theta_alt=math.nan,
+                a_alt=math.nan, b_alt=math.nan):
     """(Kp, Ti [s], Td [s], Ms, detune): the rule's settings (autotuner.tuning.tune), detuned
-    until model_ms <= ms_max. simc and imc raise the closed-loop time constant from tau_c
+    until model_ms <= ms_max, on the model and, when theta_alt is finite, also on the
+    alternative (K, theta_alt, a_alt, b_alt) the record does not tell apart from it (Ms is
+    then the larger of the two). simc and imc raise the closed-loop time constant from tau_c
     (theta when tau_c <= 0, one scan h when theta is 0 too), zn and amigo divide Kp and
     multiply Ti by the same factor; detune is that factor (1.0: the rule's own settings), in
     steps of DETUNE_STEP. After DETUNE_STEPS steps without meeting ms_max: the last (most
@@ -152,6 +155,8 @@ def robust_tune(rule, K, theta, a, b, tau_c, Ku, Tu, n_filter, h, ms_max):
         if not (math.isfinite(kp) and math.isfinite(ti) and math.isfinite(td)):
             return math.nan, math.nan, math.nan, math.nan, factor
         ms = model_ms(K, theta, a, b, kp, ti, td, n_filter, h)
+        if math.isfinite(theta_alt):
+            ms = max(ms, model_ms(K, theta_alt, a_alt, b_alt, kp, ti, td, n_filter, h))
         if ms <= ms_max:
             break
     return kp, ti, td, ms, factor

@@ -155,3 +155,20 @@ def test_block_detunes_and_reports():
     assert d["pid"]["detune"] == p["detune"] and d["pid"]["ms_max"] == cfg.tuner.ms_max
     assert "detuned by" in summary(x, d)
     assert f"detuned by {p['detune']:.4g} (ms_max 1.8)" in pid_line(d["pid"])  # the report's
+
+
+def test_detuning_also_holds_on_the_alternative_with_the_lag_as_dead_time():
+    # a noisy record of a lag-dominant process fitted with a tiny dead time and a short lag
+    # (K 10, theta 2e-4, T1 2.66, T2 5e-3): the settings also meet ms_max on the model with
+    # that lag as dead time (theta 5.2e-3, first order), where the plain guard's are unstable
+    K, theta, t1, t2 = 10.0, 2e-4, 2.66, 5e-3
+    a, b = t1 * t2, t1 + t2
+    h = 1e-3
+    alone = robust_tune(RULE_SIMC, K, theta, a, b, 0.0, math.nan, math.nan, N, h, 1.8)
+    assert alone[3] <= 1.8
+    assert model_ms(K, theta + t2, 0.0, t1, *alone[:3], N, h) > 2.0
+    both = robust_tune(RULE_SIMC, K, theta, a, b, 0.0, math.nan, math.nan, N, h, 1.8,
+                       theta + t2, 0.0, t1)
+    assert both[4] > alone[4]
+    assert model_ms(K, theta + t2, 0.0, t1, *both[:3], N, h) <= 1.8 + 1e-12
+    assert model_ms(K, theta, a, b, *both[:3], N, h) <= both[3] <= 1.8
