@@ -54,8 +54,7 @@ def test_plant1_at_5_s_is_a_coarse_sample_time_not_a_load_disturbance():
 
 @pytest.mark.parametrize("plant, h, before", [
     ("plant1", 5.0, "load_disturbance"), ("lag_dominant", 2.0, "not_converging"),
-    ("lag_dominant", 5.0, "load_disturbance"), ("delay_dominant", 5.0, "not_converging"),
-    ("high_order", 5.0, "load_disturbance"),
+    ("delay_dominant", 5.0, "not_converging"), ("high_order", 5.0, "load_disturbance"),
 ])
 def test_a_relay_experiment_the_sample_time_spoils_ends_in_sample_time_too_coarse(
         plant, h, before):
@@ -65,6 +64,16 @@ def test_a_relay_experiment_the_sample_time_spoils_ends_in_sample_time_too_coars
     assert r.status == "error" and r.error["name"] == "sample_time_too_coarse", before
     assert 0.0 < r.measurements["recommended_sample_time"] < h
     assert r.model is None and r.pid is None
+
+
+def test_a_sampling_pattern_that_repeats_exactly_is_measured_in_the_paper_profile_too():
+    # the lag-dominant plant at 5 s: its cycles repeat the same scan pattern, so they agree
+    # to period_tol; their duty cycles alternate about zero, which is no load step. The model
+    # is the plant's, the sampling is warned, and the guard detunes for the scan's hold
+    r = experiment("lag_dominant", 5.0, 'profile = "paper"\n').result
+    assert r.status == "done", r.error
+    assert {"sample_time_too_coarse", "detuned"} <= set(warning_names(r))
+    assert (r.model.T1, r.model.T2) == pytest.approx(PLANTS["lag_dominant"][1], rel=0.01)
 
 
 @pytest.mark.parametrize("plant, h", [
