@@ -164,7 +164,11 @@ SHORT_CYCLES = 2
 """Short profile, noise-free: fewest cycles a relay phase measures. The first starts from the
 state the previous phase left and is a transient; the results are the means of the others."""
 SHORT_CYCLES_NOISY = 6
-"""The same with noise: more cycles average the noise of their periods and amplitudes."""
+"""The same with noise: more cycles average the noise of their periods and amplitudes ..."""
+SHORT_CYCLES_NOISY_MIN = 4
+SHORT_SPREAD_TOL = 0.01
+"""... unless, from SHORT_CYCLES_NOISY_MIN cycles on, the means of those after the first are
+known to this relative standard error (period and amplitude)."""
 SHORT_PERIOD_TOL = 0.2
 """Short profile, noise-free: the newest two periods agree to this (relative), else the phase
 measures more cycles (the refinement and the record fit take the rest)."""
@@ -447,6 +451,24 @@ def _cycle(st, tp, s, e, s_cross, t, h, eps, cross_noise, limit):
 
 
 @inline
+def _cycles_spread(c, k):
+    """Relative standard error of the mean period and of the mean amplitude of the newest k
+    cycles, the larger of the two."""
+    spread = 0.0
+    for base in (CY_P_HIST, CY_A_HIST):
+        mean = 0.0
+        for i in range(k):
+            mean += c[base + i]
+        mean /= k
+        var = 0.0
+        for i in range(k):
+            var += (c[base + i] - mean) ** 2
+        se = math.sqrt(var / (k - 1) / k) if k > 1 else math.inf
+        spread = max(spread, se / abs(mean) if mean != 0.0 else math.inf)
+    return spread
+
+
+@inline
 def _short_settled(st, tp, cycles_before):
     """Short profile: 1 on the scan the phase has measured its cycles (SHORT_CYCLES, or
     SHORT_CYCLES_NOISY with noise; noise-free the newest two periods within SHORT_PERIOD_TOL),
@@ -465,7 +487,10 @@ def _short_settled(st, tp, cycles_before):
         return 0
     needed = SHORT_CYCLES if st.noise_std == 0.0 else SHORT_CYCLES_NOISY
     if c[CY_N] < needed:
-        return 0
+        if st.noise_std == 0.0 or c[CY_N] < SHORT_CYCLES_NOISY_MIN:
+            return 0
+        if _cycles_spread(c, min(int(c[CY_N]) - 1, CY_HISTORY)) > SHORT_SPREAD_TOL:
+            return 0  # (noisy cycles whose means are known well enough end it sooner)
     if st.noise_std == 0.0:
         newest = c[CY_P_HIST]
         if abs(newest - c[CY_P_HIST + 1]) > SHORT_PERIOD_TOL * newest:

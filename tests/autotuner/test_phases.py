@@ -44,6 +44,7 @@ from autotuner.phases import (
     FILTER_SHARE,
     FILTER_TARGET,
     SHORT_CYCLES_NOISY,
+    SHORT_CYCLES_NOISY_MIN,
     _amplitude_dead_time,
     phase_compute,
     phase_dead_time,
@@ -2068,3 +2069,17 @@ def test_cycles_in_the_noise_need_the_second_experiment():
     s["oe_info"][OE_LIMIT] = s["oe_info"][OE_COUNT]
     nxt, _ = drive(phase_fit, Phase.FIT, st, params(profile="short"), lambda j: 0.0, 400)
     assert nxt == Phase.RELAY2 and s["second_skipped"] == 0
+
+
+def test_short_noisy_relay1_ends_once_the_cycle_means_are_known():
+    # with noise the phase measures up to SHORT_CYCLES_NOISY cycles, but cycles whose periods
+    # and amplitudes agree (standard error of the means below SHORT_SPREAD_TOL) end it at
+    # SHORT_CYCLES_NOISY_MIN
+    tp = params(profile="short")
+    st = _cycle_state(noise_std=1e-9)
+    nxt, j = drive(phase_relay1, Phase.RELAY1, st, tp, _sine_pv(), 50_000)
+    assert nxt == Phase.COMPUTE
+    # the first accepted crossing at t = PERIOD, then SHORT_CYCLES_NOISY_MIN full cycles
+    assert SHORT_CYCLES_NOISY_MIN < SHORT_CYCLES_NOISY
+    assert SHORT_CYCLES_NOISY_MIN * PERIOD < j * H <= (1 + SHORT_CYCLES_NOISY_MIN) * PERIOD + 2 * H
+    assert st[0]["period1_relay"] == pytest.approx(PERIOD, abs=1e-3 * H)
