@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from autotuner.enums import PHASE_NAMES, Phase
 from scan_cycle.config import parse_config
 from scan_cycle.experiment import run_experiment
 
@@ -90,7 +91,10 @@ def test_plain_python_experiment_equals_the_jitted_one_bit_for_bit(plain_python,
     assert x.result.model_record_fit is not None
     # the paper profile refines; the short one needs no second experiment on plant 1
     assert (x.result.model_refined is not None) == (name == "noise-free")
-    assert scans == x.scans > 1000
+    assert scans == x.scans
+    # the whole test is in the trace, every phase the profile ran
+    ran = {PHASE_NAMES.index(p["phase"]) for p in x.result.phases}
+    assert set(np.unique(x.trace.phase)) >= ran | {Phase.IDLE}
     jitted = np.stack([x.trace.pv, x.trace.cv, x.trace.phase])
     np.testing.assert_array_equal(trace, jitted)  # every scan, exactly
     # the model, the measurements, the PID and the timeline, exactly (JSON keeps every bit)
