@@ -115,8 +115,9 @@ def _double_window(m, r, extreme):
     """No slowing shows over the window (ratio r of successive changes >= SLOW_RATIO): look
     over twice the window. Against the ratio at the last doubling: a lag slows twice as much
     over twice the window, while an integrating process's ratio tends to 1 (m[SS_FLAT]
-    counts such doublings in a row, at FLAT_RATIO or above); a change that grows by more than GROWTH, and over twice
-    the window by at least the power GROW_POWER of the last ratio, while pv is further from
+    counts such doublings in a row, at FLAT_RATIO or above); a change that grows by more
+    than GROWTH, and over twice the window by at least the power GROW_POWER of the last
+    ratio, while pv is further from
     its start than ever (``extreme``), is an unstable process's (m[SS_GROW]): an exponential's
     ratio squares when the window doubles, while the onset of a stable high-order response (a
     power of t) keeps about the same ratio and an underdamped one swings back."""

@@ -5,9 +5,10 @@
 Table 1 (plant 2, e^-2s/((10s+1)(s+1))): the five published models (docs/method.md 8.3) with their
 index I (``plant_sim.quality.quality_index``: integral of |y_plant - y_model| over 10 S for
 unit steps, divided by S = 11 s), and the model of a full simulated ``autotune run`` on
-configs/plant2.toml in the paper's sequence (``profile = "paper"``), printed as Markdown. With --out DIR, PNG figures like the paper's:
-fig4 step responses of plant 1 and its models, fig5 plant 3, fig6 plant 4, fig7 the Nyquist
-plot of plant 2 and selected models, fig8 plant 1 with the robustness-case models.
+configs/plant2.toml in the paper's sequence (``profile = "paper"``), printed as Markdown.
+With --out DIR, PNG figures like the paper's: fig4 step responses of plant 1 and its models,
+fig5 plant 3, fig6 plant 4, fig7 the Nyquist plot of plant 2 and selected models, fig8
+plant 1 with the robustness-case models.
 """
 
 import argparse

@@ -19,7 +19,8 @@ def test_report_holds_the_summary_tables_and_the_figures(tmp_path, capsys):
     assert "Status: **done**" in text
     assert f"| K | {d['measurements']['K']:.6g} |" in text
     r = d["model_record_fit"]
-    assert f"| record fit | {r['K']:.6g} | {r['theta']:.6g} | {r['T1']:.6g} | {r['T2']:.6g} |" in text
+    row = f"| record fit | {r['K']:.6g} | {r['theta']:.6g} | {r['T1']:.6g} | {r['T2']:.6g} |"
+    assert row in text
     assert f"Kp {d['pid']['Kp']:.6g}, Ti {d['pid']['Ti']:.6g} s" in text
     for p in d["phases"]:
         assert f"| {p['phase']} | {p['start_s']:.2f} | {p['duration_s']:.2f} |" in text

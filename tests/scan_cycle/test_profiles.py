@@ -89,7 +89,7 @@ def test_short_profile_runs_the_second_experiment_on_a_high_order_plant(runs, n)
     assert ran == [p for p in EVERY_PHASE if not p.startswith("sat_")]
     assert r.test["skipped_phases"] == ["sat_relay1", "sat_relay2"]
     assert r.measurements["omega2"] is not None
-    for before, after in zip(r.phases, r.phases[1:]):
+    for before, after in zip(r.phases, r.phases[1:], strict=False):
         assert after["start_s"] == pytest.approx(before["start_s"] + before["duration_s"])
 
 
