@@ -2003,11 +2003,15 @@ def test_compute_without_the_second_experiment_fits_from_the_one_point_model():
     assert s["relay_out"] == 0.0
 
 
-def _deferred_fit(spec, K):
-    st = _oe_state((K, 0.0, 1.0, 1.0), 40000, spec=spec, K=K, K_pretest=K, plant_sign=1.0,
-                   dead_time=0.9 * spec.delay, form=ModelForm.NONE, omega1=0.4, Tm=math.nan,
-                   theta_c=math.nan, second_skipped=1, amplitude1=0.05, period1_relay=16.0,
-                   period1=16.0, Ku1=2.5)
+def _deferred_fit(spec, K, **fields):
+    """The fit phase on the record of spec with the second experiment pending (the state
+    ``fields`` over the defaults); returns the next phase and the state."""
+    state_fields = dict(K=K, K_pretest=K, plant_sign=1.0, dead_time=0.9 * spec.delay,
+                        form=ModelForm.NONE, omega1=0.4, Tm=math.nan, theta_c=math.nan,
+                        second_skipped=1, amplitude1=0.05, period1_relay=16.0, period1=16.0,
+                        Ku1=2.5)
+    state_fields.update(fields)
+    st = _oe_state((K, 0.0, 1.0, 1.0), 40000, spec=spec, **state_fields)
     s = st[0]
     s["oe_info"][OE_LIMIT] = s["oe_info"][OE_COUNT]
     tp = params(profile="short")
@@ -2061,13 +2065,7 @@ def test_cycles_in_the_noise_need_the_second_experiment():
     # the record of plant 1 is explained, but relay1's cycles were smaller than
     # SKIP_CYCLE_NOISE times the pv noise: their shape pins no dead time
     spec = PlantSpec.from_factored(P1_K, (10.0, 2.0), (), P1_THETA)
-    st = _oe_state((P1_K, 0.0, 1.0, 1.0), 40000, spec=spec, K=P1_K, K_pretest=P1_K,
-                   plant_sign=1.0, dead_time=P1_THETA, form=ModelForm.NONE, omega1=0.4,
-                   Tm=math.nan, theta_c=math.nan, second_skipped=1, amplitude1=0.05,
-                   period1_relay=16.0, period1=16.0, Ku1=2.5, noise_std=0.006)
-    s = st[0]
-    s["oe_info"][OE_LIMIT] = s["oe_info"][OE_COUNT]
-    nxt, _ = drive(phase_fit, Phase.FIT, st, params(profile="short"), lambda j: 0.0, 400)
+    nxt, s = _deferred_fit(spec, P1_K, dead_time=P1_THETA, noise_std=0.006)
     assert nxt == Phase.RELAY2 and s["second_skipped"] == 0
 
 
