@@ -65,7 +65,7 @@ def _params_valid(tp, pp):
 @inline
 def _clear_results(st):
     nan = np.nan
-    st.K = st.K_pretest = st.dead_time = st.limit_cycle_delay = nan
+    st.K = st.K_pretest = st.K_pretest_se = st.dead_time = st.limit_cycle_delay = nan
     st.amplitude1 = st.Ku1 = st.period1_relay = st.period1 = st.omega1 = nan
     st.amplitude2 = st.Ku2 = st.period2_relay = st.period2 = st.omega2 = nan
     st.slope1 = st.slope2 = nan

@@ -237,6 +237,15 @@ def freeze_y0(st, y0):
 
 
 @inline
+def freeze_noise(st, n, h):
+    """The pv noise from the freeze's n sample-to-sample differences (their mean square
+    over 2, blind to slow drift), less the step a removed drift makes each scan: a
+    noise-free pv drifting at rate r has differences r h, no noise [pv units]."""
+    step = st.drift[DR_RATE] * h
+    return math.sqrt(max(st.dy2_sum / n - step * step, 0.0) / 2.0)
+
+
+@inline
 def drift_named(st, error_id):
     """ErrorId.DRIFT for a fault that a removed drift explains: pv ramping on, not settling,
     or leaving the band around the operating point (past what the removal holds); else

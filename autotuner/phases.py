@@ -15,6 +15,7 @@ from .conditioning import (
     drift_named,
     fit_drift,
     fit_gain,
+    freeze_noise,
     freeze_pending,
     freeze_y0,
     pv_lsb,
@@ -84,7 +85,7 @@ from .oe_fit import (
 from .refine import Loop, model_cycle
 from .relay import ideal_relay, saturation_relay
 from .sensitivity import robust_tune
-from .step_fit import record_reset, record_sample, refit_pretest
+from .step_fit import record_reset, record_sample, record_tail_change, refit_pretest
 
 DISTURBANCE_EXCURSION = 3.0
 """|error| beyond this many |K B| during the cycles means a load disturbance."""
@@ -157,6 +158,18 @@ SAMPLE_TIME_SLACK = 1.01
 """The diagnosis needs h above this many times the largest sample time the measurements
 support: they are measured, and a hair's difference (T2 = 0.999 s at h = 0.1 s) is no
 finding."""
+TAIL_SHARE = 0.5
+"""With noise, the pretest is steady only when the last TAIL_SHARE of its response, in
+TAIL_WINDOWS equal spans, shows no change beyond the noise: the window detector's spans are
+set by the response delay, and a lag far longer than them can move by less than the noise
+per span while a large part of the step is still to come."""
+TAIL_WINDOWS = 3
+PRETEST_UNSETTLED = 2
+"""st.pretest_predicted of a noisy pretest whose tail had not settled (while it waits, and
+when it timed out so): the record fit may replace its gain by one that fits better."""
+GAIN_AGREEMENT = 2.0
+"""After a settled noisy pretest, the record fit's free gain replaces the pretest's when
+within this many of its standard errors."""
 PREDICT_SHARE = 0.5
 """Short profile: the pretest may end while up to this share of the step is still to come,
 once the extrapolated final value has stopped moving (autotuner.detectors.steady_update)."""
@@ -206,7 +219,8 @@ def _record(st, pv):
 @jit
 def phase_freeze(st, tp, pv, t, h):
     """Hold u0 for freeze_time: y0 is the mean of pv, its noise the standard deviation of the
-    sample-to-sample differences over sqrt 2 (blind to slow drift). Then step the relay."""
+    sample-to-sample differences over sqrt 2 (blind to slow drift; a removed drift's own
+    step taken out, autotuner.conditioning.freeze_noise). Then step the relay."""
     if st.phase_scans == 1:
         record_reset(st.record_info)
         st.record_scans = 0
@@ -222,13 +236,14 @@ def phase_freeze(st, tp, pv, t, h):
     if freeze_pending(st):  # a drift still settling (autotuner.conditioning)
         return Phase.FREEZE
     st.y0 = freeze_y0(st, st.y_sum / st.phase_scans)
-    st.noise_std = math.sqrt(st.dy2_sum / (2.0 * (st.phase_scans - 1)))
+    st.noise_std = freeze_noise(st, st.phase_scans - 1, h)
     if st.noise_std <= RESPONSE_EPS * (1.0 + abs(st.y0)):
         st.noise_std = 0.0  # rounding, not noise
     st.relay_out = st.step_sign * tp.relay_amplitude
     st.step_scan = st.record_scans - 1
     steady_reset(st.steady)
     st.response_scans = 0
+    st.pretest_predicted = 0
     return Phase.GAIN_PRETEST
 
 
@@ -255,6 +270,29 @@ def _pretest_timeout(st, tp, window_s):
     return min(tp.pretest_timeout, scaled)
 
 
+@inline
+def _tail_settled(st, tp, window):
+    """Scans averaged in the final value of a steady pretest, 0 while its tail is not
+    settled. With noise, the spans of the response's last TAIL_SHARE must agree within the
+    noise of their means (3 sigma of a difference) or steady_tol of the step; the newest
+    span's mean goes to SS_FINAL when it averages more than the detector's ``window``
+    [scans]. Noise-free: the window."""
+    if st.noise_std == 0.0:
+        return window
+    elapsed = st.phase_scans - st.response_scans + 1
+    first = st.record_scans - TAIL_SHARE * elapsed
+    per, change, last = record_tail_change(st.record, st.record_info, first, TAIL_WINDOWS)
+    if per < 1.0:
+        return window
+    step = abs(st.steady[SS_FINAL] - st.y0)
+    if change > max(tp.steady_tol * step, 3.0 * st.noise_std * math.sqrt(2.0 / per)):
+        return 0.0
+    if per <= window:
+        return window
+    st.steady[SS_FINAL] = last
+    return per
+
+
 @jit
 def phase_gain_pretest(st, tp, pv, t, h):
     """Relay at +-B until pv is steady: K = dy/B. Then the relay steps back to 0."""
@@ -279,16 +317,29 @@ def phase_gain_pretest(st, tp, pv, t, h):
         return _fail(st, ErrorId.PLANT_NOT_STABLE)
     if st.steady[SS_FLAT] >= SIGNATURE_DOUBLINGS or st.steady[SS_RAMP] >= RAMP_WINDOWS:
         return _fail(st, drift_named(st, ErrorId.PLANT_INTEGRATING))
-    if steady == 0 and t_phase > _pretest_timeout(st, tp, window * h):
+    timed_out = t_phase > _pretest_timeout(st, tp, window * h)
+    waited = st.pretest_predicted == PRETEST_UNSETTLED  # steady once, its tail not yet
+    if steady == 0 and timed_out and not waited:
         if st.steady[SS_RAMP] >= 3.0:
             return _fail(st, drift_named(st, ErrorId.PLANT_INTEGRATING))
         return _fail(st, drift_named(st, ErrorId.NO_STEADY_STATE))
-    if steady == 0:
+    if steady == 0 and not timed_out:
         return Phase.GAIN_PRETEST
-    st.pretest_predicted = 1 if steady == 2 else 0
+    averaged = _tail_settled(st, tp, window) if steady != 0 else 0.0
+    if averaged == 0.0:
+        st.pretest_predicted = PRETEST_UNSETTLED
+        if not timed_out:
+            return Phase.GAIN_PRETEST
+    else:
+        st.pretest_predicted = 1 if steady == 2 else 0
     dy = st.steady[SS_FINAL] - st.y0
     st.K = dy / (st.step_sign * tp.relay_amplitude)
     st.K_pretest = st.K
+    # its standard error from the noise of the final value and of y0 (the freeze's mean)
+    freeze_scans = st.step_scan + 1.0
+    final_scans = averaged if averaged > 0.0 else window
+    st.K_pretest_se = st.noise_std * math.sqrt(1.0 / final_scans + 1.0 / freeze_scans) / abs(
+        tp.relay_amplitude)
     st.edge_scan = st.record_scans - 1
     if not math.isfinite(st.K) or st.K == 0.0:
         return _fail(st, ErrorId.MEASUREMENTS_INCONSISTENT)
@@ -1063,10 +1114,11 @@ def phase_fit(st, tp, pv, t, h):
 
     The fit holds the pretest's gain (not the noisy pretest refit's, which depends on the
     closed form's a and b), unless autotuner.conditioning.fit_gain frees it. With noise a
-    second fit, from the first's result, fits the gain too, and replaces it when it fits the
-    freeze and the pretest (where the record shows the static response) better: a noisy
-    pretest of a slow process can end before the settling is seen, while a gain fitted to a
-    high-order process trades the static gain for the shape of the cycles."""
+    second fit, from the first's result, fits the gain too. After a pretest that timed out
+    before its tail settled (PRETEST_UNSETTLED) its gain replaces the pretest's when it fits
+    the freeze and the pretest (where the record shows the static response) better; after a
+    settled one, when it is within GAIN_AGREEMENT standard errors of the pretest's: a gain
+    fitted to a high-order process trades the static gain for the shape of the cycles."""
     st.relay_out = 0.0
     fit = st.oe_fit
     drift = fit_drift(st)  # (autotuner.conditioning)
@@ -1089,7 +1141,14 @@ def phase_fit(st, tp, pv, t, h):
         # the gain is static: judged on the freeze and the pretest, before the falling edge
         pretest_sse = oe_segment_sse(K, fit[FIT_Y0], fit[FIT_THETA], a, b, st.oe_u, st.oe_y,
                                      st.oe_info, h, st.edge_scan)
-        better = held or pretest_sse < st.fit_sse_held
+        # a free gain: after an unsettled pretest when it fits the static response better,
+        # after a settled one when it agrees with the pretest's (a process of the SOPDT
+        # form: the whole record's gain is the finer estimate), not when it departs (a
+        # high-order process's fit trades the static gain for the shape of the cycles)
+        if st.pretest_predicted == PRETEST_UNSETTLED:
+            better = held or pretest_sse < st.fit_sse_held
+        else:
+            better = held or abs(K - st.K_pretest) <= GAIN_AGREEMENT * st.K_pretest_se
         if better and K * st.plant_sign > 0.0 and fit[FIT_THETA] >= 0.0:
             st.fK, st.ftheta, st.fa, st.fb = K, fit[FIT_THETA], a, b
             st.fform = model_form(a, b)
@@ -1173,10 +1232,13 @@ def _sampling_check(st, tp, theta, a, b, h):
 @inline
 def _lag_as_dead_time(st, theta, a, b):
     """(theta, a, b) of the model's alternative with its smaller lag T2 as dead time, when a
-    noisy record cannot tell them apart: with noise and T2 above the model's dead time (a
-    lag-dominant process's few-scan dead time is easily fitted as a short lag); else NaNs."""
+    noisy record cannot tell them apart: with noise, and T2 above the model's dead time (a
+    lag-dominant process's few-scan dead time is easily fitted as a short lag) or relay-1
+    cycles within SKIP_CYCLE_NOISE sigma (whose shape pins no split of the two); else
+    NaNs."""
     t1, t2 = time_constants(a, b)
-    if st.noise_std > 0.0 and t2 > theta:
+    small = st.amplitude1 < SKIP_CYCLE_NOISE * st.noise_std
+    if st.noise_std > 0.0 and t2 > 0.0 and (t2 > theta or small):
         return theta + t2, 0.0, t1
     return math.nan, math.nan, math.nan
 

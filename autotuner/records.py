@@ -128,7 +128,8 @@ TUNER_STATE = np.dtype(
         ("cycle", "f8", (CYCLE_SLOTS,)),
         ("response_scans", "i8"),  # scans from the pretest step to the first response
         ("pretest_duration", "f8"),
-        ("pretest_predicted", "i8"),  # 1: the pretest ended on its extrapolated final value
+        ("pretest_predicted", "i8"),  # 1: ended on its extrapolated final value; 2: noisy,
+        # its tail not settled (phases.PRETEST_UNSETTLED)
         ("record", "f8", (RECORD_BLOCKS,)),  # pv of the pretest (autotuner.step_fit)
         ("record_info", "f8", (REC_SLOTS,)),
         ("record_scans", "i8"),  # scans recorded
@@ -153,6 +154,7 @@ TUNER_STATE = np.dtype(
         # measurements
         ("K", "f8"),  # static gain in use (the pretest's, or the record fit's when noisy)
         ("K_pretest", "f8"),
+        ("K_pretest_se", "f8"),  # its standard error from the noise (0 noise-free)
         ("dead_time", "f8"),
         ("limit_cycle_delay", "f8"),
         ("amplitude1", "f8"),

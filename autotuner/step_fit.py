@@ -72,6 +72,30 @@ def record_sample(buf, info, pv):
 
 
 @inline
+def record_tail_change(buf, info, first_scan, windows):
+    """The record from scan first_scan to its newest block in ``windows`` equal consecutive
+    spans: (scans per span, largest change between neighbouring span means, newest span's
+    mean); (0, NaN, NaN) when the record holds fewer than one block per span."""
+    n = int(info[REC_COUNT])
+    decim = info[REC_DECIM]
+    first = min(n, int(math.ceil(first_scan / decim)))
+    per = (n - first) // windows
+    if per < 1:
+        return 0.0, math.nan, math.nan
+    change = 0.0
+    last = math.nan
+    for w in range(windows):
+        s = 0.0
+        for i in range(n - (windows - w) * per, n - (windows - w - 1) * per):
+            s += buf[i]
+        mean = s / per
+        if w > 0:
+            change = max(change, abs(mean - last))
+        last = mean
+    return per * decim, change, last
+
+
+@inline
 def _first_sample(tau0, dt, n):
     """Index of the first grid point tau0 + i dt > 0 (n if none)."""
     if tau0 > 0.0:

@@ -142,11 +142,13 @@ def amigo_pid(K, theta, a, b):
     return kp, ti, td
 
 
-@jit
-def tune(rule, K, theta, a, b, tau_c, Ku, Tu):
-    """(Kp, Ti [s], Td [s]) by rule RULE_SIMC or RULE_IMC (use K, theta, a, b, tau_c),
-    RULE_AMIGO (K, theta, a, b) or RULE_ZN (Ku, Tu and the sign of K: the relay measures
-    Ku = 4B/(pi A) > 0 whatever the plant's direction); nan for an unknown rule."""
+TD_ROUNDING = 1e-9
+"""A derivative time below this share of Ti is rounding (the lag of a first-order model
+fitted as a second-order one, held at 1e-20 s, say): Td is 0, a PI."""
+
+
+@inline
+def _rule(rule, K, theta, a, b, tau_c, Ku, Tu):
     if rule == RULE_SIMC:
         return simc_pid(K, theta, a, b, tau_c)
     if rule == RULE_ZN:
@@ -158,3 +160,15 @@ def tune(rule, K, theta, a, b, tau_c, Ku, Tu):
     if rule == RULE_AMIGO:
         return amigo_pid(K, theta, a, b)
     return math.nan, math.nan, math.nan
+
+
+@jit
+def tune(rule, K, theta, a, b, tau_c, Ku, Tu):
+    """(Kp, Ti [s], Td [s]) by rule RULE_SIMC or RULE_IMC (use K, theta, a, b, tau_c),
+    RULE_AMIGO (K, theta, a, b) or RULE_ZN (Ku, Tu and the sign of K: the relay measures
+    Ku = 4B/(pi A) > 0 whatever the plant's direction); nan for an unknown rule. Td below
+    TD_ROUNDING Ti is 0."""
+    kp, ti, td = _rule(rule, K, theta, a, b, tau_c, Ku, Tu)
+    if td < TD_ROUNDING * ti:
+        td = 0.0
+    return kp, ti, td

@@ -20,6 +20,7 @@ from autotuner.conditioning import (
     drift_freeze_sample,
     drift_removed,
     drift_reset,
+    freeze_noise,
     lsb_reset,
     lsb_sample,
     outlier_reset,
@@ -107,6 +108,23 @@ def test_a_drift_behind_a_transient_holds_the_freeze_until_it_settles():
     assert first is not None and first < 1000
     assert m[DR_RATE] == pytest.approx(0.01, rel=0.1)
     assert math.isfinite(m[DR_Y_REF])
+
+
+def test_the_freeze_noise_leaves_out_the_step_of_a_removed_drift():
+    # a noise-free pv drifting 0.002 pv/s at h = 0.1 s changes 2e-4 every scan: no noise. The
+    # differences of a noisy drifting pv are the noise's, less that step
+    from autotuner.records import TUNER_STATE, new_record
+
+    rate, n = 0.002, 149
+    st = new_record(TUNER_STATE)[0]
+    st.drift[DR_RATE] = rate
+    st.dy2_sum = n * (rate * H) ** 2
+    assert freeze_noise(st, n, H) == 0.0
+    d = np.diff(rate * H * np.arange(n + 1) + 0.01 * np.random.default_rng(3).standard_normal(
+        n + 1))
+    st.dy2_sum = float(np.sum(d * d))
+    assert freeze_noise(st, n, H) == pytest.approx(0.01, rel=0.15)
+    assert freeze_noise(st, n, H) < math.sqrt(st.dy2_sum / (2.0 * n))
 
 
 def _lsb(values):

@@ -307,19 +307,19 @@ def test_gain_pretest_waits_for_steady_state_then_gives_K(K, step_sign):
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_noisy_gain_pretest_sets_the_filter_and_the_hysteresis(seed):
-    y0, K, theta, tau, sigma = 1.0, 2.5, 2.0, 4.0, 1e-3
+    y0, K, theta, tau, sigma = 1.0, 2.5, 2.0, 4.0, 1.1e-3
     tp = params(steady_window=1.0, relay_hysteresis=0.0)
     st = state(y0=y0, step_sign=1.0, plant_sign=1.0, relay_out=B, noise_std=sigma)
     pv = _first_order_response(y0, K, B, theta, tau, white(200_000, sigma, seed))
     nxt, j = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, tp, pv, 199_999)
     assert nxt == Phase.DEAD_TIME
     s = st[0]
-    # the response counts once pv leaves y0 by 5 noise std: 5e-3 of 0.25 takes 0.08 s
+    # the response counts once pv leaves y0 by 5 noise std: 5.5e-3 of 0.25 takes 0.09 s
     assert 201 < s["response_scans"] <= 201 + 12
     assert s["K"] == pytest.approx(K, rel=2e-3)
     assert s["K_pretest"] == s["K"]
     # moving average: (noise / (FILTER_TARGET |K B|))^2 samples (4 here), at most
-    # FILTER_SHARE of the response delay
+    # FILTER_SHARE of the response delay (4.84 here)
     n = int(min((sigma / (FILTER_TARGET * abs(s["K"]) * B)) ** 2,
                 FILTER_SHARE * s["response_scans"]))
     assert s["filter_scans"] == n == 4
@@ -436,6 +436,32 @@ def test_gain_pretest_of_a_lag_far_longer_than_the_window_settles(tau, h):
     assert nxt == Phase.DEAD_TIME, st[0]["error_id"]
     assert st[0]["K"] == pytest.approx(1.0, rel=1e-3)
     assert j * h < 15.0 * tau
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_noisy_gain_pretest_of_a_lag_far_longer_than_the_window_waits_for_its_tail(seed):
+    # tau 40 s behind 0.5 s, windows of 1 s, noise 1 % of K B: each window moves by less
+    # than the noise long before the step is done (the window detector alone ended at 2.4
+    # tau, 9 % short). The response's last half must show no change beyond the noise of its
+    # spans' means, so the gain is within a few of its standard errors, which it reports
+    from autotuner.phases import PRETEST_UNSETTLED
+
+    K, theta, tau, sigma = 2.0, 0.5, 40.0, 0.01 * 2.0 * B
+    tp = params(steady_window=1.0, pretest_timeout=3600.0)
+    freeze = 1000  # scans of the freeze before the step, recorded as the block records them
+    st = state(y0=0.0, step_sign=1.0, plant_sign=1.0, relay_out=B, noise_std=sigma,
+               record_scans=freeze, step_scan=freeze - 1)
+    for e in white(freeze, sigma, seed + 100):
+        record_sample(st[0]["record"], st[0]["record_info"], e)
+    n = int(20.0 * tau / H)
+    pv = _first_order_response(0.0, K, B, theta, tau, white(n + 1, sigma, seed))
+    nxt, j = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, tp, pv, n)
+    assert nxt == Phase.DEAD_TIME, st[0]["error_id"]
+    s = st[0]
+    assert s["pretest_predicted"] != PRETEST_UNSETTLED
+    assert 0.0 < s["K_pretest_se"] < 1e-3 * K
+    assert abs(s["K"] - K) <= 4.0 * s["K_pretest_se"]
+    assert j * H > 5.0 * tau
 
 
 # --- dead_time -> relay1 ----------------------------------------------------------------------

@@ -131,6 +131,20 @@ def test_tune_dispatch():
         assert all(math.isnan(v) for v in tune(rule, *model, *cycle))
 
 
+def test_a_lag_held_at_rounding_gives_no_derivative_time():
+    # a first-order model fitted as a second-order one: a = 4e-22 s^2, T2 = a / b = 1.3e-20 s.
+    # SIMC's Td = T2 is rounding, not a derivative action: the settings are a PI, Td exactly 0
+    # (a filter Td/N of 1e-21 s is no filter a loop can have)
+    K, theta, a, b = -51.3, 0.00223, 4.09e-22, 0.0314
+    kp, ti, td = tune(RULE_SIMC, K, theta, a, b, 0.0, 0.0, 0.0)
+    assert (kp, ti) == pytest.approx(simc_pid(K, theta, a, b, 0.0)[:2], rel=1e-14)
+    assert simc_pid(K, theta, a, b, 0.0)[2] > 0.0
+    assert td == 0.0
+    # a real lag keeps its derivative time
+    real = simc_pid(K, theta, 1e-6, b, 0.0)[2]
+    assert real > 3e-5 and tune(RULE_SIMC, K, theta, 1e-6, b, 0.0, 0.0, 0.0)[2] == real
+
+
 def test_rule_numbers_appended():
     assert RULE_NAMES == ("simc", "zn", "imc", "amigo")
     assert (RULE_SIMC, RULE_ZN, RULE_IMC, RULE_AMIGO) == (0, 1, 2, 3)

@@ -18,7 +18,7 @@ delay = 2.0
 noise_std = 0.0005
 seed = 7
 load_step = 0.2
-load_time = 300.0
+load_time = 150.0
 [autotune]
 relay_amplitude = 0.1
 period_tol = 2e-3
@@ -42,6 +42,7 @@ relay_amplitude = 0.1
 """
 
 
+# CONFIG's load step (twice |K B|) comes at 150 s, in relay1: the relay cannot swing pv back
 @pytest.mark.parametrize("text, status", [(NOISELESS, "done"), (CONFIG, "error")])
 def test_stepped_equals_jitted(text, status):
     cfg = parse_config(text)
