@@ -1693,6 +1693,26 @@ def test_fit_recovers_the_plant_from_the_record_and_is_chosen():
     assert fits[Candidate.RECORD_FIT] > 99.99
 
 
+@pytest.mark.parametrize("se, predicted, freed", [
+    (0.002, 0, False),  # a settled pretest 1 % off by 10 standard errors: its gain is kept
+    (0.02, 0, True),  # within 2 standard errors: the whole record's gain is the finer one
+    (0.002, 2, True),  # unsettled (PRETEST_UNSETTLED): the gain that fits the step better
+])
+def test_noisy_fit_frees_the_gain_only_as_far_as_the_pretest_allows(se, predicted, freed):
+    n = 40000
+    st = _oe_state((P1_K, P1_THETA, 20.0, 12.0), n, K=1.01 * P1_K, plant_sign=1.0, theta=3.2,
+                   a=23.0, b=12.8, form=ModelForm.OVERDAMPED, omega1=P1_W1, Tm=5.2,
+                   theta_c=2.38, noise_std=1e-3, K_pretest_se=se, pretest_predicted=predicted,
+                   edge_scan=n // 4 - 1)
+    _fit_to_tune(st, params(), max_scans=400)
+    s = st[0]
+    assert s["fitted"] == 1 and s["model_used"] == Candidate.RECORD_FIT
+    if freed:
+        assert s["fK"] == pytest.approx(P1_K, rel=1e-4)
+    else:
+        assert s["fK"] == 1.01 * P1_K
+
+
 def test_fit_without_a_closed_form_starts_from_the_relay_frequency():
     st = _oe_state((-1.5, 0.9, 4.0 * 0.7, 4.7), 30000, K=-1.5, plant_sign=-1.0, omega1=0.9,
                    dead_time=0.8, form=ModelForm.NONE, Tm=math.nan, theta_c=math.nan)
