@@ -167,9 +167,10 @@ TAIL_WINDOWS = 3
 PRETEST_UNSETTLED = 2
 """st.pretest_predicted of a noisy pretest whose tail had not settled (while it waits, and
 when it timed out so): the record fit may replace its gain by one that fits better."""
-GAIN_AGREEMENT = 2.0
+GAIN_AGREEMENT = 3.0
 """After a settled noisy pretest, the record fit's free gain replaces the pretest's when
-within this many of its standard errors."""
+within this many of its standard errors (the pretest's own noise then rarely keeps it, while
+a higher-order process's fitted gain departs by more)."""
 PREDICT_SHARE = 0.5
 """Short profile: the pretest may end while up to this share of the step is still to come,
 once the extrapolated final value has stopped moving (autotuner.detectors.steady_update)."""
@@ -783,7 +784,10 @@ def model_form(a, b):
 @jit
 def _fit_record(st, tp, w1, w2, h):
     """Fit K and theta to the recorded pretest (a and b from the closed form with w1, w2);
-    returns theta (NaN on failure) and updates K. The fit depends on w1 and w2 alone: with
+    returns theta (NaN on failure) and, after a pretest that timed out unsettled
+    (PRETEST_UNSETTLED), updates K: a settled pretest's averaged tail is the finer gain,
+    which a gain fitted with the closed form's a and b trades for the shape of the rise of a
+    higher-order process. The fit depends on w1 and w2 alone: with
     the frequencies of the last fit it is that fit; after a first fit, the search starts
     from its theta (w1, w2 change little between refinement iterations)."""
     if w1 == st.record_w1 and w2 == st.record_w2:
@@ -800,7 +804,8 @@ def _fit_record(st, tp, w1, w2, h):
     if not (theta > 0.0 and K * st.plant_sign > 0.0):
         st.record_w1 = math.nan  # nothing to reuse
         return math.nan
-    st.K = K
+    if st.pretest_predicted == PRETEST_UNSETTLED:
+        st.K = K
     return theta
 
 

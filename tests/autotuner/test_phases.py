@@ -1154,11 +1154,16 @@ def _sopdt_record(st, K, theta, a, b, y0, h, step_scan, edge_scan, n, noise=None
     s["edge_scan"] = edge_scan
 
 
-def test_noisy_compute_fits_the_dead_time_and_the_gain_to_the_record():
+@pytest.mark.parametrize("unsettled", [True, False])
+def test_noisy_compute_fits_the_dead_time_and_the_gain_to_the_record(unsettled):
     # with noise the threshold dead time (3.2 s here) is late; theta and K are fitted to the
-    # recorded pretest instead (a, b from the closed form with the measured frequencies)
+    # recorded pretest instead (a, b from the closed form with the measured frequencies). The
+    # fitted gain replaces the pretest's only after a pretest that timed out unsettled: a
+    # settled one's averaged tail is the finer gain
+    from autotuner.phases import PRETEST_UNSETTLED
+
     st = _compute_state(dead_time=3.2, K=2.04, K_pretest=2.04, noise_std=1e-3, step_sign=1.0,
-                        plant_sign=1.0)
+                        plant_sign=1.0, pretest_predicted=PRETEST_UNSETTLED if unsettled else 0)
     _sopdt_record(st, P1_K, P1_THETA, P1_T1 * P1_T2, P1_T1 + P1_T2, 0.0, H, 999, 3999, 4000 + 640)
     tp = params()
     assert scan(phase_compute, st, tp, 0.0) == Phase.REFINE
@@ -1167,7 +1172,7 @@ def test_noisy_compute_fits_the_dead_time_and_the_gain_to_the_record():
     assert s["theta_source"] == THETA_STEP_FIT
     assert s["theta"] == pytest.approx(P1_THETA, abs=1e-5)
     assert s["rtheta"] == s["theta"]
-    assert s["K"] == pytest.approx(P1_K, rel=1e-5)
+    assert s["K"] == (pytest.approx(P1_K, rel=1e-5) if unsettled else 2.04)
     assert s["K_pretest"] == 2.04 and s["dead_time"] == 3.2  # the pretest's measurements stay
     assert s["a"] == pytest.approx(P1_T1 * P1_T2, rel=1e-4)
     assert s["b"] == pytest.approx(P1_T1 + P1_T2, rel=1e-4)
@@ -1695,7 +1700,7 @@ def test_fit_recovers_the_plant_from_the_record_and_is_chosen():
 
 @pytest.mark.parametrize("se, predicted, freed", [
     (0.002, 0, False),  # a settled pretest 1 % off by 10 standard errors: its gain is kept
-    (0.02, 0, True),  # within 2 standard errors: the whole record's gain is the finer one
+    (0.02, 0, True),  # within 3 standard errors: the whole record's gain is the finer one
     (0.002, 2, True),  # unsettled (PRETEST_UNSETTLED): the gain that fits the step better
 ])
 def test_noisy_fit_frees_the_gain_only_as_far_as_the_pretest_allows(se, predicted, freed):
