@@ -63,6 +63,11 @@ def _f(v, fmt=".6g") -> str:
     return "n/a" if v is None else format(v, fmt)
 
 
+def _se(v) -> str:
+    """' +- v' for a standard error from the noise, '' noise-free or without one."""
+    return f" +- {v:.3g}" if v is not None and v > 0.0 else ""
+
+
 def _model_line(name: str, m: Model | None, index: float | None) -> str:
     if m is None:
         return f"  {name:<14} n/a"
@@ -149,7 +154,8 @@ def summary(x: ExperimentResult, d: dict | None = None) -> str:
 
     lines += [
         "Measurements:",
-        f"  K {_f(m['K'])} (pretest {_f(m['K_pretest'])})   dead time {_f(m['dead_time'])} s"
+        f"  K {_f(m['K'])} (pretest {_f(m['K_pretest'])}{_se(m['K_pretest_se'])})"
+        f"   dead time {_f(m['dead_time'])} s"
         f"   limit-cycle delay {_f(m['limit_cycle_delay'])} s   noise {_f(m['noise_std'])}",
         f"  relay 1: A {_f(m['amplitude1'])}  Ku1 {_f(m['Ku1'])}  "
         f"period {_f(m['period1_relay'])} s;" + saturation(1),
