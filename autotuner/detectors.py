@@ -138,6 +138,13 @@ def _double_window(m, r, extreme):
 
 
 @inline
+def mean_change_floor(noise, n):
+    """3 standard deviations of the difference of two n-sample means of white noise of
+    standard deviation ``noise``: a change between them that the noise explains."""
+    return 3.0 * noise * np.sqrt(2.0 / n)
+
+
+@inline
 def steady_update(m, y, window, y_start, tol, noise, max_window=0.0, predict=0.0):
     """Feed one sample; returns 1 when y is steady. ``window`` in samples (>= 1); ``noise`` is
     the standard deviation of y's noise (0 when noise-free): changes between window means
@@ -174,7 +181,7 @@ def steady_update(m, y, window, y_start, tol, noise, max_window=0.0, predict=0.0
         return 0
     d1 = m[SS_M1] - m[SS_M0]
     d2 = m[SS_M2] - m[SS_M1]
-    noise_floor = 3.0 * noise * np.sqrt(2.0 / n_window)
+    noise_floor = mean_change_floor(noise, n_window)
     growing = d1 * d2 > 0.0 and abs(d2) >= 0.99 * abs(d1) and abs(d2) > noise_floor
     m[SS_RAMP] = m[SS_RAMP] + 1.0 if growing else 0.0
     remaining = d2

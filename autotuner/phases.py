@@ -45,6 +45,7 @@ from .detectors import (
     cycle_update,
     lc_delay_reset,
     lc_delay_update,
+    mean_change_floor,
     moving_average,
     moving_average_reset,
     steady_reset,
@@ -286,7 +287,7 @@ def _tail_settled(st, tp, window):
     if per < 1.0:
         return window
     step = abs(st.steady[SS_FINAL] - st.y0)
-    if change > max(tp.steady_tol * step, 3.0 * st.noise_std * math.sqrt(2.0 / per)):
+    if change > max(tp.steady_tol * step, mean_change_floor(st.noise_std, per)):
         return 0.0
     if per <= window:
         return window

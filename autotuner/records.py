@@ -152,7 +152,8 @@ TUNER_STATE = np.dtype(
         ("slope", "f8"),  # saturation relay slope of the phase
         ("lc", "f8", (LC_SLOTS,)),
         # measurements
-        ("K", "f8"),  # static gain in use (the pretest's, or the record fit's when noisy)
+        ("K", "f8"),  # static gain in use (the pretest's; the pretest fit's after a noisy
+        # pretest that timed out unsettled)
         ("K_pretest", "f8"),
         ("K_pretest_se", "f8"),  # its standard error from the noise (0 noise-free)
         ("dead_time", "f8"),

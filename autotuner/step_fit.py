@@ -1,10 +1,10 @@
 """Gain, operating point and dead time fitted to the recorded pretest, for a noisy process.
 
-The pretest's own detectors (steady state, threshold timer) must clear the noise, so they
-end late and average little. The block therefore records pv from the start of the freeze to
-the end of the dead-time phase (block means, so nothing is lost to decimation) and, once w1
-and w2 are measured, fits the whole record: every candidate theta fixes a and b through the
-closed form, and
+The pretest's threshold timer must clear the noise, so it ends late; a pretest that timed
+out before its tail settled averaged too little for its gain. The block therefore records pv
+from the start of the freeze to the end of the dead-time phase (block means, so nothing is
+lost to decimation) and, once w1 and w2 are measured, fits the whole record: every
+candidate theta fixes a and b through the closed form, and
 
     pv(t) = y0 + G (S(t - t_step - theta) - S(t - t_edge - theta)),   G = K B step_sign,
 
