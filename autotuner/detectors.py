@@ -33,7 +33,10 @@ SS_FLAT = 12  # successive doublings whose slowing did not grow (no time constan
 SS_GROW = 13  # successive windows whose change grew by more than GROWTH (unstable)
 SS_FINAL_LAST = 14  # the final value extrapolated at the window before (NaN: none)
 SS_PEAK = 15  # largest |window mean - y_start| so far
-STEADY_SLOTS = 16
+SS_MB1 = 16  # the two window means before SS_M0, newer first (the two-mode extrapolation)
+SS_MB2 = 17
+SS_FINAL2_LAST = 18  # the two-mode final value extrapolated at the window before (NaN: none)
+STEADY_SLOTS = 19
 PREDICT_AGREEMENT = 0.1
 """An extrapolated final value counts when two successive ones agree to this share of tol:
 the value the change would still make settles an order of magnitude inside it."""
@@ -49,6 +52,13 @@ keep a ratio near 0.92 over several doublings before it slows."""
 GROW_POWER = 1.5
 """An unstable process's ratio of successive window changes, r = e^(lambda w), squares when
 the window doubles; GROW counts a doubling whose ratio is at least r_last^GROW_POWER."""
+TWO_MODE_CONDITION = 1e-6
+"""The two-mode extrapolation is tried only while its 2x2 system's determinant is above
+this share of the squared window change: below, one mode is left and it is the geometric
+series (or ill-posed)."""
+DOUBLE_ROOT = 1e-3
+"""A discriminant of the two modes' ratios down to -this share of p^2 is a double root (two
+equal lags) that rounding moved; below, the ratios are complex (an oscillation)."""
 RATIO_RESOLUTION = 1e-6
 """Differences of window-change ratios below this are rounding, not slowing."""
 
@@ -108,6 +118,35 @@ def steady_reset(m):
     for i in range(m.shape[0]):
         m[i] = 0.0
     m[SS_FINAL_LAST] = np.nan
+    m[SS_FINAL2_LAST] = np.nan
+
+
+@inline
+def _two_mode_final(m):
+    """Final value of the newest window mean continued as two decaying real modes (each
+    window change d the sum of two geometric series, d_k = p d_(k-1) + q d_(k-2), fitted to
+    the last five window means: a second-order lag's step response exactly). Returns
+    (final, slower ratio per window), or (NaN, 0) when the changes fit no such pair."""
+    d1 = m[SS_MB1] - m[SS_MB2]
+    d2 = m[SS_M0] - m[SS_MB1]
+    d3 = m[SS_M1] - m[SS_M0]
+    d4 = m[SS_M2] - m[SS_M1]
+    det = d2 * d2 - d1 * d3
+    if not abs(det) > TWO_MODE_CONDITION * d2 * d2:
+        return np.nan, 0.0
+    p = (d3 * d2 - d1 * d4) / det
+    q = (d2 * d4 - d3 * d3) / det
+    disc = p * p + 4.0 * q
+    if disc < -DOUBLE_ROOT * p * p:
+        return np.nan, 0.0
+    root = math.sqrt(max(disc, 0.0))  # two equal lags: a double root, rounded either way
+    slow = 0.5 * (p + root)
+    fast = 0.5 * (p - root)
+    if fast < 0.0 or slow >= 0.95:
+        return np.nan, 0.0
+    # the sum of all later changes: S = p (d4 + S) + q (d3 + d4 + S)
+    rest = (p * d4 + q * (d3 + d4)) / (1.0 - p - q)
+    return m[SS_M2] + rest, slow
 
 
 @inline
@@ -135,6 +174,7 @@ def _double_window(m, r, extreme):
     m[SS_SCALE] *= 2.0
     m[SS_COUNT] = 0.0  # three windows of the new length before the next verdict
     m[SS_FINAL_LAST] = np.nan
+    m[SS_FINAL2_LAST] = np.nan
 
 
 @inline
@@ -160,7 +200,9 @@ def steady_update(m, y, window, y_start, tol, noise, max_window=0.0, predict=0.0
     ``predict`` > 0 (a share of the step) also counts as steady a response whose final value
     is known before it gets there: the geometric extrapolations of two successive windows
     agree to PREDICT_AGREEMENT tol (of the step) while the change still to come is at most
-    ``predict``; the return value is then 2."""
+    ``predict``; the return value is then 2. Noise-free, the same holds for the final value
+    of two decaying modes fitted to the last five window means (_two_mode_final), whose
+    series ends a second-order lag's step as early as one mode's ends a first-order lag's."""
     if m[SS_SCALE] < 1.0:
         m[SS_SCALE] = 1.0
     n_window = window * m[SS_SCALE]
@@ -171,6 +213,8 @@ def steady_update(m, y, window, y_start, tol, noise, max_window=0.0, predict=0.0
     mean = m[SS_SUM] / m[SS_N]
     m[SS_SUM] = 0.0
     m[SS_N] = 0.0
+    m[SS_MB2] = m[SS_MB1]
+    m[SS_MB1] = m[SS_M0]
     m[SS_M0] = m[SS_M1]
     m[SS_M1] = m[SS_M2]
     m[SS_M2] = mean
@@ -199,6 +243,17 @@ def steady_update(m, y, window, y_start, tol, noise, max_window=0.0, predict=0.0
     step = abs(m[SS_FINAL] - y_start)
     if predict > 0.0 and m[SS_RATIO] > 0.0 and abs(remaining) <= predict * step:
         if abs(m[SS_FINAL] - final_last) <= max(PREDICT_AGREEMENT * tol * step, noise_floor):
+            return 2
+    if predict > 0.0 and m[SS_COUNT] >= 5.0 and noise == 0.0:
+        final2, slow = _two_mode_final(m)
+        final2_last = m[SS_FINAL2_LAST]
+        m[SS_FINAL2_LAST] = final2
+        step2 = abs(final2 - y_start)
+        if abs(final2 - mean) <= predict * step2 and abs(final2 - final2_last) <= (
+                PREDICT_AGREEMENT * tol * step2):
+            m[SS_FINAL] = final2
+            m[SS_REMAINING] = final2 - mean
+            m[SS_RATIO] = slow
             return 2
     settled = abs(d2) + abs(remaining) <= max(tol * step, noise_floor)
     if step > 0.0 and settled and abs(d1) <= max(tol * step, 2.0 * noise_floor) + abs(remaining):

@@ -149,6 +149,47 @@ def test_noisy_exponential_is_not_steady_until_it_has_settled(seed):
     assert abs(m[SS_FINAL] - 1.0) < 2.0 * floor
 
 
+def _first_predicted(signal, n, window, tol, predict):
+    """First k at which steady_update reports the final value known (2), and the memory."""
+    m = np.zeros(STEADY_SLOTS)
+    steady_reset(m)
+    for k in range(n):
+        if steady_update(m, signal(k), window, 0.0, tol, 0.0, 1e9, predict) == 2:
+            return k, m
+    return None, m
+
+
+@pytest.mark.parametrize("t1, t2", [(2.0, 1.0), (1.5, 1.5), (1.5, 1.5 * (1 - 1e-4)), (3.0, 0.3)])
+def test_two_modes_are_extrapolated_long_before_they_settle(t1, t2):
+    """A second-order lag's step (two modes, or a double root when the lags are equal): the
+    final value is known to 1e-6 of the step while a large share of it is still to come,
+    where a single geometric series would wait for the faster mode to die out."""
+    if t1 == t2:
+        def y(k):
+            t = k * H
+            return 1.0 - (1.0 + t / t1) * math.exp(-t / t1)
+    else:
+        def y(k):
+            t = k * H
+            return 1.0 - (t1 * math.exp(-t / t1) - t2 * math.exp(-t / t2)) / (t1 - t2)
+    k, m = _first_predicted(y, 100_000, 20.0, 1e-4, 0.5)
+    assert k is not None
+    assert m[SS_FINAL] == pytest.approx(1.0, abs=1e-6)
+    assert 1.0 - y(k) > 0.01  # more than 1 % of the step still to come
+    assert k * H < 3.0 * (t1 + t2)
+    k_settled, _ = _run_steady(y, 100_000, 20.0, 0.0, 1e-4)
+    assert k_settled is not None and k < 0.6 * k_settled
+
+
+def test_two_modes_are_not_extrapolated_without_predict():
+    def y(k):
+        t = k * H
+        return 1.0 - (2.0 * math.exp(-t / 2.0) - math.exp(-t))
+
+    k, _ = _first_predicted(y, 20_000, 20.0, 1e-4, 0.0)
+    assert k is None
+
+
 @pytest.mark.parametrize("n, tau", [(8, 5.0), (3, 40.0), (2, 200.0)])
 def test_doubling_windows_settle_high_order_and_slow_lags_without_a_ramp_verdict(n, tau):
     """Step responses of 1/(tau s + 1)^n (S-shaped, slow) with a 1 s window that may double:

@@ -79,7 +79,9 @@ def test_rule_settings_kept_when_robust():
 
 
 # lag-dominant SOPDT (K 1, theta 0.01, T1 10, T2 1) and a second-order lag with theta ~ 0
-LAGGY = [(1.0, 0.01, 10.0, 11.0), (1.0, 1e-6, 10.0, 11.0), (1.0, 0.0, 10.0, 11.0)]
+# (1e-17 s: a fitted dead time that is rounding)
+LAGGY = [(1.0, 0.01, 10.0, 11.0), (1.0, 1e-6, 10.0, 11.0), (1.0, 1e-17, 10.0, 11.0),
+         (1.0, 0.0, 10.0, 11.0)]
 
 
 @pytest.mark.parametrize("rule", [RULE_SIMC, RULE_IMC])
@@ -94,13 +96,22 @@ def test_detuning_meets_ms_max(rule, model):
     assert detune > 1.0
     assert ms == model_ms(K, theta, a, b, kp, ti, td, N, H) <= ms_max
     # the step before was not enough: the search stops at the first setting that meets it
-    tc0 = theta if theta > 0.0 else H
+    tc0 = max(theta, H)  # the closed loop starts at one scan at the fastest
     prev = tune(rule, K, theta, a, b, tc0 * detune / DETUNE_STEP, 1.0, 1.0)
     assert not model_ms(K, theta, a, b, *prev, N, H) <= ms_max
     assert (kp, ti, td) == tune(rule, K, theta, a, b, tc0 * detune, 1.0, 1.0)
     # the loop on the model (with the hold's h/2) as python-control sees it
     ref = reference_ms(K, theta, a, b, kp, ti, td, H)
     assert ref["stable"] and ref["Ms"] == pytest.approx(ms, rel=1e-5)
+
+
+@pytest.mark.parametrize("rule", [RULE_SIMC, RULE_IMC])
+def test_a_dead_time_below_one_scan_tunes_as_one_scan(rule):
+    # a record fit's theta of 7e-17 s once started the detuning at tau_c = 7e-17 s, and
+    # 40 steps later handed back Kp 5e7 (a loop unstable on the process)
+    rounded = robust_tune(rule, 1.0, 1e-17, 10.0, 11.0, 0.0, 1.0, 1.0, N, H, 1.8)
+    none = robust_tune(rule, 1.0, 0.0, 10.0, 11.0, 0.0, 1.0, 1.0, N, H, 1.8)
+    assert rounded[3] <= 1.8 and rounded == pytest.approx(none, rel=1e-9)
 
 
 @pytest.mark.parametrize("rule", [RULE_ZN, RULE_AMIGO])
