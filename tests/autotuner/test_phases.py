@@ -2101,6 +2101,34 @@ def test_short_relay2_ends_when_its_cycles_converge_before_the_count():
     assert st[0]["period2"] == pytest.approx(PERIOD, abs=1e-3 * H)
 
 
+def _settling_cycles(j):
+    """Phase of a cycle whose frequency settles from 1.3 W to W over 3 periods (a relay
+    loop's transient), and its rate [rad/s]."""
+    t, tau = j * H, 3.0 * PERIOD
+    return W * (t + 0.3 * tau * (1.0 - math.exp(-t / tau))), W * (1.0 + 0.3 * math.exp(-t / tau))
+
+
+def test_short_noisy_relay2_ends_after_fewer_settling_cycles_than_relay1():
+    # cycles still settling (their means known to worse than SHORT_SPREAD_TOL): relay1, whose
+    # cycles the fit reads for the dead time, measures SHORT_CYCLES_NOISY of them; relay2,
+    # whose low-frequency point the record fit takes from the whole record, ends at
+    # SHORT_CYCLES_NOISY_MIN, two cycles sooner (each a few % shorter than PERIOD, still
+    # settling)
+    tp = params(profile="short")
+    st1 = _cycle_state(noise_std=1e-9)
+    nxt1, j1 = drive(phase_relay1, Phase.RELAY1, st1, tp,
+                     lambda j: Y0 - AMP * math.sin(_settling_cycles(j)[0]), 50_000)
+    st2 = _cycle_state(integrator=0.0, noise_std=1e-9)
+    def pv2(j):
+        phase, rate = _settling_cycles(j)
+        return Y0 - AMP * rate * math.cos(phase)  # its integral about AMP sin(phase)
+
+    nxt2, j2 = drive(phase_relay2, Phase.RELAY2, st2, tp, pv2, 50_000)
+    assert nxt1 == nxt2 == Phase.COMPUTE
+    cycles = SHORT_CYCLES_NOISY - SHORT_CYCLES_NOISY_MIN
+    assert 0.9 * cycles * PERIOD < (j1 - j2) * H < cycles * PERIOD
+
+
 def test_relay1_cycling_on_the_sampling_is_a_too_coarse_sample_time():
     # a period of two scans (the relay switches every scan): no -180 deg point to measure
     tp = params(profile="short")
