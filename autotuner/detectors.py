@@ -40,6 +40,9 @@ STEADY_SLOTS = 19
 PREDICT_AGREEMENT = 0.1
 """An extrapolated final value counts when two successive ones agree to this share of tol:
 the value the change would still make settles an order of magnitude inside it."""
+DECAY_RATIO_MAX = 0.95
+"""Largest ratio of successive window changes that is extrapolated as a decay (one mode's,
+or the slower of two)."""
 
 SLOW_RATIO = 0.9
 """Ratio of successive window changes above which no slowing shows: the window doubles."""
@@ -142,11 +145,22 @@ def _two_mode_final(m):
     root = math.sqrt(max(disc, 0.0))  # two equal lags: a double root, rounded either way
     slow = 0.5 * (p + root)
     fast = 0.5 * (p - root)
-    if fast < 0.0 or slow >= 0.95:
+    if fast < 0.0 or slow >= DECAY_RATIO_MAX:
         return np.nan, 0.0
     # the sum of all later changes: S = p (d4 + S) + q (d3 + d4 + S)
     rest = (p * d4 + q * (d3 + d4)) / (1.0 - p - q)
     return m[SS_M2] + rest, slow
+
+
+@inline
+def _final_known(final, final_last, remaining, y_start, predict, tol, floor):
+    """An extrapolated final value counts: at most ``predict`` of the step still to come
+    (``remaining``, from the newest window mean), and the extrapolation of the window before
+    within PREDICT_AGREEMENT tol of the step (or the noise floor of a window change)."""
+    step = abs(final - y_start)
+    if not abs(remaining) <= predict * step:
+        return False
+    return abs(final - final_last) <= max(PREDICT_AGREEMENT * tol * step, floor)
 
 
 @inline
@@ -234,23 +248,22 @@ def steady_update(m, y, window, y_start, tol, noise, max_window=0.0, predict=0.0
     m[SS_FINAL_LAST] = np.nan
     if d1 != 0.0 and abs(d1) > 10.0 * noise_floor:
         r = d2 / d1
-        if 0.0 <= r < 0.95:
+        if 0.0 <= r < DECAY_RATIO_MAX:
             remaining = d2 * r / (1.0 - r)
             m[SS_RATIO] = r
             m[SS_FINAL_LAST] = mean + remaining
     m[SS_REMAINING] = remaining
     m[SS_FINAL] = mean + remaining
     step = abs(m[SS_FINAL] - y_start)
-    if predict > 0.0 and m[SS_RATIO] > 0.0 and abs(remaining) <= predict * step:
-        if abs(m[SS_FINAL] - final_last) <= max(PREDICT_AGREEMENT * tol * step, noise_floor):
+    if predict > 0.0 and m[SS_RATIO] > 0.0:
+        if _final_known(m[SS_FINAL], final_last, remaining, y_start, predict, tol,
+                        noise_floor):
             return 2
     if predict > 0.0 and m[SS_COUNT] >= 5.0 and noise == 0.0:
         final2, slow = _two_mode_final(m)
         final2_last = m[SS_FINAL2_LAST]
         m[SS_FINAL2_LAST] = final2
-        step2 = abs(final2 - y_start)
-        if abs(final2 - mean) <= predict * step2 and abs(final2 - final2_last) <= (
-                PREDICT_AGREEMENT * tol * step2):
+        if _final_known(final2, final2_last, final2 - mean, y_start, predict, tol, 0.0):
             m[SS_FINAL] = final2
             m[SS_REMAINING] = final2 - mean
             m[SS_RATIO] = slow

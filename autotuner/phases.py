@@ -525,7 +525,7 @@ def _cycles_spread(c, k):
 
 
 @inline
-def _short_settled(st, tp, cycles_before, noisy_needed=SHORT_CYCLES_NOISY):
+def _short_settled(st, tp, cycles_before, noisy_needed):
     """Short profile: 1 on the scan the phase has measured its cycles (SHORT_CYCLES, or
     ``noisy_needed`` with noise, SHORT_CYCLES_NOISY_MIN for relay2; noise-free the newest two
     periods within SHORT_PERIOD_TOL),
@@ -588,7 +588,7 @@ def phase_relay1(st, tp, pv, t, h):
     fault = _cycle(st, tp, s, s, s_f, t, h, st.hysteresis, _filtered_noise(st), limit)
     if fault != 0:
         return _fail(st, fault)
-    short = _short_settled(st, tp, cycles_before)
+    short = _short_settled(st, tp, cycles_before, SHORT_CYCLES_NOISY)
     if st.cycle[CY_CONVERGED] == 1.0:
         if actuator_limited(tp, 0.5 * st.cycle[CY_PERIOD]):  # (autotuner.conditioning)
             return _fail(st, ErrorId.ACTUATOR_LIMITED)
