@@ -14,6 +14,11 @@ rate r (only when drift is fitted): they are solved in closed form at every (the
 are found by Levenberg-Marquardt steps on a forward-difference Jacobian, one step per call,
 so the work per scan is bounded (five simulations of the record). Any damping is allowed
 (underdamped a > b^2/4 too). Times in s.
+
+The gain model is the same model behind a lead-lag, e^{-theta s} (c s + 1) /
+((a s^2 + b s + 1)(d s + 1)): two more parameters (ln d and c/d, seven simulations per step)
+let it follow the slow tail or the early response of a process of higher order than the
+SOPDT, whose static gain a SOPDT fit trades for the shape of the transients.
 """
 
 import math
@@ -48,7 +53,16 @@ FIT_LAMBDA = 8  # Levenberg-Marquardt damping
 FIT_ITER = 9  # steps taken
 FIT_DONE = 10  # 1 once converged or out of steps
 FIT_THETA_MIN = 11  # lower bound of the dead time [s]
-FIT_SLOTS = 12
+FIT_LND = 12  # ln d of the gain model's lead-lag (c s + 1)/(d s + 1) [ln s]
+FIT_LEAD = 13  # its c/d
+FIT_NP = 14  # parameters fitted: 3 (theta, ln a, ln b), or 5 with ln d and c/d (gain model)
+FIT_SLOTS = 15
+MAX_NP = 5
+
+GAIN_MODEL_LAG = 0.5
+"""The gain model's lead-lag starts with d = GAIN_MODEL_LAG b ..."""
+GAIN_MODEL_LEAD = 0.7
+"""... and c = GAIN_MODEL_LEAD d (at c = d it would vanish, and with it the slope in d)."""
 
 LM_LAMBDA0 = 1e-3
 LM_UP = 4.0
@@ -145,6 +159,21 @@ def oe_response(theta, a, b, dt, centre, ubuf, n, x):
         s0, s1 = e00 * s0 + e01 * s1 + g0 * u, e10 * s0 + e11 * s1 + g1 * u
 
 
+@inline
+def lead_lag(x, n, c, d, dt):
+    """x[:n] through (c s + 1)/(d s + 1), in place: exact for x linear between its samples
+    dt apart [s], at rest at x[0]."""
+    al = math.exp(-dt / d)
+    w = c / d
+    z = x[0]
+    prev = x[0]
+    for j in range(1, n):
+        xj = x[j]
+        z = al * z + (1.0 - al) * prev + (xj - prev) / dt * (dt - d * (1.0 - al))
+        prev = xj
+        x[j] = w * xj + (1.0 - w) * z
+
+
 @jit
 def oe_project(x, ybuf, n, dt, drift, gain, r):
     """Least squares of ybuf[:n] on [1, x, t (with drift)], or with a finite ``gain`` of
@@ -214,13 +243,25 @@ def _project_fixed_gain(x, ybuf, n, dt, drift, gain, r, off, tm):
 
 
 @jit
-def oe_residual(theta, a, b, ubuf, ybuf, info, h, drift, gain, x, r):
-    """(sse, K, y0, rate) of the model (theta, a, b) on the record, its gain fitted or the
-    given finite ``gain``; residual in r[:n]."""
+def oe_residual(theta, a, b, ubuf, ybuf, info, h, drift, gain, x, r, d, lead):
+    """(sse, K, y0, rate) of the model (theta, a, b), behind the lead-lag (lead d s + 1) /
+    (d s + 1) when d > 0, on the record, its gain fitted or the given finite ``gain``;
+    residual in r[:n]."""
     n = fit_blocks(info)
     decim = info[OE_DECIM]
     oe_response(theta, a, b, decim * h, 0.5 * (decim - 1.0) * h, ubuf, n, x)
+    if d > 0.0:
+        lead_lag(x, n, lead * d, d, decim * h)
     return oe_project(x, ybuf, n, decim * h, drift, gain, r)
+
+
+@inline
+def _residual_of(p, npar, ubuf, ybuf, info, h, drift, gain, x, r):
+    """oe_residual of the parameter vector p (theta, ln a, ln b[, ln d, c/d])."""
+    d = math.exp(p[3]) if npar == 5 else 0.0
+    lead = p[4] if npar == 5 else 1.0
+    return oe_residual(p[0], math.exp(p[1]), math.exp(p[2]), ubuf, ybuf, info, h, drift,
+                       gain, x, r, d, lead)
 
 
 @jit
@@ -240,10 +281,12 @@ def oe_sst(ybuf, info):
 
 
 @jit
-def oe_fit_start(fit, theta, a, b, ubuf, ybuf, info, h, drift, gain, theta_min=0.0):
+def oe_fit_start(fit, theta, a, b, ubuf, ybuf, info, h, drift, gain, theta_min=0.0,
+                 gain_model=False):
     """Start a fit from (theta, a, b), the gain fitted too or held at a finite ``gain``, the
-    dead time kept at theta_min [s] or above; returns 0 when the record or the start is
-    unusable (the fit is then marked done with an infinite residual)."""
+    dead time kept at theta_min [s] or above; ``gain_model`` fits the gain model (the
+    lead-lag starting at GAIN_MODEL_LAG and GAIN_MODEL_LEAD). Returns 0 when the record or
+    the start is unusable (the fit is then marked done with an infinite residual)."""
     n = fit_blocks(info)
     fit[FIT_ITER] = 0.0
     fit[FIT_LAMBDA] = LM_LAMBDA0
@@ -251,40 +294,65 @@ def oe_fit_start(fit, theta, a, b, ubuf, ybuf, info, h, drift, gain, theta_min=0
     fit[FIT_SSE] = math.inf
     fit[FIT_DONE] = 1.0
     fit[FIT_THETA_MIN] = max(0.0, theta_min)
+    fit[FIT_NP] = 5.0 if gain_model else 3.0
     if n < MIN_BLOCKS or not (theta >= 0.0 and a > 0.0 and b > 0.0):
         return 0
-    theta = max(theta, fit[FIT_THETA_MIN])
+    p = np.empty(MAX_NP)
+    p[0] = max(theta, fit[FIT_THETA_MIN])
+    p[1] = math.log(a)
+    p[2] = math.log(b)
+    p[3] = math.log(GAIN_MODEL_LAG * b)
+    p[4] = GAIN_MODEL_LEAD
     x = np.empty(n)
     r = np.empty(n)
-    sse, K, y0, rate = oe_residual(theta, a, b, ubuf, ybuf, info, h, drift, gain, x, r)
+    sse, K, y0, rate = _residual_of(p, int(fit[FIT_NP]), ubuf, ybuf, info, h, drift, gain, x,
+                                    r)
     if not math.isfinite(sse):
         return 0
-    fit[FIT_THETA] = theta
-    fit[FIT_LNA] = math.log(a)
-    fit[FIT_LNB] = math.log(b)
-    fit[FIT_SSE] = sse
-    fit[FIT_K] = K
-    fit[FIT_Y0] = y0
-    fit[FIT_RATE] = rate
+    _store(fit, p, sse, K, y0, rate)
     fit[FIT_DONE] = 0.0
     return 1
 
 
 @inline
-def _solve3(m, g, out):
-    """out = m^-1 g for a symmetric 3x3 m; False if singular."""
-    c00 = m[1, 1] * m[2, 2] - m[1, 2] * m[1, 2]
-    c01 = m[0, 2] * m[1, 2] - m[0, 1] * m[2, 2]
-    c02 = m[0, 1] * m[1, 2] - m[0, 2] * m[1, 1]
-    c11 = m[0, 0] * m[2, 2] - m[0, 2] * m[0, 2]
-    c12 = m[0, 1] * m[0, 2] - m[0, 0] * m[1, 2]
-    c22 = m[0, 0] * m[1, 1] - m[0, 1] * m[0, 1]
-    det = m[0, 0] * c00 + m[0, 1] * c01 + m[0, 2] * c02
-    if not abs(det) > 0.0 or not math.isfinite(det):
-        return False
-    out[0] = (c00 * g[0] + c01 * g[1] + c02 * g[2]) / det
-    out[1] = (c01 * g[0] + c11 * g[1] + c12 * g[2]) / det
-    out[2] = (c02 * g[0] + c12 * g[1] + c22 * g[2]) / det
+def _store(fit, p, sse, K, y0, rate):
+    fit[FIT_THETA] = p[0]
+    fit[FIT_LNA] = p[1]
+    fit[FIT_LNB] = p[2]
+    fit[FIT_LND] = p[3]
+    fit[FIT_LEAD] = p[4]
+    fit[FIT_SSE], fit[FIT_K], fit[FIT_Y0], fit[FIT_RATE] = sse, K, y0, rate
+
+
+@inline
+def _solve(m, g, out, first, k):
+    """out[first:k] = the solution of m[first:k, first:k] out = g[first:k] (Gaussian
+    elimination with partial pivoting, k <= MAX_NP); False if singular."""
+    a = np.empty((MAX_NP, MAX_NP + 1))
+    size = k - first
+    for i in range(size):
+        for j in range(size):
+            a[i, j] = m[first + i, first + j]
+        a[i, size] = g[first + i]
+    for c in range(size):
+        piv = c
+        for i in range(c + 1, size):
+            if abs(a[i, c]) > abs(a[piv, c]):
+                piv = i
+        if not abs(a[piv, c]) > 0.0 or not math.isfinite(a[piv, c]):
+            return False
+        if piv != c:
+            for j in range(size + 1):
+                a[c, j], a[piv, j] = a[piv, j], a[c, j]
+        for i in range(c + 1, size):
+            f = a[i, c] / a[c, c]
+            for j in range(c, size + 1):
+                a[i, j] -= f * a[c, j]
+    for i in range(size - 1, -1, -1):
+        s = a[i, size]
+        for j in range(i + 1, size):
+            s -= a[i, j] * out[first + j]
+        out[first + i] = s / a[i, i]
     return True
 
 
@@ -295,65 +363,59 @@ def oe_fit_step(fit, ubuf, ybuf, info, h, drift, gain, max_iter):
     if fit[FIT_DONE] == 1.0:
         return 1
     n = fit_blocks(info)
+    npar = int(fit[FIT_NP])
     x = np.empty(n)
     r0 = np.empty(n)
-    jac = np.empty((3, n))
-    p = np.empty(3)
-    p[0], p[1], p[2] = fit[FIT_THETA], fit[FIT_LNA], fit[FIT_LNB]
-    sse0, _, _, _ = oe_residual(p[0], math.exp(p[1]), math.exp(p[2]), ubuf, ybuf, info, h,
-                                drift, gain, x, r0)
+    jac = np.empty((MAX_NP, n))
+    p = np.empty(MAX_NP)
+    p[0] = fit[FIT_THETA]
+    p[1] = fit[FIT_LNA]
+    p[2] = fit[FIT_LNB]
+    p[3] = fit[FIT_LND]
+    p[4] = fit[FIT_LEAD]
+    sse0, _, _, _ = _residual_of(p, npar, ubuf, ybuf, info, h, drift, gain, x, r0)
     dt = info[OE_DECIM] * h
-    steps = np.empty(3)
+    steps = np.full(MAX_NP, FD_STEP)
     steps[0] = max(FD_STEP * (p[0] + math.exp(p[2])), 1e-3 * dt)
-    steps[1] = FD_STEP
-    steps[2] = FD_STEP
-    for i in range(3):
-        q0, q1, q2 = p[0], p[1], p[2]
-        if i == 0:
-            q0 += steps[0]
-        elif i == 1:
-            q1 += steps[1]
-        else:
-            q2 += steps[2]
+    q = np.empty(MAX_NP)
+    for i in range(npar):
+        q[:] = p
+        q[i] += steps[i]
         rj = jac[i]
-        oe_residual(q0, math.exp(q1), math.exp(q2), ubuf, ybuf, info, h, drift, gain, x, rj)
+        _residual_of(q, npar, ubuf, ybuf, info, h, drift, gain, x, rj)
         for j in range(n):
             rj[j] = (rj[j] - r0[j]) / steps[i]
-    m = np.empty((3, 3))
-    g = np.empty(3)
-    for i in range(3):
+    m = np.zeros((MAX_NP, MAX_NP))
+    g = np.zeros(MAX_NP)
+    for i in range(npar):
         gi = 0.0
         for j in range(n):
             gi += jac[i, j] * r0[j]
         g[i] = -gi
-        for k in range(i, 3):
+        for k in range(i, npar):
             s = 0.0
             for j in range(n):
                 s += jac[i, j] * jac[k, j]
             m[i, k] = s
             m[k, i] = s
     lam = fit[FIT_LAMBDA]
-    for i in range(3):
+    for i in range(npar):
         m[i, i] *= 1.0 + lam
-    dp = np.empty(3)
+    dp = np.zeros(MAX_NP)
     fit[FIT_ITER] += 1.0
-    if not _solve3(m, g, dp):
+    if not _solve(m, g, dp, 0, npar):
         fit[FIT_DONE] = 1.0
         return 1
-    theta = p[0] + dp[0]
-    if theta < fit[FIT_THETA_MIN]:  # on the bound: the step of ln a and ln b with theta there
-        det = m[1, 1] * m[2, 2] - m[1, 2] * m[1, 2]
-        if abs(det) > 0.0 and math.isfinite(det):
-            dp[1] = (m[2, 2] * g[1] - m[1, 2] * g[2]) / det
-            dp[2] = (m[1, 1] * g[2] - m[1, 2] * g[1]) / det
-        theta = fit[FIT_THETA_MIN]
-    lna = p[1] + max(-2.0, min(2.0, dp[1]))  # at most a factor e^2 per step
-    lnb = p[2] + max(-2.0, min(2.0, dp[2]))
-    sse, K, y0, rate = oe_residual(theta, math.exp(lna), math.exp(lnb), ubuf, ybuf, info, h,
-                                   drift, gain, x, r0)
+    q[:] = p
+    q[0] = p[0] + dp[0]
+    if q[0] < fit[FIT_THETA_MIN]:  # on the bound: the step of the others with theta there
+        _solve(m, g, dp, 1, npar)  # (dp unchanged if singular)
+        q[0] = fit[FIT_THETA_MIN]
+    for i in range(1, npar):  # at most a factor e^2 per step of a logarithm (and of c/d)
+        q[i] = p[i] + max(-2.0, min(2.0, dp[i]))
+    sse, K, y0, rate = _residual_of(q, npar, ubuf, ybuf, info, h, drift, gain, x, r0)
     if sse < sse0 and math.isfinite(sse):
-        fit[FIT_THETA], fit[FIT_LNA], fit[FIT_LNB] = theta, lna, lnb
-        fit[FIT_SSE], fit[FIT_K], fit[FIT_Y0], fit[FIT_RATE] = sse, K, y0, rate
+        _store(fit, q, sse, K, y0, rate)
         fit[FIT_LAMBDA] = max(lam * LM_DOWN, 1e-12)
         if sse0 - sse <= REL_IMPROVEMENT * sse0:
             fit[FIT_DONE] = 1.0
@@ -375,7 +437,22 @@ def oe_model_sse(K, theta, a, b, ubuf, ybuf, info, h, drift):
         return math.inf
     x = np.empty(n)
     r = np.empty(n)
-    sse, _, _, _ = oe_residual(theta, a, b, ubuf, ybuf, info, h, drift, K, x, r)
+    sse, _, _, _ = oe_residual(theta, a, b, ubuf, ybuf, info, h, drift, K, x, r, 0.0, 1.0)
+    return sse
+
+
+@jit
+def oe_free_gain_sse(theta, a, b, ubuf, ybuf, info, h, drift):
+    """Residual sum of squares of the model shape (theta, a, b) on the record with its gain
+    and offset (and the drift rate, when asked) fitted [pv^2]; inf without a usable model or
+    record."""
+    n = fit_blocks(info)
+    if n < MIN_BLOCKS or not (theta >= 0.0 and a > 0.0 and b > 0.0):
+        return math.inf
+    x = np.empty(n)
+    r = np.empty(n)
+    sse, _, _, _ = oe_residual(theta, a, b, ubuf, ybuf, info, h, drift, math.nan, x, r, 0.0,
+                               1.0)
     return sse
 
 

@@ -79,6 +79,7 @@ from .oe_fit import (
     fit_percent,
     oe_fit_start,
     oe_fit_step,
+    oe_free_gain_sse,
     oe_model_sse,
     oe_segment_sse,
     oe_sst,
@@ -172,6 +173,11 @@ GAIN_AGREEMENT = 3.0
 """After a settled noisy pretest, the record fit's free gain replaces the pretest's when
 within this many of its standard errors (the pretest's own noise then rarely keeps it, while
 a higher-order process's fitted gain departs by more)."""
+GAIN_MODEL_EVIDENCE = 20.0
+"""With noise, the gain model's gain replaces the SOPDT fit's when the model lowers the
+record's residual by more than this many block noise variances (its two more parameters
+lower it by 2 on average on a process of the SOPDT form: a chance of about 5e-5 to exceed
+20), and stays within GAIN_AGREEMENT standard errors of the pretest's gain."""
 PREDICT_SHARE = 0.5
 """Short profile: the pretest may end while up to this share of the step is still to come,
 once the extrapolated final value has stopped moving (autotuner.detectors.steady_update)."""
@@ -1117,6 +1123,33 @@ def _theta_floor(st):
     return st.dead_time if exact and st.dead_time > 0.0 else 0.0
 
 
+@inline
+def _start_gain_model(st, h, drift):
+    """Start the fit of the gain model (autotuner.oe_fit) from the record fit's model, with
+    the residual of that model's shape, its gain free, kept for the comparison; returns 0
+    when it cannot start."""
+    st.fit_sse_free = oe_free_gain_sse(st.ftheta, st.fa, st.fb, st.oe_u, st.oe_y, st.oe_info,
+                                       h, drift)
+    return oe_fit_start(st.oe_fit, st.ftheta, st.fa, st.fb, st.oe_u, st.oe_y, st.oe_info, h,
+                        drift, math.nan, _theta_floor(st), True)
+
+
+@inline
+def _take_gain_model(st, h):
+    """The gain model's gain replaces the record fit's when the model explains the record
+    better beyond the noise (GAIN_MODEL_EVIDENCE) and agrees with the pretest's gain
+    (GAIN_AGREEMENT): a process of higher order than the SOPDT. The SOPDT shape stays."""
+    fit = st.oe_fit
+    K = fit[FIT_K]
+    st.K_gain_model = K
+    block_variance = st.noise_std * st.noise_std / st.oe_info[OE_DECIM]
+    evidence = (st.fit_sse_free - fit[FIT_SSE]) / block_variance
+    agrees = abs(K - st.K_pretest) <= GAIN_AGREEMENT * st.K_pretest_se
+    if evidence > GAIN_MODEL_EVIDENCE and agrees and K * st.plant_sign > 0.0:
+        st.fK = K
+        st.gain_from_model = 1
+
+
 @jit
 def phase_fit(st, tp, pv, t, h):
     """The model fitted to the whole recorded test (output error, one Levenberg-Marquardt
@@ -1136,6 +1169,8 @@ def phase_fit(st, tp, pv, t, h):
     if st.phase_scans == 1:
         st.fitted = 0
         st.fit_stage = 0
+        st.gain_from_model = 0
+        st.K_gain_model = math.nan
         gain = fit_gain(st, tp)
         fit[FIT_SST] = oe_sst(st.oe_y, st.oe_info)  # the scores' reference
         theta, a, b = _fit_start(st, h)
@@ -1144,7 +1179,9 @@ def phase_fit(st, tp, pv, t, h):
             return Phase.FIT
     elif oe_fit_step(fit, st.oe_u, st.oe_y, st.oe_info, h, drift, gain, tp.fit_max_iter) == 0:
         return Phase.FIT
-    if fit[FIT_DONE] == 1.0 and fit[FIT_SSE] < math.inf:
+    if fit[FIT_DONE] == 1.0 and fit[FIT_SSE] < math.inf and st.fit_stage == 2:
+        _take_gain_model(st, h)
+    elif fit[FIT_DONE] == 1.0 and fit[FIT_SSE] < math.inf:
         K = fit[FIT_K]
         a, b = math.exp(fit[FIT_LNA]), math.exp(fit[FIT_LNB])
         held = st.fit_stage == 0
@@ -1169,6 +1206,10 @@ def phase_fit(st, tp, pv, t, h):
         st.fit_stage = 1
         if oe_fit_start(fit, st.ftheta, st.fa, st.fb, st.oe_u, st.oe_y, st.oe_info, h, drift,
                         math.nan, _theta_floor(st)) == 1:
+            return Phase.FIT
+    if st.fit_stage == 1 and st.fitted == 1:
+        st.fit_stage = 2
+        if _start_gain_model(st, h, drift) == 1:
             return Phase.FIT
     best = -math.inf
     st.model_used = -1

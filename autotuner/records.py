@@ -216,7 +216,11 @@ TUNER_STATE = np.dtype(
         ("fb", "f8"),
         ("fform", "i8"),
         ("fitted", "i8"),  # 1: the record fit gave a model
-        ("fit_stage", "i8"),  # 0: the fit with the pretest's gain, 1: with the gain fitted
+        ("fit_stage", "i8"),  # 0: the fit with the pretest's gain, 1: with the gain fitted,
+        # 2: the gain model's fit
+        ("fit_sse_free", "f8"),  # the record fit's residual with its gain free [pv^2]
+        ("K_gain_model", "f8"),  # the gain model's gain (NaN: not fitted)
+        ("gain_from_model", "i8"),  # 1: the record fit's model has the gain model's gain
         ("fit_sse_held", "f8"),  # that fit's residual over the freeze and pretest [pv^2]
         ("cand_fit", "f8", (N_CANDIDATES,)),  # each candidate's fit on the record [%]
         ("model_used", "i8"),  # the candidate tuned from (autotuner.enums.Candidate)

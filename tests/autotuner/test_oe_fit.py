@@ -38,10 +38,11 @@ def _experiment(plant, h, n, B=1.0, noise=0.0, drift=0.0, seed=0):
     return ub, yb, info
 
 
-def _fit(rec, h, theta, a, b, drift=False, gain=math.nan, max_iter=200):
+def _fit(rec, h, theta, a, b, drift=False, gain=math.nan, max_iter=200, gain_model=False):
     ub, yb, info = rec
     fit = np.zeros(F.FIT_SLOTS)
-    assert F.oe_fit_start(fit, theta, a, b, ub, yb, info, h, drift, gain) == 1
+    assert F.oe_fit_start(fit, theta, a, b, ub, yb, info, h, drift, gain, 0.0,
+                          gain_model) == 1
     for _ in range(max_iter + 1):
         if F.oe_fit_step(fit, ub, yb, info, h, drift, gain, max_iter) == 1:
             break
@@ -74,6 +75,40 @@ def test_response_is_the_exact_delayed_step_response(theta):
     t = np.arange(n) * dt + centre - theta
     exact = np.where(t > 0, 1.0 - (t1 * np.exp(-t / t1) - t2 * np.exp(-t / t2)) / (t1 - t2), 0.0)
     np.testing.assert_allclose(x, exact, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize(("c", "d"), [(0.0, 0.5), (2.0, 0.5), (-0.4, 1.5)])
+def test_lead_lag_is_exact_for_a_ramp(c, d):
+    """x = t through (c s + 1)/(d s + 1) from rest: t - (d - c)(1 - e^{-t/d})."""
+    dt, n = 0.05, 400
+    t = np.arange(n) * dt
+    x = t.copy()
+    F.lead_lag(x, n, c, d, dt)
+    np.testing.assert_allclose(x, t - (d - c) * (1.0 - np.exp(-t / d)), rtol=0, atol=1e-12)
+
+
+def test_the_gain_model_finds_the_gain_of_a_third_order_process():
+    """Three lags 4, 1.5 and 0.8 s behind 0.5 s: the SOPDT fit's free gain trades the static
+    gain for the shape of the transients; the gain model's is exact, and it lowers the
+    residual far below the SOPDT's."""
+    plant = PlantSpec.from_factored(2.0, (4.0, 1.5, 0.8), (), 0.5)
+    h = 0.02
+    rec = _experiment(plant, h, 2 * F.OE_BLOCKS)
+    sopdt = _fit(rec, h, 1.0, 5.0, 6.0)
+    start = sopdt[F.FIT_THETA], math.exp(sopdt[F.FIT_LNA]), math.exp(sopdt[F.FIT_LNB])
+    model = _fit(rec, h, *start, gain_model=True)
+    sopdt_error, model_error = (abs(f[F.FIT_K] / 2.0 - 1.0) for f in (sopdt, model))
+    assert sopdt_error > 5e-4
+    assert model_error < 1e-5
+    assert model[F.FIT_SSE] < 0.01 * sopdt[F.FIT_SSE]
+    assert F.oe_free_gain_sse(*start, *rec, h, False) == pytest.approx(sopdt[F.FIT_SSE])
+
+
+def test_the_gain_model_of_an_sopdt_record_keeps_its_gain():
+    plant = PlantSpec.from_factored(2.0, (10.0, 2.0), (), 3.0)
+    rec = _experiment(plant, 0.05, 2 * F.OE_BLOCKS)
+    model = _fit(rec, 0.05, 3.0, 20.0, 12.0, gain_model=True)
+    assert model[F.FIT_K] == pytest.approx(2.0, rel=1e-4)
 
 
 @pytest.mark.parametrize(

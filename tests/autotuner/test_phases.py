@@ -1718,6 +1718,45 @@ def test_noisy_fit_frees_the_gain_only_as_far_as_the_pretest_allows(se, predicte
         assert s["fK"] == 1.01 * P1_K
 
 
+@pytest.mark.parametrize("pretest, se, from_model", [
+    (1.001, 0.002, True),  # the gain model agrees with the pretest: its gain replaces the fit's
+    (1.003, 1e-5, False),  # a pretest 300 standard errors from it: the gain model is not taken
+])
+def test_noisy_fit_takes_the_gain_models_gain_of_a_higher_order_record(pretest, se,
+                                                                       from_model):
+    """Three lags 4, 1.5, 0.8 s behind 0.5 s: the SOPDT fit's free gain is biased by the
+    shape of the transients; the gain model explains the record far beyond the noise and
+    finds the static gain."""
+    spec = PlantSpec.from_factored(2.0, (4.0, 1.5, 0.8), (), 0.5)
+    st = _oe_state((2.0, 0.0, 0.0, 0.0), 40000, spec=spec, K=2.0 * pretest,
+                   plant_sign=1.0, theta=1.0, a=5.0, b=6.0, form=ModelForm.OVERDAMPED,
+                   omega1=0.6, Tm=2.4, theta_c=1.0, noise_std=1e-3, K_pretest_se=2.0 * se,
+                   pretest_predicted=0, edge_scan=40000 // 4 - 1)
+    _fit_to_tune(st, params(), max_scans=400)
+    s = st[0]
+    assert s["fitted"] == 1 and s["model_used"] == Candidate.RECORD_FIT
+    assert s["K_gain_model"] == pytest.approx(2.0, rel=1e-4)
+    assert s["gain_from_model"] == int(from_model)
+    if from_model:
+        assert s["fK"] == s["K_gain_model"]
+    else:
+        assert abs(s["fK"] / 2.0 - 1.0) > 5e-4  # the SOPDT fit's free gain
+
+
+def test_noisy_fit_of_an_sopdt_record_keeps_the_sopdt_gain():
+    """The gain model lowers an SOPDT record's residual by no more than the noise: its gain
+    is not taken."""
+    n = 40000
+    st = _oe_state((P1_K, P1_THETA, 20.0, 12.0), n, K=P1_K, plant_sign=1.0, theta=3.2,
+                   a=23.0, b=12.8, form=ModelForm.OVERDAMPED, omega1=P1_W1, Tm=5.2,
+                   theta_c=2.38, noise_std=1e-3, K_pretest_se=0.01, pretest_predicted=0,
+                   edge_scan=n // 4 - 1)
+    _fit_to_tune(st, params(), max_scans=400)
+    s = st[0]
+    assert math.isfinite(s["K_gain_model"]) and s["gain_from_model"] == 0
+    assert s["fK"] == pytest.approx(P1_K, rel=1e-4)
+
+
 def test_fit_without_a_closed_form_starts_from_the_relay_frequency():
     st = _oe_state((-1.5, 0.9, 4.0 * 0.7, 4.7), 30000, K=-1.5, plant_sign=-1.0, omega1=0.9,
                    dead_time=0.8, form=ModelForm.NONE, Tm=math.nan, theta_c=math.nan)
