@@ -59,6 +59,11 @@ FIT_NP = 14  # parameters fitted: 3 (theta, ln a, ln b), or 5 with ln d and c/d 
 FIT_SLOTS = 15
 MAX_NP = 5
 
+STEP_BLOCKS = 1024
+"""Blocks of the gain model's step response that its SOPDT approximation is fitted to."""
+STEP_HORIZON = 10.0
+"""... over this many of the gain model's average residence times (the span of the index I)."""
+
 GAIN_MODEL_LAG = 0.5
 """The gain model's lead-lag starts with d = GAIN_MODEL_LAG b ..."""
 GAIN_MODEL_LEAD = 0.7
@@ -454,6 +459,28 @@ def oe_free_gain_sse(theta, a, b, ubuf, ybuf, info, h, drift):
     sse, _, _, _ = oe_residual(theta, a, b, ubuf, ybuf, info, h, drift, math.nan, x, r, 0.0,
                                1.0)
     return sse
+
+
+@jit
+def gain_model_step(fit, ubuf, ybuf, info):
+    """Write the unit step response of the gain model in ``fit`` (its gain aside) over
+    STEP_HORIZON of its average residence times Tar = theta + b + d - c as a record of
+    STEP_BLOCKS blocks (input 1 throughout, from rest), for the SOPDT fit that approximates
+    it; returns the block length [s], 0 when the model has no positive Tar."""
+    theta, a, b = fit[FIT_THETA], math.exp(fit[FIT_LNA]), math.exp(fit[FIT_LNB])
+    d = math.exp(fit[FIT_LND])
+    c = fit[FIT_LEAD] * d
+    tar = theta + b + d - c
+    if not (tar > 0.0 and math.isfinite(tar)):
+        return 0.0
+    dt = STEP_HORIZON * tar / STEP_BLOCKS
+    oe_record_reset(info)
+    for j in range(STEP_BLOCKS):
+        ubuf[j] = 1.0
+    oe_response(theta, a, b, dt, 0.0, ubuf, STEP_BLOCKS, ybuf)
+    lead_lag(ybuf, STEP_BLOCKS, c, d, dt)
+    info[OE_COUNT] = STEP_BLOCKS
+    return dt
 
 
 @jit

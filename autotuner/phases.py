@@ -67,8 +67,10 @@ from .jit import inline, jit
 from .oe_fit import (
     FIT_DONE,
     FIT_K,
+    FIT_LEAD,
     FIT_LNA,
     FIT_LNB,
+    FIT_LND,
     FIT_SSE,
     FIT_SST,
     FIT_THETA,
@@ -77,6 +79,7 @@ from .oe_fit import (
     OE_LIMIT,
     fit_blocks,
     fit_percent,
+    gain_model_step,
     oe_fit_start,
     oe_fit_step,
     oe_free_gain_sse,
@@ -178,6 +181,9 @@ GAIN_MODEL_EVIDENCE = 20.0
 record's residual by more than this many block noise variances (its two more parameters
 lower it by 2 on average on a process of the SOPDT form: a chance of about 5e-5 to exceed
 20), and stays within GAIN_AGREEMENT standard errors of the pretest's gain."""
+STEP_FIT_STEPS = 8
+"""Levenberg-Marquardt steps per scan of the SOPDT fit to the gain model's step response
+(oe_fit.STEP_BLOCKS blocks, a sixteenth of the record's: the same work per scan)."""
 PREDICT_SHARE = 0.5
 """Short profile: the pretest may end while up to this share of the step is still to come,
 once the extrapolated final value has stopped moving (autotuner.detectors.steady_update)."""
@@ -1150,6 +1156,40 @@ def _take_gain_model(st, h):
         st.gain_from_model = 1
 
 
+@inline
+def _start_step_fit(st, h):
+    """Start the SOPDT fit to the gain model's unit step response (gain held at 1), from the
+    SOPDT with the same Tar and s^2 coefficient of the denominator; 0 if it cannot start."""
+    st.step_dt = gain_model_step(st.oe_fit, st.step_u, st.step_y, st.step_info)
+    if not st.step_dt > 0.0:
+        return 0
+    fit = st.oe_fit
+    theta, a, b = fit[FIT_THETA], math.exp(fit[FIT_LNA]), math.exp(fit[FIT_LNB])
+    d = math.exp(fit[FIT_LND])
+    c = fit[FIT_LEAD] * d
+    b0 = b + d - c if b + d - c > 0.0 else b
+    return oe_fit_start(st.step_fit, theta, a + b * d, b0, st.step_u, st.step_y, st.step_info,
+                        st.step_dt, False, 1.0, _theta_floor(st))
+
+
+@inline
+def _step_fit_scan(st, tp):
+    """STEP_FIT_STEPS steps of the step fit; once done, its model is the record fit's (the
+    gain model's gain kept); returns 1 when done."""
+    sf = st.step_fit
+    for _ in range(STEP_FIT_STEPS):
+        if oe_fit_step(sf, st.step_u, st.step_y, st.step_info, st.step_dt, False, 1.0,
+                       tp.fit_max_iter) == 1:
+            break
+    if sf[FIT_DONE] == 0.0:
+        return 0
+    if sf[FIT_SSE] < math.inf and sf[FIT_THETA] >= 0.0:
+        st.ftheta, st.fa, st.fb = sf[FIT_THETA], math.exp(sf[FIT_LNA]), math.exp(sf[FIT_LNB])
+        st.fform = model_form(st.fa, st.fb)
+        st.step_approx = 1
+    return 1
+
+
 @jit
 def phase_fit(st, tp, pv, t, h):
     """The model fitted to the whole recorded test (output error, one Levenberg-Marquardt
@@ -1163,6 +1203,10 @@ def phase_fit(st, tp, pv, t, h):
     settled one, when it is within GAIN_AGREEMENT standard errors of the pretest's: a gain
     fitted to a high-order process trades the static gain for the shape of the cycles."""
     st.relay_out = 0.0
+    if st.phase_scans > 1 and st.fit_stage == 3:
+        if _step_fit_scan(st, tp) == 0:
+            return Phase.FIT
+        return _choose_model(st, tp, t, h)
     fit = st.oe_fit
     drift = fit_drift(st)  # (autotuner.conditioning)
     gain = fit_gain(st, tp) if st.fit_stage == 0 else math.nan
@@ -1170,6 +1214,7 @@ def phase_fit(st, tp, pv, t, h):
         st.fitted = 0
         st.fit_stage = 0
         st.gain_from_model = 0
+        st.step_approx = 0
         st.K_gain_model = math.nan
         gain = fit_gain(st, tp)
         fit[FIT_SST] = oe_sst(st.oe_y, st.oe_info)  # the scores' reference
@@ -1211,6 +1256,20 @@ def phase_fit(st, tp, pv, t, h):
         st.fit_stage = 2
         if _start_gain_model(st, h, drift) == 1:
             return Phase.FIT
+    # (not on a deferred record: whether the SOPDT explains it decides the second experiment)
+    if st.fit_stage == 2 and st.gain_from_model == 1 and st.oe_info[OE_LIMIT] == 0.0:
+        st.fit_stage = 3
+        if _start_step_fit(st, h) == 1:
+            return Phase.FIT
+    return _choose_model(st, tp, t, h)
+
+
+@inline
+def _choose_model(st, tp, t, h):
+    """The candidate to tune from: the best on the record (noise-free none with a dead time
+    below the measured one), or the record fit's model when it is the gain model's step
+    approximation (the gain model explains the record better than any SOPDT); then TUNE, or
+    the deferred second experiment."""
     best = -math.inf
     st.model_used = -1
     floor = _theta_floor(st)
@@ -1219,6 +1278,8 @@ def phase_fit(st, tp, pv, t, h):
         if f > best and not _candidate(st, i)[1] < floor:
             best = f
             st.model_used = i
+    if st.step_approx == 1:
+        st.model_used = Candidate.RECORD_FIT
     if st.model_used < 0:  # nothing scored (no record): the refined model, else the closed form
         if st.refined == 1:
             st.model_used = Candidate.REFINED

@@ -9,7 +9,7 @@ import numpy as np
 from .conditioning import ACTUATOR_SLOTS, DRIFT_SLOTS, LSB_SLOTS, OUTLIER_SLOTS
 from .detectors import CYCLE_SLOTS, LC_SLOTS, MA_MAX, MA_SLOTS, STEADY_SLOTS
 from .enums import N_CANDIDATES, N_PHASES
-from .oe_fit import FIT_SLOTS, OE_BLOCKS, OE_INFO_SLOTS
+from .oe_fit import FIT_SLOTS, OE_BLOCKS, OE_INFO_SLOTS, STEP_BLOCKS
 from .step_fit import REC_SLOTS
 
 RECORD_BLOCKS = 4096
@@ -221,6 +221,13 @@ TUNER_STATE = np.dtype(
         ("fit_sse_free", "f8"),  # the record fit's residual with its gain free [pv^2]
         ("K_gain_model", "f8"),  # the gain model's gain (NaN: not fitted)
         ("gain_from_model", "i8"),  # 1: the record fit's model has the gain model's gain
+        # the gain model's step response and its SOPDT approximation (autotuner.oe_fit)
+        ("step_u", "f8", (STEP_BLOCKS,)),
+        ("step_y", "f8", (STEP_BLOCKS,)),
+        ("step_info", "f8", (OE_INFO_SLOTS,)),
+        ("step_fit", "f8", (FIT_SLOTS,)),
+        ("step_dt", "f8"),  # its block length [s]
+        ("step_approx", "i8"),  # 1: the record fit's model is that approximation
         ("fit_sse_held", "f8"),  # that fit's residual over the freeze and pretest [pv^2]
         ("cand_fit", "f8", (N_CANDIDATES,)),  # each candidate's fit on the record [%]
         ("model_used", "i8"),  # the candidate tuned from (autotuner.enums.Candidate)

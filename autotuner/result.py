@@ -83,6 +83,8 @@ class TuneResult:
     model_closed_form: Model | None
     model_refined: Model | None
     model_record_fit: Model | None  # fitted to the whole recorded test
+    record_fit_source: str | None  # "record", or "gain_model_step": the SOPDT fitted to the
+    # step of the gain model, with its gain (docs/method.md 5.4)
     model_critical: dict | None
     model_used: str | None  # the candidate tuned from (autotuner.enums.CANDIDATE_NAMES)
     candidates: dict | None  # {candidate: fit on the block's record [%] or None}
@@ -210,6 +212,8 @@ def read_result(state: np.ndarray, rule: str, tune_from_refined: bool,
         model_closed_form=closed,
         model_refined=refined,
         model_record_fit=fitted,
+        record_fit_source=None if fitted is None else (
+            "gain_model_step" if st["step_approx"] else "record"),
         model_critical=critical,
         model_used=used_name,
         candidates=candidates,

@@ -32,6 +32,7 @@ def to_json_dict(x: ExperimentResult) -> dict:
         "model_closed_form": _model_dict(r.model_closed_form),
         "model_refined": _model_dict(r.model_refined),
         "model_record_fit": _model_dict(r.model_record_fit),
+        "record_fit_source": r.record_fit_source,
         "model_critical": r.model_critical,
         "model_used": r.model_used,
         "candidates_fit_percent": r.candidates,
@@ -100,6 +101,10 @@ def _models_lines(x: ExperimentResult, d: dict) -> list[str]:
         _model_line("refined", x.result.model_refined, q.get("model_refined")),
         _model_line("record fit", x.result.model_record_fit, q.get("model_record_fit")),
     ]
+    if d["record_fit_source"] == "gain_model_step":
+        lines.append("                 (the SOPDT fitted to the step of the gain model, K "
+                     f"{_f(d['measurements']['K_gain_model'])}: the record shows more than the "
+                     "SOPDT form)")
     c = d["model_critical"]
     ci = q.get("model_critical")
     lines.append(

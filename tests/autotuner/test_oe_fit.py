@@ -104,6 +104,29 @@ def test_the_gain_model_finds_the_gain_of_a_third_order_process():
     assert F.oe_free_gain_sse(*start, *rec, h, False) == pytest.approx(sopdt[F.FIT_SSE])
 
 
+@pytest.mark.parametrize(("theta", "c", "d"), [(0.4, 0.6, 0.9), (0.0, -0.5, 0.3)])
+def test_gain_model_step_is_the_models_unit_step_response(theta, c, d):
+    from scipy import signal
+
+    a, b = 2.0, 3.0
+    fit = np.zeros(F.FIT_SLOTS)
+    fit[F.FIT_THETA], fit[F.FIT_LNA], fit[F.FIT_LNB] = theta, math.log(a), math.log(b)
+    fit[F.FIT_LND], fit[F.FIT_LEAD] = math.log(d), c / d
+    ub, yb, info = np.zeros(F.STEP_BLOCKS), np.zeros(F.STEP_BLOCKS), np.zeros(F.OE_INFO_SLOTS)
+    dt = F.gain_model_step(fit, ub, yb, info)
+    tar = theta + b + d - c
+    assert dt == pytest.approx(F.STEP_HORIZON * tar / F.STEP_BLOCKS)
+    assert info[F.OE_COUNT] == F.STEP_BLOCKS and info[F.OE_DECIM] == 1.0
+    t = np.arange(F.STEP_BLOCKS) * dt
+    model = signal.lti([c, 1.0], np.polymul([a, b, 1.0], [d, 1.0]))
+    fine = np.linspace(0.0, t[-1], 40 * F.STEP_BLOCKS)
+    _, y = signal.step(model, T=fine)
+    # (the lead-lag is exact for its input linear between blocks: second order in dt here)
+    np.testing.assert_allclose(yb, np.interp(t - theta, fine, y, left=0.0), rtol=0, atol=2e-4)
+    fit[F.FIT_LEAD] = (theta + b + d + 1.0) / d  # a lead beyond the lags: no residence time
+    assert F.gain_model_step(fit, ub, yb, info) == 0.0
+
+
 def test_the_gain_model_of_an_sopdt_record_keeps_its_gain():
     plant = PlantSpec.from_factored(2.0, (10.0, 2.0), (), 3.0)
     rec = _experiment(plant, 0.05, 2 * F.OE_BLOCKS)

@@ -1737,10 +1737,37 @@ def test_noisy_fit_takes_the_gain_models_gain_of_a_higher_order_record(pretest, 
     assert s["fitted"] == 1 and s["model_used"] == Candidate.RECORD_FIT
     assert s["K_gain_model"] == pytest.approx(2.0, rel=1e-4)
     assert s["gain_from_model"] == int(from_model)
+    assert s["step_approx"] == int(from_model)
     if from_model:
         assert s["fK"] == s["K_gain_model"]
     else:
         assert abs(s["fK"] / 2.0 - 1.0) > 5e-4  # the SOPDT fit's free gain
+
+
+@pytest.mark.parametrize("noise_std, step_approx", [(1e-3, 1), (0.0, 0)])
+def test_the_gain_models_step_approximation_is_tuned_from(noise_std, step_approx):
+    """Two lags of 4 s, one of 1 s and a zero at 0.5 s behind 0.3 s: the SOPDT that fits the
+    relay record best is not the one that fits the step (8 times the best SOPDT's step
+    index, noise-free where no gain model is fitted); with noise the SOPDT fitted to the
+    gain model's step is chosen, within 1.5 times the best SOPDT's index."""
+    from plant_sim.reference import ar_index, ar_reference, best_sopdt
+
+    spec = PlantSpec.from_factored(2.0, (4.0, 4.0, 1.0), (0.5,), 0.3)
+    n = 60000
+    st = _oe_state((2.0, 0.0, 0.0, 0.0), n, spec=spec, K=2.0, plant_sign=1.0, theta=0.8,
+                   a=16.0, b=8.5, form=ModelForm.OVERDAMPED, omega1=0.3, Tm=4.0,
+                   theta_c=0.8, noise_std=noise_std, K_pretest_se=0.002, pretest_predicted=0,
+                   edge_scan=n // 4 - 1)
+    _fit_to_tune(st, params(), max_scans=400)
+    s = st[0]
+    assert s["step_approx"] == step_approx and s["model_used"] == Candidate.RECORD_FIT
+    ref = ar_reference(spec)
+    best = best_sopdt(spec, ref)["I"]
+    index = ar_index(ref, s["fK"], s["ftheta"], s["fa"], s["fb"])
+    if step_approx:
+        assert index <= 1.5 * best
+    else:
+        assert index > 3.0 * best
 
 
 def test_noisy_fit_of_an_sopdt_record_keeps_the_sopdt_gain():

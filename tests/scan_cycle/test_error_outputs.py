@@ -21,8 +21,8 @@ pytestmark = pytest.mark.slow
 
 PLANT1_02 = ("[scan]\nsample_time = 0.2\n[plant]\ngain = 2.0\nlags = [10.0, 2.0]\ndelay = 3.0\n"
              "[autotune]\nrelay_amplitude = 0.1\n")
-NULLS = ("model", "model_closed_form", "model_refined", "model_record_fit", "model_critical",
-         "model_used", "candidates", "pid", "theta_source")
+NULLS = ("model", "model_closed_form", "model_refined", "model_record_fit", "record_fit_source",
+         "model_critical", "model_used", "candidates", "pid", "theta_source")
 
 
 class StaleInRefine:
