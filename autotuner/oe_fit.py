@@ -56,7 +56,8 @@ FIT_THETA_MIN = 11  # lower bound of the dead time [s]
 FIT_LND = 12  # ln d of the gain model's lead-lag (c s + 1)/(d s + 1) [ln s]
 FIT_LEAD = 13  # its c/d
 FIT_NP = 14  # parameters fitted: 3 (theta, ln a, ln b), or 5 with ln d and c/d (gain model)
-FIT_SLOTS = 15
+FIT_SSE_TOL = 15  # residual decrease of an accepted step below which the fit has converged
+FIT_SLOTS = 16
 MAX_NP = 5
 
 STEP_BLOCKS = 1024
@@ -287,11 +288,13 @@ def oe_sst(ybuf, info):
 
 @jit
 def oe_fit_start(fit, theta, a, b, ubuf, ybuf, info, h, drift, gain, theta_min=0.0,
-                 gain_model=False):
+                 gain_model=False, sse_tol=0.0):
     """Start a fit from (theta, a, b), the gain fitted too or held at a finite ``gain``, the
     dead time kept at theta_min [s] or above; ``gain_model`` fits the gain model (the
-    lead-lag starting at GAIN_MODEL_LAG and GAIN_MODEL_LEAD). Returns 0 when the record or
-    the start is unusable (the fit is then marked done with an infinite residual)."""
+    lead-lag starting at GAIN_MODEL_LAG and GAIN_MODEL_LEAD). The fit has converged when a
+    step lowers the residual by at most REL_IMPROVEMENT of it or sse_tol [pv^2]. Returns 0
+    when the record or the start is unusable (the fit is then marked done with an infinite
+    residual)."""
     n = fit_blocks(info)
     fit[FIT_ITER] = 0.0
     fit[FIT_LAMBDA] = LM_LAMBDA0
@@ -300,6 +303,7 @@ def oe_fit_start(fit, theta, a, b, ubuf, ybuf, info, h, drift, gain, theta_min=0
     fit[FIT_DONE] = 1.0
     fit[FIT_THETA_MIN] = max(0.0, theta_min)
     fit[FIT_NP] = 5.0 if gain_model else 3.0
+    fit[FIT_SSE_TOL] = sse_tol
     if n < MIN_BLOCKS or not (theta >= 0.0 and a > 0.0 and b > 0.0):
         return 0
     p = np.empty(MAX_NP)
@@ -422,7 +426,7 @@ def oe_fit_step(fit, ubuf, ybuf, info, h, drift, gain, max_iter):
     if sse < sse0 and math.isfinite(sse):
         _store(fit, q, sse, K, y0, rate)
         fit[FIT_LAMBDA] = max(lam * LM_DOWN, 1e-12)
-        if sse0 - sse <= REL_IMPROVEMENT * sse0:
+        if sse0 - sse <= max(REL_IMPROVEMENT * sse0, fit[FIT_SSE_TOL]):
             fit[FIT_DONE] = 1.0
     else:
         fit[FIT_LAMBDA] = lam * LM_UP

@@ -184,6 +184,9 @@ lower it by 2 on average on a process of the SOPDT form: a chance of about 5e-5 
 STEP_FIT_STEPS = 8
 """Levenberg-Marquardt steps per scan of the SOPDT fit to the gain model's step response
 (oe_fit.STEP_BLOCKS blocks, a sixteenth of the record's: the same work per scan)."""
+GAIN_MODEL_TOL = 0.1
+"""The gain model's fit has converged when a step lowers the residual by at most this many
+block noise variances: against GAIN_MODEL_EVIDENCE, nothing."""
 PREDICT_SHARE = 0.5
 """Short profile: the pretest may end while up to this share of the step is still to come,
 once the extrapolated final value has stopped moving (autotuner.detectors.steady_update)."""
@@ -1136,8 +1139,10 @@ def _start_gain_model(st, h, drift):
     when it cannot start."""
     st.fit_sse_free = oe_free_gain_sse(st.ftheta, st.fa, st.fb, st.oe_u, st.oe_y, st.oe_info,
                                        h, drift)
+    block_variance = st.noise_std * st.noise_std / st.oe_info[OE_DECIM]
     return oe_fit_start(st.oe_fit, st.ftheta, st.fa, st.fb, st.oe_u, st.oe_y, st.oe_info, h,
-                        drift, math.nan, _theta_floor(st), True)
+                        drift, math.nan, _theta_floor(st), True,
+                        GAIN_MODEL_TOL * block_variance)
 
 
 @inline

@@ -127,6 +127,20 @@ def test_gain_model_step_is_the_models_unit_step_response(theta, c, d):
     assert F.gain_model_step(fit, ub, yb, info) == 0.0
 
 
+def test_a_residual_tolerance_ends_the_fit_at_the_first_step_below_it():
+    plant = PlantSpec.from_factored(2.0, (10.0, 2.0), (), 3.0)
+    h = 0.05
+    ub, yb, info = _experiment(plant, h, 2 * F.OE_BLOCKS)
+    steps = {}
+    for tol in (0.0, 1e6):
+        fit = np.zeros(F.FIT_SLOTS)
+        F.oe_fit_start(fit, 3.5, 15.0, 14.0, ub, yb, info, h, False, math.nan, 0.0, False, tol)
+        while F.oe_fit_step(fit, ub, yb, info, h, False, math.nan, 200) == 0:
+            pass
+        steps[tol] = fit[F.FIT_ITER]
+    assert steps[1e6] < steps[0.0]  # (the first step lowers the residual by less than 1e6)
+
+
 def test_the_gain_model_of_an_sopdt_record_keeps_its_gain():
     plant = PlantSpec.from_factored(2.0, (10.0, 2.0), (), 3.0)
     rec = _experiment(plant, 0.05, 2 * F.OE_BLOCKS)
