@@ -465,6 +465,13 @@ def oe_free_gain_sse(theta, a, b, ubuf, ybuf, info, h, drift):
     return sse
 
 
+@inline
+def gain_model_lead_lag(fit):
+    """(c, d) [s] of the gain model's lead-lag (c s + 1)/(d s + 1) in ``fit``."""
+    d = math.exp(fit[FIT_LND])
+    return fit[FIT_LEAD] * d, d
+
+
 @jit
 def gain_model_step(fit, ubuf, ybuf, info):
     """Write the unit step response of the gain model in ``fit`` (its gain aside) over
@@ -472,8 +479,7 @@ def gain_model_step(fit, ubuf, ybuf, info):
     STEP_BLOCKS blocks (input 1 throughout, from rest), for the SOPDT fit that approximates
     it; returns the block length [s], 0 when the model has no positive Tar."""
     theta, a, b = fit[FIT_THETA], math.exp(fit[FIT_LNA]), math.exp(fit[FIT_LNB])
-    d = math.exp(fit[FIT_LND])
-    c = fit[FIT_LEAD] * d
+    c, d = gain_model_lead_lag(fit)
     tar = theta + b + d - c
     if not (tar > 0.0 and math.isfinite(tar)):
         return 0.0

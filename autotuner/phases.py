@@ -67,10 +67,8 @@ from .jit import inline, jit
 from .oe_fit import (
     FIT_DONE,
     FIT_K,
-    FIT_LEAD,
     FIT_LNA,
     FIT_LNB,
-    FIT_LND,
     FIT_SSE,
     FIT_SST,
     FIT_THETA,
@@ -79,6 +77,7 @@ from .oe_fit import (
     OE_LIMIT,
     fit_blocks,
     fit_percent,
+    gain_model_lead_lag,
     gain_model_step,
     oe_fit_start,
     oe_fit_step,
@@ -1139,22 +1138,27 @@ def _start_gain_model(st, h, drift):
     when it cannot start."""
     st.fit_sse_free = oe_free_gain_sse(st.ftheta, st.fa, st.fb, st.oe_u, st.oe_y, st.oe_info,
                                        h, drift)
-    block_variance = st.noise_std * st.noise_std / st.oe_info[OE_DECIM]
     return oe_fit_start(st.oe_fit, st.ftheta, st.fa, st.fb, st.oe_u, st.oe_y, st.oe_info, h,
                         drift, math.nan, _theta_floor(st), True,
-                        GAIN_MODEL_TOL * block_variance)
+                        GAIN_MODEL_TOL * _block_variance(st))
 
 
 @inline
-def _take_gain_model(st, h):
+def _block_variance(st):
+    """The white noise's variance in a record block's mean [pv^2]."""
+    return st.noise_std * st.noise_std / st.oe_info[OE_DECIM]
+
+
+@inline
+def _take_gain_model(st):
     """The gain model's gain replaces the record fit's when the model explains the record
     better beyond the noise (GAIN_MODEL_EVIDENCE) and agrees with the pretest's gain
-    (GAIN_AGREEMENT): a process of higher order than the SOPDT. The SOPDT shape stays."""
+    (GAIN_AGREEMENT): a process of higher order than the SOPDT, whose shape then comes from
+    the gain model's step (_start_step_fit)."""
     fit = st.oe_fit
     K = fit[FIT_K]
     st.K_gain_model = K
-    block_variance = st.noise_std * st.noise_std / st.oe_info[OE_DECIM]
-    evidence = (st.fit_sse_free - fit[FIT_SSE]) / block_variance
+    evidence = (st.fit_sse_free - fit[FIT_SSE]) / _block_variance(st)
     agrees = abs(K - st.K_pretest) <= GAIN_AGREEMENT * st.K_pretest_se
     if evidence > GAIN_MODEL_EVIDENCE and agrees and K * st.plant_sign > 0.0:
         st.fK = K
@@ -1170,8 +1174,7 @@ def _start_step_fit(st, h):
         return 0
     fit = st.oe_fit
     theta, a, b = fit[FIT_THETA], math.exp(fit[FIT_LNA]), math.exp(fit[FIT_LNB])
-    d = math.exp(fit[FIT_LND])
-    c = fit[FIT_LEAD] * d
+    c, d = gain_model_lead_lag(fit)
     b0 = b + d - c if b + d - c > 0.0 else b
     return oe_fit_start(st.step_fit, theta, a + b * d, b0, st.step_u, st.step_y, st.step_info,
                         st.step_dt, False, 1.0, _theta_floor(st))
@@ -1206,7 +1209,10 @@ def phase_fit(st, tp, pv, t, h):
     before its tail settled (PRETEST_UNSETTLED) its gain replaces the pretest's when it fits
     the freeze and the pretest (where the record shows the static response) better; after a
     settled one, when it is within GAIN_AGREEMENT standard errors of the pretest's: a gain
-    fitted to a high-order process trades the static gain for the shape of the cycles."""
+    fitted to a high-order process trades the static gain for the shape of the cycles. With
+    noise, the gain model follows (fit_stage 2: _start_gain_model, _take_gain_model), and
+    when its gain is taken the SOPDT fit to its step (fit_stage 3: _start_step_fit,
+    _step_fit_scan) gives the record fit's model."""
     st.relay_out = 0.0
     if st.phase_scans > 1 and st.fit_stage == 3:
         if _step_fit_scan(st, tp) == 0:
@@ -1230,7 +1236,7 @@ def phase_fit(st, tp, pv, t, h):
     elif oe_fit_step(fit, st.oe_u, st.oe_y, st.oe_info, h, drift, gain, tp.fit_max_iter) == 0:
         return Phase.FIT
     if fit[FIT_DONE] == 1.0 and fit[FIT_SSE] < math.inf and st.fit_stage == 2:
-        _take_gain_model(st, h)
+        _take_gain_model(st)
     elif fit[FIT_DONE] == 1.0 and fit[FIT_SSE] < math.inf:
         K = fit[FIT_K]
         a, b = math.exp(fit[FIT_LNA]), math.exp(fit[FIT_LNB])
