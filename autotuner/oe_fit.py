@@ -441,13 +441,9 @@ def oe_fit_step(fit, ubuf, ybuf, info, h, drift, gain, max_iter):
 def oe_model_sse(K, theta, a, b, ubuf, ybuf, info, h, drift):
     """Residual sum of squares of a model with its own gain K on the record, the offset (and
     the drift rate, when asked) fitted [pv^2]; inf without a usable model or record."""
-    n = fit_blocks(info)
-    if n < MIN_BLOCKS or not (math.isfinite(K) and theta >= 0.0 and a > 0.0 and b > 0.0):
+    if not math.isfinite(K):
         return math.inf
-    x = np.empty(n)
-    r = np.empty(n)
-    sse, _, _, _ = oe_residual(theta, a, b, ubuf, ybuf, info, h, drift, K, x, r, 0.0, 1.0)
-    return sse
+    return _shape_sse(K, theta, a, b, ubuf, ybuf, info, h, drift)
 
 
 @jit
@@ -455,13 +451,19 @@ def oe_free_gain_sse(theta, a, b, ubuf, ybuf, info, h, drift):
     """Residual sum of squares of the model shape (theta, a, b) on the record with its gain
     and offset (and the drift rate, when asked) fitted [pv^2]; inf without a usable model or
     record."""
+    return _shape_sse(math.nan, theta, a, b, ubuf, ybuf, info, h, drift)
+
+
+@inline
+def _shape_sse(gain, theta, a, b, ubuf, ybuf, info, h, drift):
+    """oe_residual's sse of (theta, a, b), the gain held or (NaN) fitted; inf without a
+    usable model or record."""
     n = fit_blocks(info)
     if n < MIN_BLOCKS or not (theta >= 0.0 and a > 0.0 and b > 0.0):
         return math.inf
     x = np.empty(n)
     r = np.empty(n)
-    sse, _, _, _ = oe_residual(theta, a, b, ubuf, ybuf, info, h, drift, math.nan, x, r, 0.0,
-                               1.0)
+    sse, _, _, _ = oe_residual(theta, a, b, ubuf, ybuf, info, h, drift, gain, x, r, 0.0, 1.0)
     return sse
 
 
