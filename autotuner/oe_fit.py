@@ -68,7 +68,10 @@ STEP_HORIZON = 10.0
 GAIN_MODEL_LAG = 0.5
 """The gain model's lead-lag starts with d = GAIN_MODEL_LAG b ..."""
 GAIN_MODEL_LEAD = 0.7
-"""... and c = GAIN_MODEL_LEAD d (at c = d it would vanish, and with it the slope in d)."""
+"""... and c = GAIN_MODEL_LEAD d (at c = d it would vanish, and with it the slope in d); a
+second fit starts at c = -GAIN_MODEL_LEAD d, a right-half-plane zero, with the dead time
+lowered by |c| (the zero's own delay at low frequency): from the first start a zero the
+record fit took as dead time is not reached."""
 
 LM_LAMBDA0 = 1e-3
 LM_UP = 4.0
@@ -288,10 +291,11 @@ def oe_sst(ybuf, info):
 
 @jit
 def oe_fit_start(fit, theta, a, b, ubuf, ybuf, info, h, drift, gain, theta_min=0.0,
-                 gain_model=False, sse_tol=0.0):
+                 gain_model=False, sse_tol=0.0, zero_rhp=False):
     """Start a fit from (theta, a, b), the gain fitted too or held at a finite ``gain``, the
     dead time kept at theta_min [s] or above; ``gain_model`` fits the gain model (the
-    lead-lag starting at GAIN_MODEL_LAG and GAIN_MODEL_LEAD). The fit has converged when a
+    lead-lag starting at GAIN_MODEL_LAG and GAIN_MODEL_LEAD, its zero in the right half
+    plane with ``zero_rhp``). The fit has converged when a
     step lowers the residual by at most REL_IMPROVEMENT of it or sse_tol [pv^2]. Returns 0
     when the record or the start is unusable (the fit is then marked done with an infinite
     residual)."""
@@ -311,7 +315,9 @@ def oe_fit_start(fit, theta, a, b, ubuf, ybuf, info, h, drift, gain, theta_min=0
     p[1] = math.log(a)
     p[2] = math.log(b)
     p[3] = math.log(GAIN_MODEL_LAG * b)
-    p[4] = GAIN_MODEL_LEAD
+    p[4] = -GAIN_MODEL_LEAD if zero_rhp else GAIN_MODEL_LEAD
+    if gain_model and zero_rhp:
+        p[0] = max(theta - GAIN_MODEL_LEAD * GAIN_MODEL_LAG * b, fit[FIT_THETA_MIN])
     x = np.empty(n)
     r = np.empty(n)
     sse, K, y0, rate = _residual_of(p, int(fit[FIT_NP]), ubuf, ybuf, info, h, drift, gain, x,

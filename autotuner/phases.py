@@ -1132,15 +1132,17 @@ def _theta_floor(st):
 
 
 @inline
-def _start_gain_model(st, h, drift):
-    """Start the fit of the gain model (autotuner.oe_fit) from the record fit's model, with
-    the residual of that model's shape, its gain free, kept for the comparison; returns 0
-    when it cannot start."""
-    st.fit_sse_free = oe_free_gain_sse(st.ftheta, st.fa, st.fb, st.oe_u, st.oe_y, st.oe_info,
-                                       h, drift)
+def _start_gain_model(st, h, drift, zero_rhp):
+    """Start the fit of the gain model (autotuner.oe_fit) from the record fit's model, its
+    lead-lag's zero in the left or (``zero_rhp``) the right half plane; the first start
+    keeps the residual of the record fit's shape, its gain free, for the comparison;
+    returns 0 when it cannot start."""
+    if not zero_rhp:
+        st.fit_sse_free = oe_free_gain_sse(st.ftheta, st.fa, st.fb, st.oe_u, st.oe_y,
+                                           st.oe_info, h, drift)
     return oe_fit_start(st.oe_fit, st.ftheta, st.fa, st.fb, st.oe_u, st.oe_y, st.oe_info, h,
                         drift, math.nan, _theta_floor(st), True,
-                        GAIN_MODEL_TOL * _block_variance(st))
+                        GAIN_MODEL_TOL * _block_variance(st), zero_rhp)
 
 
 @inline
@@ -1210,11 +1212,11 @@ def phase_fit(st, tp, pv, t, h):
     the freeze and the pretest (where the record shows the static response) better; after a
     settled one, when it is within GAIN_AGREEMENT standard errors of the pretest's: a gain
     fitted to a high-order process trades the static gain for the shape of the cycles. With
-    noise, the gain model follows (fit_stage 2: _start_gain_model, _take_gain_model), and
-    when its gain is taken the SOPDT fit to its step (fit_stage 3: _start_step_fit,
-    _step_fit_scan) gives the record fit's model."""
+    noise, the gain model follows from two starts, the better kept (fit_stage 2 and 3:
+    _start_gain_model, _take_gain_model), and when its gain is taken the SOPDT fit to its
+    step (fit_stage 4: _start_step_fit, _step_fit_scan) gives the record fit's model."""
     st.relay_out = 0.0
-    if st.phase_scans > 1 and st.fit_stage == 3:
+    if st.phase_scans > 1 and st.fit_stage == 4:
         if _step_fit_scan(st, tp) == 0:
             return Phase.FIT
         return _choose_model(st, tp, t, h)
@@ -1235,8 +1237,16 @@ def phase_fit(st, tp, pv, t, h):
             return Phase.FIT
     elif oe_fit_step(fit, st.oe_u, st.oe_y, st.oe_info, h, drift, gain, tp.fit_max_iter) == 0:
         return Phase.FIT
-    if fit[FIT_DONE] == 1.0 and fit[FIT_SSE] < math.inf and st.fit_stage == 2:
-        _take_gain_model(st)
+    if st.fit_stage == 2:  # the gain model from its first start: then from the second
+        st.gain_fit_first[:] = fit
+        st.fit_stage = 3
+        if _start_gain_model(st, h, drift, True) == 1:
+            return Phase.FIT
+    if st.fit_stage == 3:
+        if not fit[FIT_SSE] < st.gain_fit_first[FIT_SSE]:
+            fit[:] = st.gain_fit_first
+        if fit[FIT_SSE] < math.inf:
+            _take_gain_model(st)
     elif fit[FIT_DONE] == 1.0 and fit[FIT_SSE] < math.inf:
         K = fit[FIT_K]
         a, b = math.exp(fit[FIT_LNA]), math.exp(fit[FIT_LNB])
@@ -1265,11 +1275,11 @@ def phase_fit(st, tp, pv, t, h):
             return Phase.FIT
     if st.fit_stage == 1 and st.fitted == 1:
         st.fit_stage = 2
-        if _start_gain_model(st, h, drift) == 1:
+        if _start_gain_model(st, h, drift, False) == 1:
             return Phase.FIT
     # (not on a deferred record: whether the SOPDT explains it decides the second experiment)
-    if st.fit_stage == 2 and st.gain_from_model == 1 and st.oe_info[OE_LIMIT] == 0.0:
-        st.fit_stage = 3
+    if st.fit_stage == 3 and st.gain_from_model == 1 and st.oe_info[OE_LIMIT] == 0.0:
+        st.fit_stage = 4
         if _start_step_fit(st, h) == 1:
             return Phase.FIT
     return _choose_model(st, tp, t, h)

@@ -38,11 +38,12 @@ def _experiment(plant, h, n, B=1.0, noise=0.0, drift=0.0, seed=0):
     return ub, yb, info
 
 
-def _fit(rec, h, theta, a, b, drift=False, gain=math.nan, max_iter=200, gain_model=False):
+def _fit(rec, h, theta, a, b, drift=False, gain=math.nan, max_iter=200, gain_model=False,
+         zero_rhp=False):
     ub, yb, info = rec
     fit = np.zeros(F.FIT_SLOTS)
     assert F.oe_fit_start(fit, theta, a, b, ub, yb, info, h, drift, gain, 0.0,
-                          gain_model) == 1
+                          gain_model, 0.0, zero_rhp) == 1
     for _ in range(max_iter + 1):
         if F.oe_fit_step(fit, ub, yb, info, h, drift, gain, max_iter) == 1:
             break
@@ -102,6 +103,25 @@ def test_the_gain_model_finds_the_gain_of_a_third_order_process():
     assert model_error < 1e-5
     assert model[F.FIT_SSE] < 0.01 * sopdt[F.FIT_SSE]
     assert F.oe_free_gain_sse(*start, *rec, h, False) == pytest.approx(sopdt[F.FIT_SSE])
+
+
+def test_the_right_half_plane_start_finds_the_gain_behind_a_non_minimum_phase_zero():
+    """Lags 4, 1.5 and 0.8 s, a zero (1 - 2 s) and 0.5 s: the SOPDT fit takes the zero for
+    dead time; from there the gain model's first start (a zero in the left half plane) ends
+    in a lead-lag that misses the gain, the second (the zero in the right half plane, the
+    dead time lowered) reaches the zero: a lower residual and the gain to 1e-4."""
+    plant = PlantSpec.from_factored(2.0, (4.0, 1.5, 0.8), (-2.0,), 0.5)
+    h = 0.02
+    rec = _experiment(plant, h, 2 * F.OE_BLOCKS)
+    sopdt = _fit(rec, h, 2.0, 5.0, 6.0)
+    start = sopdt[F.FIT_THETA], math.exp(sopdt[F.FIT_LNA]), math.exp(sopdt[F.FIT_LNB])
+    lhp = _fit(rec, h, *start, gain_model=True)
+    rhp = _fit(rec, h, *start, gain_model=True, zero_rhp=True)
+    c, _ = F.gain_model_lead_lag(rhp)
+    assert c < 0.0
+    assert rhp[F.FIT_THETA] < start[0]
+    assert rhp[F.FIT_SSE] < 0.5 * lhp[F.FIT_SSE]
+    assert abs(rhp[F.FIT_K] / 2.0 - 1.0) < 1e-4 < abs(lhp[F.FIT_K] / 2.0 - 1.0)
 
 
 @pytest.mark.parametrize(("theta", "c", "d"), [(0.4, 0.6, 0.9), (0.0, -0.5, 0.3)])
