@@ -18,7 +18,8 @@ so the work per scan is bounded (five simulations of the record). Any damping is
 The gain model is the same model behind a lead-lag, e^{-theta s} (c s + 1) /
 ((a s^2 + b s + 1)(d s + 1)): two more parameters (ln d and c/d, seven simulations per step)
 let it follow the slow tail or the early response of a process of higher order than the
-SOPDT, whose static gain a SOPDT fit trades for the shape of the transients.
+SOPDT, whose static gain a SOPDT fit trades for the shape of the transients. Once fitted it
+takes a further lag 1/(e s + 1) (ln e, eight simulations per step), refitted from there.
 """
 
 import math
@@ -55,10 +56,12 @@ FIT_DONE = 10  # 1 once converged or out of steps
 FIT_THETA_MIN = 11  # lower bound of the dead time [s]
 FIT_LND = 12  # ln d of the gain model's lead-lag (c s + 1)/(d s + 1) [ln s]
 FIT_LEAD = 13  # its c/d
-FIT_NP = 14  # parameters fitted: 3 (theta, ln a, ln b), or 5 with ln d and c/d (gain model)
+FIT_NP = 14  # parameters fitted: 3 (theta, ln a, ln b), or 5 with ln d and c/d (gain model),
+# 6 with ln e too (the gain model's further lag)
 FIT_SSE_TOL = 15  # residual decrease of an accepted step below which the fit has converged
-FIT_SLOTS = 16
-MAX_NP = 5
+FIT_LNE = 16  # ln e of the gain model's further lag 1/(e s + 1) [ln s]
+FIT_SLOTS = 17
+MAX_NP = 6
 
 STEP_BLOCKS = 1024
 """Blocks of the gain model's step response that its SOPDT approximation is fitted to."""
@@ -72,6 +75,8 @@ GAIN_MODEL_LEAD = 0.7
 second fit starts at c = -GAIN_MODEL_LEAD d, a right-half-plane zero, with the dead time
 lowered by |c| (the zero's own delay at low frequency): from the first start a zero the
 record fit took as dead time is not reached."""
+GAIN_MODEL_EXTRA_LAG = 0.25
+"""The further lag starts at e = GAIN_MODEL_EXTRA_LAG d, from the better of the two fits."""
 
 LM_LAMBDA0 = 1e-3
 LM_UP = 4.0
@@ -252,25 +257,28 @@ def _project_fixed_gain(x, ybuf, n, dt, drift, gain, r, off, tm):
 
 
 @jit
-def oe_residual(theta, a, b, ubuf, ybuf, info, h, drift, gain, x, r, d, lead):
+def oe_residual(theta, a, b, ubuf, ybuf, info, h, drift, gain, x, r, d, lead, e=0.0):
     """(sse, K, y0, rate) of the model (theta, a, b), behind the lead-lag (lead d s + 1) /
-    (d s + 1) when d > 0, on the record, its gain fitted or the given finite ``gain``;
-    residual in r[:n]."""
+    (d s + 1) when d > 0 and the lag 1/(e s + 1) when e > 0, on the record, its gain fitted
+    or the given finite ``gain``; residual in r[:n]."""
     n = fit_blocks(info)
     decim = info[OE_DECIM]
     oe_response(theta, a, b, decim * h, 0.5 * (decim - 1.0) * h, ubuf, n, x)
     if d > 0.0:
         lead_lag(x, n, lead * d, d, decim * h)
+    if e > 0.0:
+        lead_lag(x, n, 0.0, e, decim * h)
     return oe_project(x, ybuf, n, decim * h, drift, gain, r)
 
 
 @inline
 def _residual_of(p, npar, ubuf, ybuf, info, h, drift, gain, x, r):
-    """oe_residual of the parameter vector p (theta, ln a, ln b[, ln d, c/d])."""
-    d = math.exp(p[3]) if npar == 5 else 0.0
-    lead = p[4] if npar == 5 else 1.0
+    """oe_residual of the parameter vector p (theta, ln a, ln b[, ln d, c/d[, ln e]])."""
+    d = math.exp(p[3]) if npar >= 5 else 0.0
+    lead = p[4] if npar >= 5 else 1.0
+    e = math.exp(p[5]) if npar == 6 else 0.0
     return oe_residual(p[0], math.exp(p[1]), math.exp(p[2]), ubuf, ybuf, info, h, drift,
-                       gain, x, r, d, lead)
+                       gain, x, r, d, lead, e)
 
 
 @jit
@@ -316,6 +324,7 @@ def oe_fit_start(fit, theta, a, b, ubuf, ybuf, info, h, drift, gain, theta_min=0
     p[2] = math.log(b)
     p[3] = math.log(GAIN_MODEL_LAG * b)
     p[4] = -GAIN_MODEL_LEAD if zero_rhp else GAIN_MODEL_LEAD
+    p[5] = 0.0
     if gain_model and zero_rhp:
         p[0] = max(theta - GAIN_MODEL_LEAD * GAIN_MODEL_LAG * b, fit[FIT_THETA_MIN])
     x = np.empty(n)
@@ -329,6 +338,32 @@ def oe_fit_start(fit, theta, a, b, ubuf, ybuf, info, h, drift, gain, theta_min=0
     return 1
 
 
+@jit
+def oe_fit_add_lag(fit, ubuf, ybuf, info, h, drift, gain):
+    """Restart a fitted gain model in ``fit`` with its further lag, e = GAIN_MODEL_EXTRA_LAG d
+    (6 parameters, the other settings kept); returns 0 when that start is unusable (the fit
+    then stays done, as it was)."""
+    n = fit_blocks(info)
+    p = np.empty(MAX_NP)
+    p[0] = fit[FIT_THETA]
+    p[1] = fit[FIT_LNA]
+    p[2] = fit[FIT_LNB]
+    p[3] = fit[FIT_LND]
+    p[4] = fit[FIT_LEAD]
+    p[5] = fit[FIT_LND] + math.log(GAIN_MODEL_EXTRA_LAG)
+    x = np.empty(n)
+    r = np.empty(n)
+    sse, K, y0, rate = _residual_of(p, 6, ubuf, ybuf, info, h, drift, gain, x, r)
+    if not (fit[FIT_NP] == 5.0 and math.isfinite(sse)):
+        return 0
+    _store(fit, p, sse, K, y0, rate)
+    fit[FIT_NP] = 6.0
+    fit[FIT_ITER] = 0.0
+    fit[FIT_LAMBDA] = LM_LAMBDA0
+    fit[FIT_DONE] = 0.0
+    return 1
+
+
 @inline
 def _store(fit, p, sse, K, y0, rate):
     fit[FIT_THETA] = p[0]
@@ -336,6 +371,7 @@ def _store(fit, p, sse, K, y0, rate):
     fit[FIT_LNB] = p[2]
     fit[FIT_LND] = p[3]
     fit[FIT_LEAD] = p[4]
+    fit[FIT_LNE] = p[5]
     fit[FIT_SSE], fit[FIT_K], fit[FIT_Y0], fit[FIT_RATE] = sse, K, y0, rate
 
 
@@ -388,6 +424,7 @@ def oe_fit_step(fit, ubuf, ybuf, info, h, drift, gain, max_iter):
     p[2] = fit[FIT_LNB]
     p[3] = fit[FIT_LND]
     p[4] = fit[FIT_LEAD]
+    p[5] = fit[FIT_LNE]
     sse0, _, _, _ = _residual_of(p, npar, ubuf, ybuf, info, h, drift, gain, x, r0)
     dt = info[OE_DECIM] * h
     steps = np.full(MAX_NP, FD_STEP)
@@ -480,15 +517,22 @@ def gain_model_lead_lag(fit):
     return fit[FIT_LEAD] * d, d
 
 
+@inline
+def gain_model_further_lag(fit):
+    """e [s] of the gain model's further lag 1/(e s + 1) in ``fit`` (0 without one)."""
+    return math.exp(fit[FIT_LNE]) if fit[FIT_NP] == 6.0 else 0.0
+
+
 @jit
 def gain_model_step(fit, ubuf, ybuf, info):
     """Write the unit step response of the gain model in ``fit`` (its gain aside) over
-    STEP_HORIZON of its average residence times Tar = theta + b + d - c as a record of
+    STEP_HORIZON of its average residence times Tar = theta + b + d + e - c as a record of
     STEP_BLOCKS blocks (input 1 throughout, from rest), for the SOPDT fit that approximates
     it; returns the block length [s], 0 when the model has no positive Tar."""
     theta, a, b = fit[FIT_THETA], math.exp(fit[FIT_LNA]), math.exp(fit[FIT_LNB])
     c, d = gain_model_lead_lag(fit)
-    tar = theta + b + d - c
+    e = gain_model_further_lag(fit)
+    tar = theta + b + d + e - c
     if not (tar > 0.0 and math.isfinite(tar)):
         return 0.0
     dt = STEP_HORIZON * tar / STEP_BLOCKS
@@ -497,6 +541,8 @@ def gain_model_step(fit, ubuf, ybuf, info):
         ubuf[j] = 1.0
     oe_response(theta, a, b, dt, 0.0, ubuf, STEP_BLOCKS, ybuf)
     lead_lag(ybuf, STEP_BLOCKS, c, d, dt)
+    if e > 0.0:
+        lead_lag(ybuf, STEP_BLOCKS, 0.0, e, dt)
     info[OE_COUNT] = STEP_BLOCKS
     return dt
 

@@ -77,8 +77,10 @@ from .oe_fit import (
     OE_LIMIT,
     fit_blocks,
     fit_percent,
+    gain_model_further_lag,
     gain_model_lead_lag,
     gain_model_step,
+    oe_fit_add_lag,
     oe_fit_start,
     oe_fit_step,
     oe_free_gain_sse,
@@ -177,8 +179,8 @@ within this many of its standard errors (the pretest's own noise then rarely kee
 a higher-order process's fitted gain departs by more)."""
 GAIN_MODEL_EVIDENCE = 20.0
 """With noise, the gain model's gain replaces the SOPDT fit's when the model lowers the
-record's residual by more than this many block noise variances (its two more parameters
-lower it by 2 on average on a process of the SOPDT form: a chance of about 5e-5 to exceed
+record's residual by more than this many block noise variances (its three more parameters
+lower it by 3 on average on a process of the SOPDT form: a chance of about 2e-4 to exceed
 20), and stays within GAIN_AGREEMENT standard errors of the pretest's gain."""
 STEP_FIT_STEPS = 8
 """Levenberg-Marquardt steps per scan of the SOPDT fit to the gain model's step response
@@ -1146,6 +1148,13 @@ def _start_gain_model(st, h, drift, zero_rhp):
 
 
 @inline
+def _keep_better_gain_model(st):
+    """The gain model fitted last, or the one kept (gain_fit_kept) when it is no better."""
+    if not st.oe_fit[FIT_SSE] < st.gain_fit_kept[FIT_SSE]:
+        st.oe_fit[:] = st.gain_fit_kept
+
+
+@inline
 def _block_variance(st):
     """The white noise's variance in a record block's mean [pv^2]."""
     return st.noise_std * st.noise_std / st.oe_info[OE_DECIM]
@@ -1170,16 +1179,18 @@ def _take_gain_model(st):
 @inline
 def _start_step_fit(st, h):
     """Start the SOPDT fit to the gain model's unit step response (gain held at 1), from the
-    SOPDT with the same Tar and s^2 coefficient of the denominator; 0 if it cannot start."""
+    SOPDT with the same Tar and s^2 coefficient of the denominator (the numerator's zero
+    counted in Tar only); 0 if it cannot start."""
     st.step_dt = gain_model_step(st.oe_fit, st.step_u, st.step_y, st.step_info)
     if not st.step_dt > 0.0:
         return 0
     fit = st.oe_fit
     theta, a, b = fit[FIT_THETA], math.exp(fit[FIT_LNA]), math.exp(fit[FIT_LNB])
     c, d = gain_model_lead_lag(fit)
-    b0 = b + d - c if b + d - c > 0.0 else b
-    return oe_fit_start(st.step_fit, theta, a + b * d, b0, st.step_u, st.step_y, st.step_info,
-                        st.step_dt, False, 1.0, _theta_floor(st))
+    e = gain_model_further_lag(fit)
+    b0 = b + d + e - c if b + d + e - c > 0.0 else b
+    return oe_fit_start(st.step_fit, theta, a + b * (d + e) + d * e, b0, st.step_u,
+                        st.step_y, st.step_info, st.step_dt, False, 1.0, _theta_floor(st))
 
 
 @inline
@@ -1212,11 +1223,12 @@ def phase_fit(st, tp, pv, t, h):
     the freeze and the pretest (where the record shows the static response) better; after a
     settled one, when it is within GAIN_AGREEMENT standard errors of the pretest's: a gain
     fitted to a high-order process trades the static gain for the shape of the cycles. With
-    noise, the gain model follows from two starts, the better kept (fit_stage 2 and 3:
-    _start_gain_model, _take_gain_model), and when its gain is taken the SOPDT fit to its
-    step (fit_stage 4: _start_step_fit, _step_fit_scan) gives the record fit's model."""
+    noise, the gain model follows from two starts, the better kept and refitted with a
+    further lag (fit_stage 2, 3 and 4: _start_gain_model, _take_gain_model), and when its
+    gain is taken the SOPDT fit to its step (fit_stage 5: _start_step_fit, _step_fit_scan)
+    gives the record fit's model."""
     st.relay_out = 0.0
-    if st.phase_scans > 1 and st.fit_stage == 4:
+    if st.phase_scans > 1 and st.fit_stage == 5:
         if _step_fit_scan(st, tp) == 0:
             return Phase.FIT
         return _choose_model(st, tp, t, h)
@@ -1238,13 +1250,19 @@ def phase_fit(st, tp, pv, t, h):
     elif oe_fit_step(fit, st.oe_u, st.oe_y, st.oe_info, h, drift, gain, tp.fit_max_iter) == 0:
         return Phase.FIT
     if st.fit_stage == 2:  # the gain model from its first start: then from the second
-        st.gain_fit_first[:] = fit
+        st.gain_fit_kept[:] = fit
         st.fit_stage = 3
         if _start_gain_model(st, h, drift, True) == 1:
             return Phase.FIT
-    if st.fit_stage == 3:
-        if not fit[FIT_SSE] < st.gain_fit_first[FIT_SSE]:
-            fit[:] = st.gain_fit_first
+    if st.fit_stage == 3:  # the better of the two, then refitted with the further lag
+        _keep_better_gain_model(st)
+        st.gain_fit_kept[:] = fit
+        st.fit_stage = 4
+        if fit[FIT_SSE] < math.inf and oe_fit_add_lag(fit, st.oe_u, st.oe_y, st.oe_info, h,
+                                                      drift, math.nan) == 1:
+            return Phase.FIT
+    if st.fit_stage == 4:
+        _keep_better_gain_model(st)
         if fit[FIT_SSE] < math.inf:
             _take_gain_model(st)
     elif fit[FIT_DONE] == 1.0 and fit[FIT_SSE] < math.inf:
@@ -1278,8 +1296,8 @@ def phase_fit(st, tp, pv, t, h):
         if _start_gain_model(st, h, drift, False) == 1:
             return Phase.FIT
     # (not on a deferred record: whether the SOPDT explains it decides the second experiment)
-    if st.fit_stage == 3 and st.gain_from_model == 1 and st.oe_info[OE_LIMIT] == 0.0:
-        st.fit_stage = 4
+    if st.fit_stage == 4 and st.gain_from_model == 1 and st.oe_info[OE_LIMIT] == 0.0:
+        st.fit_stage = 5
         if _start_step_fit(st, h) == 1:
             return Phase.FIT
     return _choose_model(st, tp, t, h)

@@ -217,8 +217,9 @@ TUNER_STATE = np.dtype(
         ("fform", "i8"),
         ("fitted", "i8"),  # 1: the record fit gave a model
         ("fit_stage", "i8"),  # 0: the fit with the pretest's gain, 1: with the gain fitted,
-        # 2, 3: the gain model's fit from its first and second start, 4: its step's fit
-        ("gain_fit_first", "f8", (FIT_SLOTS,)),  # the gain model fitted from the first start
+        # 2, 3: the gain model's fit from its first and second start, 4: with its further
+        # lag, 5: the fit of its step
+        ("gain_fit_kept", "f8", (FIT_SLOTS,)),  # the best gain model fitted before this one
         ("fit_sse_free", "f8"),  # the record fit's residual with its gain free [pv^2]
         ("K_gain_model", "f8"),  # the gain model's gain (NaN: not fitted)
         ("gain_from_model", "i8"),  # 1: the record fit's model has the gain model's gain

@@ -124,27 +124,53 @@ def test_the_right_half_plane_start_finds_the_gain_behind_a_non_minimum_phase_ze
     assert abs(rhp[F.FIT_K] / 2.0 - 1.0) < 1e-4 < abs(lhp[F.FIT_K] / 2.0 - 1.0)
 
 
-@pytest.mark.parametrize(("theta", "c", "d"), [(0.4, 0.6, 0.9), (0.0, -0.5, 0.3)])
-def test_gain_model_step_is_the_models_unit_step_response(theta, c, d):
+@pytest.mark.parametrize(("theta", "c", "d", "e"),
+                         [(0.4, 0.6, 0.9, 0.0), (0.0, -0.5, 0.3, 0.0), (0.2, -0.5, 0.3, 0.7)])
+def test_gain_model_step_is_the_models_unit_step_response(theta, c, d, e):
     from scipy import signal
 
     a, b = 2.0, 3.0
     fit = np.zeros(F.FIT_SLOTS)
     fit[F.FIT_THETA], fit[F.FIT_LNA], fit[F.FIT_LNB] = theta, math.log(a), math.log(b)
-    fit[F.FIT_LND], fit[F.FIT_LEAD] = math.log(d), c / d
+    fit[F.FIT_LND], fit[F.FIT_LEAD], fit[F.FIT_NP] = math.log(d), c / d, 5.0
+    if e > 0.0:
+        fit[F.FIT_LNE], fit[F.FIT_NP] = math.log(e), 6.0
     ub, yb, info = np.zeros(F.STEP_BLOCKS), np.zeros(F.STEP_BLOCKS), np.zeros(F.OE_INFO_SLOTS)
     dt = F.gain_model_step(fit, ub, yb, info)
-    tar = theta + b + d - c
+    tar = theta + b + d + e - c
     assert dt == pytest.approx(F.STEP_HORIZON * tar / F.STEP_BLOCKS)
     assert info[F.OE_COUNT] == F.STEP_BLOCKS and info[F.OE_DECIM] == 1.0
     t = np.arange(F.STEP_BLOCKS) * dt
-    model = signal.lti([c, 1.0], np.polymul([a, b, 1.0], [d, 1.0]))
+    model = signal.lti([c, 1.0], np.polymul(np.polymul([a, b, 1.0], [d, 1.0]), [e, 1.0]))
     fine = np.linspace(0.0, t[-1], 40 * F.STEP_BLOCKS)
     _, y = signal.step(model, T=fine)
     # (the lead-lag is exact for its input linear between blocks: second order in dt here)
     np.testing.assert_allclose(yb, np.interp(t - theta, fine, y, left=0.0), rtol=0, atol=2e-4)
-    fit[F.FIT_LEAD] = (theta + b + d + 1.0) / d  # a lead beyond the lags: no residence time
+    fit[F.FIT_LEAD] = (theta + b + d + e + 1.0) / d  # a lead beyond the lags: no Tar
     assert F.gain_model_step(fit, ub, yb, info) == 0.0
+
+
+def test_the_further_lag_gives_the_gain_of_a_fourth_order_process():
+    """Four lags 4, 2, 2 and 1 s behind 0.5 s: the gain model (one lag beyond the SOPDT)
+    still trades the gain for the shape; refitted with its further lag from there it has
+    the process's form: the gain to 1e-5 and a residual far below the gain model's."""
+    plant = PlantSpec.from_factored(2.0, (4.0, 2.0, 2.0, 1.0), (), 0.5)
+    h = 0.02
+    rec = _experiment(plant, h, 2 * F.OE_BLOCKS)
+    sopdt = _fit(rec, h, 1.0, 5.0, 6.0)
+    start = sopdt[F.FIT_THETA], math.exp(sopdt[F.FIT_LNA]), math.exp(sopdt[F.FIT_LNB])
+    five = _fit(rec, h, *start, gain_model=True)
+    six = five.copy()
+    assert F.oe_fit_add_lag(six, *rec, h, False, math.nan) == 1
+    assert six[F.FIT_NP] == 6.0 and six[F.FIT_DONE] == 0.0
+    assert F.gain_model_further_lag(six) == pytest.approx(
+        F.GAIN_MODEL_EXTRA_LAG * F.gain_model_lead_lag(five)[1])
+    while F.oe_fit_step(six, *rec, h, False, math.nan, 200) == 0:
+        pass
+    assert abs(five[F.FIT_K] / 2.0 - 1.0) > 2e-4
+    assert abs(six[F.FIT_K] / 2.0 - 1.0) < 1e-5
+    assert six[F.FIT_SSE] < 0.01 * five[F.FIT_SSE]
+    assert F.oe_fit_add_lag(six, *rec, h, False, math.nan) == 0  # only once
 
 
 def test_a_residual_tolerance_ends_the_fit_at_the_first_step_below_it():

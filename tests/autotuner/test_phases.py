@@ -38,7 +38,7 @@ from autotuner.identify import (
     critically_damped,
     solve_ab,
 )
-from autotuner.oe_fit import FIT_LEAD, FIT_SSE, OE_COUNT, OE_LIMIT, oe_record_reset
+from autotuner.oe_fit import FIT_LEAD, FIT_NP, FIT_SSE, OE_COUNT, OE_LIMIT, oe_record_reset
 from autotuner.phases import (
     AMPLITUDE_STEP,
     FILTER_SHARE,
@@ -1745,10 +1745,10 @@ def test_noisy_fit_takes_the_gain_models_gain_of_a_higher_order_record(pretest, 
 
 
 def test_noisy_fit_finds_the_gain_behind_a_right_half_plane_zero():
-    """Three lags 4, 1.5, 0.8 s, a zero (1 - 2 s) and 0.5 s: the gain model's first start
-    misses the zero the SOPDT fit took for dead time, the second reaches it; the better of
-    the two is kept and gives the static gain."""
-    spec = PlantSpec.from_factored(2.0, (4.0, 1.5, 0.8), (-2.0,), 0.5)
+    """Four lags 4, 1.5, 0.8, 0.5 s, a zero (1 - 2 s) and 0.5 s: the gain model's second
+    start reaches the zero the SOPDT fit took for dead time, and with its further lag it has
+    the process's form and gives the static gain."""
+    spec = PlantSpec.from_factored(2.0, (4.0, 1.5, 0.8, 0.5), (-2.0,), 0.5)
     st = _oe_state((2.0, 0.0, 0.0, 0.0), 40000, spec=spec, K=2.002, plant_sign=1.0,
                    theta=2.0, a=5.0, b=6.0, form=ModelForm.OVERDAMPED, omega1=0.4, Tm=2.4,
                    theta_c=2.0, noise_std=1e-3, K_pretest_se=0.004, pretest_predicted=0,
@@ -1757,8 +1757,8 @@ def test_noisy_fit_finds_the_gain_behind_a_right_half_plane_zero():
     s = st[0]
     assert s["gain_from_model"] == 1 and s["model_used"] == Candidate.RECORD_FIT
     assert s["fK"] == s["K_gain_model"] == pytest.approx(2.0, rel=1e-4)
-    assert s["oe_fit"][FIT_LEAD] < 0.0 <= s["gain_fit_first"][FIT_LEAD]
-    assert s["oe_fit"][FIT_SSE] < s["gain_fit_first"][FIT_SSE]
+    assert s["oe_fit"][FIT_LEAD] < 0.0 and s["oe_fit"][FIT_NP] == 6
+    assert s["oe_fit"][FIT_SSE] < s["gain_fit_kept"][FIT_SSE]
 
 
 @pytest.mark.parametrize("noise_std, step_approx", [(1e-3, 1), (0.0, 0)])
