@@ -179,9 +179,10 @@ within this many of its standard errors (the pretest's own noise then rarely kee
 a higher-order process's fitted gain departs by more)."""
 GAIN_MODEL_EVIDENCE = 20.0
 """With noise, the gain model's gain replaces the SOPDT fit's when the model lowers the
-record's residual by more than this many block noise variances (its three more parameters
-lower it by 3 on average on a process of the SOPDT form: a chance of about 2e-4 to exceed
-20), and stays within GAIN_AGREEMENT standard errors of the pretest's gain."""
+record's residual by more than this many block noise variances (fitted from its first start,
+its two more parameters lower it by 2 on average on a process of the SOPDT form: a chance of
+about 5e-5 to exceed 20; only past it is it fitted from the second start and with the further
+lag), and stays within GAIN_AGREEMENT standard errors of the pretest's gain."""
 STEP_FIT_STEPS = 8
 """Levenberg-Marquardt steps per scan of the SOPDT fit to the gain model's step response
 (oe_fit.STEP_BLOCKS blocks, a sixteenth of the record's: the same work per scan)."""
@@ -1161,17 +1162,22 @@ def _block_variance(st):
 
 
 @inline
+def _gain_model_evidence(st):
+    """How far the gain model in oe_fit lowers the residual of the record fit's shape (its
+    gain free) [block noise variances]."""
+    return (st.fit_sse_free - st.oe_fit[FIT_SSE]) / _block_variance(st)
+
+
+@inline
 def _take_gain_model(st):
     """The gain model's gain replaces the record fit's when the model explains the record
     better beyond the noise (GAIN_MODEL_EVIDENCE) and agrees with the pretest's gain
     (GAIN_AGREEMENT): a process of higher order than the SOPDT, whose shape then comes from
     the gain model's step (_start_step_fit)."""
-    fit = st.oe_fit
-    K = fit[FIT_K]
+    K = st.oe_fit[FIT_K]
     st.K_gain_model = K
-    evidence = (st.fit_sse_free - fit[FIT_SSE]) / _block_variance(st)
     agrees = abs(K - st.K_pretest) <= GAIN_AGREEMENT * st.K_pretest_se
-    if evidence > GAIN_MODEL_EVIDENCE and agrees and K * st.plant_sign > 0.0:
+    if _gain_model_evidence(st) > GAIN_MODEL_EVIDENCE and agrees and K * st.plant_sign > 0.0:
         st.fK = K
         st.gain_from_model = 1
 
@@ -1249,10 +1255,11 @@ def phase_fit(st, tp, pv, t, h):
             return Phase.FIT
     elif oe_fit_step(fit, st.oe_u, st.oe_y, st.oe_info, h, drift, gain, tp.fit_max_iter) == 0:
         return Phase.FIT
-    if st.fit_stage == 2:  # the gain model from its first start: then from the second
+    if st.fit_stage == 2:  # the gain model from its first start; from the second and with
+        # the further lag only when the first shows more in the record than the SOPDT form
         st.gain_fit_kept[:] = fit
-        st.fit_stage = 3
-        if _start_gain_model(st, h, drift, True) == 1:
+        st.fit_stage = 3 if _gain_model_evidence(st) > GAIN_MODEL_EVIDENCE else 4
+        if st.fit_stage == 3 and _start_gain_model(st, h, drift, True) == 1:
             return Phase.FIT
     if st.fit_stage == 3:  # the better of the two, then refitted with the further lag
         _keep_better_gain_model(st)

@@ -1789,7 +1789,8 @@ def test_the_gain_models_step_approximation_is_tuned_from(noise_std, step_approx
 
 def test_noisy_fit_of_an_sopdt_record_keeps_the_sopdt_gain():
     """The gain model lowers an SOPDT record's residual by no more than the noise: its gain
-    is not taken."""
+    is not taken, and it is not fitted from its second start (a zero in the right half
+    plane) or with the further lag."""
     n = 40000
     st = _oe_state((P1_K, P1_THETA, 20.0, 12.0), n, K=P1_K, plant_sign=1.0, theta=3.2,
                    a=23.0, b=12.8, form=ModelForm.OVERDAMPED, omega1=P1_W1, Tm=5.2,
@@ -1799,6 +1800,7 @@ def test_noisy_fit_of_an_sopdt_record_keeps_the_sopdt_gain():
     s = st[0]
     assert math.isfinite(s["K_gain_model"]) and s["gain_from_model"] == 0
     assert s["fK"] == pytest.approx(P1_K, rel=1e-4)
+    assert s["oe_fit"][FIT_NP] == 5 and s["oe_fit"][FIT_LEAD] > 0.0  # the first start's
 
 
 def test_fit_without_a_closed_form_starts_from_the_relay_frequency():
