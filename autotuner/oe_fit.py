@@ -344,12 +344,7 @@ def oe_fit_add_lag(fit, ubuf, ybuf, info, h, drift, gain):
     (6 parameters, the other settings kept); returns 0 when that start is unusable (the fit
     then stays done, as it was)."""
     n = fit_blocks(info)
-    p = np.empty(MAX_NP)
-    p[0] = fit[FIT_THETA]
-    p[1] = fit[FIT_LNA]
-    p[2] = fit[FIT_LNB]
-    p[3] = fit[FIT_LND]
-    p[4] = fit[FIT_LEAD]
+    p = _params(fit)
     p[5] = fit[FIT_LND] + math.log(GAIN_MODEL_EXTRA_LAG)
     x = np.empty(n)
     r = np.empty(n)
@@ -362,6 +357,19 @@ def oe_fit_add_lag(fit, ubuf, ybuf, info, h, drift, gain):
     fit[FIT_LAMBDA] = LM_LAMBDA0
     fit[FIT_DONE] = 0.0
     return 1
+
+
+@inline
+def _params(fit):
+    """The parameter vector (theta, ln a, ln b, ln d, c/d, ln e) stored in ``fit``."""
+    p = np.empty(MAX_NP)
+    p[0] = fit[FIT_THETA]
+    p[1] = fit[FIT_LNA]
+    p[2] = fit[FIT_LNB]
+    p[3] = fit[FIT_LND]
+    p[4] = fit[FIT_LEAD]
+    p[5] = fit[FIT_LNE]
+    return p
 
 
 @inline
@@ -418,13 +426,7 @@ def oe_fit_step(fit, ubuf, ybuf, info, h, drift, gain, max_iter):
     x = np.empty(n)
     r0 = np.empty(n)
     jac = np.empty((MAX_NP, n))
-    p = np.empty(MAX_NP)
-    p[0] = fit[FIT_THETA]
-    p[1] = fit[FIT_LNA]
-    p[2] = fit[FIT_LNB]
-    p[3] = fit[FIT_LND]
-    p[4] = fit[FIT_LEAD]
-    p[5] = fit[FIT_LNE]
+    p = _params(fit)
     sse0, _, _, _ = _residual_of(p, npar, ubuf, ybuf, info, h, drift, gain, x, r0)
     dt = info[OE_DECIM] * h
     steps = np.full(MAX_NP, FD_STEP)
