@@ -103,7 +103,9 @@ beyond DISTURBANCE_BIAS, the second by more than this share of the first. Cycles
 alternate (an underdamped delay-dominant process's) or a bias that decays (the transient of
 the relay's start) are not a load."""
 QUIET_PERIODS = 3.0
-"""Periods without a crossing that mean the oscillation stopped."""
+"""Periods without a crossing that mean the oscillation stopped (a period at least twice the
+dead time: a relay loop's half period is at least the dead time, and a shorter "period" is
+the crossing of a transient left from the phase before)."""
 CYCLE_BUDGET = 1.5
 """Time budget of a cycle phase: this many (max_cycles + 2) expected periods."""
 SECOND_PERIOD_RATIO = 6.0
@@ -502,7 +504,7 @@ def _cycle(st, tp, s, e, s_cross, t, h, eps, cross_noise, limit):
         return ErrorId.LOAD_DISTURBANCE
     if c[CY_N] >= tp.max_cycles:
         return _named(st, h, ErrorId.NOT_CONVERGING)
-    if c[CY_N] >= 1.0 and t - c[CY_T_UP] > QUIET_PERIODS * c[CY_P_LAST]:
+    if c[CY_N] >= 1.0 and t - c[CY_T_UP] > QUIET_PERIODS * max(c[CY_P_LAST], 2.0 * st.dead_time):
         return _named(st, h, ErrorId.NO_OSCILLATION)
     if st.phase_scans * h > limit:  # (no cycle at all is no sampling pattern)
         return ErrorId.NO_OSCILLATION if c[CY_N] == 0.0 else _named(st, h, ErrorId.NOT_CONVERGING)

@@ -15,6 +15,7 @@ from scipy.optimize import brentq
 
 from autotuner.detectors import (
     CY_N,
+    CY_P_LAST,
     CY_STARTED,
     CY_T_UP,
     LC_DELAY,
@@ -868,6 +869,25 @@ def test_sat_relay1_whose_oscillation_stops_names_a_coarse_sample_time():
     assert nxt == Phase.IDLE
     assert st[0]["error_id"] == ErrorId.SAMPLE_TIME_TOO_COARSE
     assert st[0]["recommended_sample_time"] == pytest.approx(H / 10.0, rel=1e-9)
+
+
+@pytest.mark.parametrize("dead_time", [0.1, 2.0])
+def test_relay1_counts_the_oscillation_stopped_after_three_periods_of_twice_the_dead_time(
+        dead_time):
+    """Crossings under a second apart, then none: the oscillation has stopped once three of its
+    periods pass without an upward crossing, or three times twice the dead time when that
+    is longer (a relay loop's half period is at least the dead time: crossings closer than
+    that are a transient left from the phase before, and a limit cycle is still to come)."""
+    tp = params()
+    st = _cycle_state(dead_time=dead_time, pretest_duration=1e6)
+    pv = _short_sine(100)
+    nxt, j = drive(phase_relay1, Phase.RELAY1, st, tp,
+                   lambda j: pv(j) if j < 250 else Y0 - 0.01, 10_000)
+    s = st[0]
+    assert nxt == Phase.IDLE and s["error_id"] == ErrorId.NO_OSCILLATION
+    assert s["cycle"][CY_N] >= 1.0 and s["cycle"][CY_P_LAST] < 1.0
+    quiet = 3.0 * max(s["cycle"][CY_P_LAST], 2.0 * dead_time)
+    assert j * H - s["cycle"][CY_T_UP] == pytest.approx(quiet, abs=2 * H)
 
 
 def test_relay1_without_oscillation_times_out_with_no_oscillation():
