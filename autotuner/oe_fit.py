@@ -343,13 +343,15 @@ def oe_fit_add_lag(fit, ubuf, ybuf, info, h, drift, gain):
     """Restart a fitted gain model in ``fit`` with its further lag, e = GAIN_MODEL_EXTRA_LAG d
     (6 parameters, the other settings kept); returns 0 when that start is unusable (the fit
     then stays done, as it was)."""
+    if fit[FIT_NP] != 5.0:
+        return 0
     n = fit_blocks(info)
     p = _params(fit)
     p[5] = fit[FIT_LND] + math.log(GAIN_MODEL_EXTRA_LAG)
     x = np.empty(n)
     r = np.empty(n)
     sse, K, y0, rate = _residual_of(p, 6, ubuf, ybuf, info, h, drift, gain, x, r)
-    if not (fit[FIT_NP] == 5.0 and math.isfinite(sse)):
+    if not math.isfinite(sse):
         return 0
     _store(fit, p, sse, K, y0, rate)
     fit[FIT_NP] = 6.0
