@@ -90,7 +90,7 @@ from .oe_fit import (
 )
 from .refine import Loop, model_cycle
 from .relay import ideal_relay, saturation_relay
-from .sensitivity import robust_tune
+from .sensitivity import measured_gain_scale, robust_tune
 from .step_fit import record_reset, record_sample, record_tail_change, refit_pretest
 
 DISTURBANCE_EXCURSION = 3.0
@@ -1407,15 +1407,17 @@ def _lag_as_dead_time(st, theta, a, b):
 def phase_tune(st, tp, pv, t, h):
     """PID settings from the model chosen to tune from (autotuner.phases.used_model), detuned
     until their sensitivity peak on that model is at most ms_max (autotuner.sensitivity.
-    robust_tune; the warning detuned when they were); then the sample time is checked
-    against what the test measured (_sampling_check)."""
+    robust_tune; the warning detuned when they were), and on the model raised to the gain
+    relay 1 measured at w1 where it falls short of it (measured_gain_scale); then the sample
+    time is checked against what the test measured (_sampling_check)."""
     st.relay_out = 0.0
     K, theta, a, b, _ = used_model(st, tp)
     Tu = 2.0 * math.pi / st.omega1
     theta_alt, a_alt, b_alt = _lag_as_dead_time(st, theta, a, b)
+    scale = measured_gain_scale(K, a, b, st.Ku1, st.omega1)
     st.new_kp, st.new_ti, st.new_td, st.ms_model, st.detune = robust_tune(
         tp.rule, K, theta, a, b, tp.tau_c, st.Ku1, Tu, st.deriv_filter, h, tp.ms_max,
-        theta_alt, a_alt, b_alt)
+        theta_alt, a_alt, b_alt, scale)
     if not (math.isfinite(st.new_kp) and math.isfinite(st.new_ti) and math.isfinite(st.new_td)):
         return _fail(st, ErrorId.MEASUREMENTS_INCONSISTENT)
     fault = _sampling_check(st, tp, theta, a, b, h)

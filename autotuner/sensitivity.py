@@ -27,6 +27,7 @@ MAX_POINTS = 400000  # more points than this: the loop is not judged (Ms inf)
 GOLDEN_STEPS = 40  # golden-section steps refining the peak between grid points
 DETUNE_STEP = 1.25  # factor of one detuning step
 DETUNE_STEPS = 80  # most detuning steps (a factor 1.25^80 = 5.6e7)
+TRIANGLE_HARMONIC = 8.0 / math.pi ** 2  # a triangle wave's first harmonic over its peak
 
 
 @inline
@@ -131,12 +132,28 @@ def model_ms(K, theta, a, b, kp, ti, td, n_filter, h):
 
 
 @jit
+def measured_gain_scale(K, a, b, Ku, w):
+    """Factor >= 1 that raises the model's gain |K / (a (jw)^2 + b jw + 1)| at the relay's
+    frequency w [rad/s] to the least the relay measured there, TRIANGLE_HARMONIC / Ku: the
+    relay's Ku = 4B/(pi A) takes the pv's peak A for its first harmonic, which on a process
+    rolling off at least as 1/w above w (odd harmonics at most 1/k^2 of the first) is at
+    least 8/pi^2 of A. 1 when the model reaches it (or Ku is not a number)."""
+    s = 1j * w
+    gain = abs(K / (a * s * s + b * s + 1.0))
+    least = TRIANGLE_HARMONIC / abs(Ku)
+    if gain > 0.0 and least > gain:
+        return least / gain
+    return 1.0
+
+
+@jit
 def robust_tune(rule, K, theta, a, b, tau_c, Ku, Tu, n_filter, h, ms_max, theta_alt=math.nan,
-                a_alt=math.nan, b_alt=math.nan):
+                a_alt=math.nan, b_alt=math.nan, gain_scale=1.0):
     """(Kp, Ti [s], Td [s], Ms, detune): the rule's settings (autotuner.tuning.tune), detuned
-    until model_ms <= ms_max, on the model and, when theta_alt is finite, also on the
-    alternative (K, theta_alt, a_alt, b_alt) the record does not tell apart from it (Ms is
-    then the larger of the two). simc and imc raise the closed-loop time constant from tau_c
+    until model_ms <= ms_max, on the model, when theta_alt is finite also on the alternative
+    (K, theta_alt, a_alt, b_alt) the record does not tell apart from it, and when gain_scale
+    > 1 also on the model with its gain raised by that factor (measured_gain_scale); Ms is
+    the largest of them. simc and imc raise the closed-loop time constant from tau_c
     (theta when tau_c <= 0, at least one scan h: the loop cannot close faster than it
     samples, and a dead time rounded to 1e-17 s would start it at no speed), zn and amigo
     divide Kp and multiply Ti by the same factor; detune is that factor (1.0: the rule's own
@@ -158,6 +175,8 @@ def robust_tune(rule, K, theta, a, b, tau_c, Ku, Tu, n_filter, h, ms_max, theta_
         ms = model_ms(K, theta, a, b, kp, ti, td, n_filter, h)
         if math.isfinite(theta_alt):
             ms = max(ms, model_ms(K, theta_alt, a_alt, b_alt, kp, ti, td, n_filter, h))
+        if gain_scale > 1.0:
+            ms = max(ms, model_ms(K * gain_scale, theta, a, b, kp, ti, td, n_filter, h))
         if ms <= ms_max:
             break
     return kp, ti, td, ms, factor

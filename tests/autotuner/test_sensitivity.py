@@ -7,7 +7,13 @@ from pathlib import Path
 
 import pytest
 
-from autotuner.sensitivity import DETUNE_STEP, model_ms, robust_tune
+from autotuner.sensitivity import (
+    DETUNE_STEP,
+    TRIANGLE_HARMONIC,
+    measured_gain_scale,
+    model_ms,
+    robust_tune,
+)
 from autotuner.settings import SettingsError, TunerSettings
 from autotuner.tuning import RULE_AMIGO, RULE_IMC, RULE_SIMC, RULE_ZN, tune
 from plant_sim.model import PlantSpec
@@ -183,3 +189,42 @@ def test_detuning_also_holds_on_the_alternative_with_the_lag_as_dead_time():
     assert both[4] > alone[4]
     assert model_ms(K, theta + t2, 0.0, t1, *both[:3], N, h) <= 1.8 + 1e-12
     assert model_ms(K, theta, a, b, *both[:3], N, h) <= both[3] <= 1.8
+
+
+def test_the_gain_scale_raises_a_model_to_the_least_gain_the_relay_measured():
+    K, a, b, w = 2.0, 20.0, 12.0, 0.4
+    gain = abs(K / (a * (1j * w) ** 2 + b * 1j * w + 1.0))
+    # a model with the relay's own gain at w, or more, is left as it is
+    assert measured_gain_scale(K, a, b, 1.0 / gain, w) == 1.0
+    assert measured_gain_scale(-K, a, b, -TRIANGLE_HARMONIC / gain, w) == 1.0
+    assert measured_gain_scale(K, a, b, 2.0 / gain, w) == 1.0
+    # one with a fifth of what the relay measured is raised to 8/pi^2 of it
+    assert measured_gain_scale(K, a, b, 0.2 / gain, w) == pytest.approx(5.0 * TRIANGLE_HARMONIC)
+    assert measured_gain_scale(K, a, b, math.nan, w) == 1.0
+    assert TRIANGLE_HARMONIC == pytest.approx(sum(1.0 / k ** 2 for k in range(1, 20001, 2))
+                                              ** -1, rel=1e-4)
+
+
+def test_detuning_also_holds_on_the_model_raised_to_the_gain_relay_1_measured():
+    # a strong lead, K (1.19 s + 1) e^-0.122s / (4.82 s + 1)^2 sampled at a fifth of its dead
+    # time, whose record was fitted by an SOPDT with a fifth of the process's gain at the
+    # relay's w1 (its lead rolls it off as 1/w, the model as 1/w^2): the settings tuned on
+    # that model alone leave the process's loop at Ms 11; met also on the model raised to
+    # the gain relay 1 measured (w1 10.86 rad/s, Ku1 2470), they keep it below 2
+    plant = PlantSpec(num=(-0.1315186457777801, -0.11022053712416305),
+                      den=(23.236051174468916, 9.640757475316743, 1.0), delay=0.12188957)
+    K, theta, a, b, h = -0.11022053712, 0.12188957, 11.144873, 9.399605, 0.024377914
+    ku, w1 = 2470.07, 10.8631
+    scale = measured_gain_scale(K, a, b, ku, w1)
+    assert scale == pytest.approx(3.9, abs=0.1)
+    tu = 2.0 * math.pi / w1
+    alone = robust_tune(RULE_SIMC, K, theta, a, b, 0.0, ku, tu, N, h, 1.8)
+    assert alone[3] <= 1.8
+    assert loop_robustness(plant.num, plant.den, plant.delay, *alone[:3], N)["Ms"] > 5.0
+    both = robust_tune(RULE_SIMC, K, theta, a, b, 0.0, ku, tu, N, h, 1.8, math.nan, math.nan,
+                       math.nan, scale)
+    assert both[4] > alone[4]
+    assert model_ms(K * scale, theta, a, b, *both[:3], N, h) <= both[3] <= 1.8
+    assert model_ms(K, theta, a, b, *both[:3], N, h) <= both[3]
+    true = loop_robustness(plant.num, plant.den, plant.delay + 0.5 * h, *both[:3], N)
+    assert true["stable"] and true["Ms"] <= 2.0
