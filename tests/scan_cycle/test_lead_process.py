@@ -1,0 +1,44 @@
+"""A process with a strong lead, K (1.19 s + 1) e^-0.122s / (4.82 s + 1)^2, sampled at a
+fifth of its dead time (the plant family's settings): its record fit has a fifth of the
+process's gain at relay 1's w1, and the settings tuned on it alone gave Ms 11 on the process.
+The guard that also holds them on the model raised to the gain relay 1 measured hands back
+a loop with Ms below 2."""
+
+import pytest
+
+from autotuner.sensitivity import TRIANGLE_HARMONIC
+from plant_sim.family import FamilyPlant
+from plant_sim.model import PlantSpec
+from plant_sim.robustness import loop_robustness
+from scan_cycle.experiment import run_experiment
+from scan_cycle.sweep.family import family_config
+
+pytestmark = pytest.mark.slow
+
+TAR = 8.569415285115607
+LEAD_PROCESS = FamilyPlant(
+    name="lead", family="lhp_zero", shape="n 2, alpha 0.248, tau 0.0125",
+    plant=PlantSpec(num=(-0.1315186457777801, -0.11022053712416305),
+                    den=(23.236051174468916, 9.640757475316743, 1.0),
+                    delay=0.12188957231173149),
+    tar=TAR, sample_time=0.024377914462346297, relay_amplitude=4.83007410422666,
+    operating_point=34.90614437830635, out_min=0.0, out_max=100.0,
+    max_duration=2000.0 * TAR, start_time=0.24377914462346298, freeze_time=10.0 * TAR / 15.0,
+    steady_window=TAR / 15.0, pretest_timeout=3600.0 * TAR / 15.0, seed=1)
+
+
+def test_a_strong_lead_is_tuned_for_the_gain_relay_1_measured():
+    x = run_experiment(family_config(LEAD_PROCESS), trace=False)
+    r = x.result
+    assert r.status == "done", r.error
+    d = r.to_dict()
+    m, meas = d["model"], d["measurements"]
+    w1 = meas["omega1"]
+    model_gain = abs(m["K"] / (m["a"] * (1j * w1) ** 2 + m["b"] * 1j * w1 + 1.0))
+    assert model_gain < 0.5 * TRIANGLE_HARMONIC / meas["Ku1"]  # the model falls short at w1
+    p = r.pid
+    assert p["detune"] > 1.0 and p["ms_model"] <= 1.8
+    plant = LEAD_PROCESS.plant
+    true = loop_robustness(plant.num, plant.den, plant.delay + 0.5 * LEAD_PROCESS.sample_time,
+                           p["Kp"], p["Ti"], p["Td"], 10.0)
+    assert true["stable"] and true["Ms"] <= 2.0
