@@ -751,11 +751,12 @@ def phase_relay2(st, tp, pv, t, h):
     if fault != 0:
         return _fail(st, fault)
     short = _short_settled(st, tp, cycles_before, SHORT_CYCLES_NOISY_MIN)
-    if short == -1:  # biased cycles: the integrator's own transient, or a load step
+    if short == -1:  # settled biased cycles: an offset of the loop, re-centred
         if st.bias_recounts >= tp.max_disturbance_retries:
             return _fail(st, _named(st, h, ErrorId.LOAD_DISTURBANCE))
-        st.bias_recounts += 1  # the transient's bias decays, a load's stays: count anew
-        cycle_reset(st.cycle)
+        st.bias_recounts += 1  # the integrator holds the mean error at 0, so the relay's
+        st.u_bias += st.cycle_bias  # mean output is the whole offset (a load, or relay 1's
+        cycle_reset(st.cycle)  # re-centring on a transient's bias): the centre takes it
     if st.cycle[CY_CONVERGED] == 1.0:
         st.amplitude2 = st.cycle[CY_AMPLITUDE]
         st.Ku2 = ultimate_gain(tp.relay_amplitude, st.amplitude2)

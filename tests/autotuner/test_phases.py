@@ -2080,6 +2080,32 @@ def test_short_relay2_goes_to_compute_with_w2_from_the_relay():
     assert j * H < 3.5 * PERIOD
 
 
+def test_short_relay2_re_centres_an_offset_of_the_loop():
+    # a pure dead time (K 2, 0.5 s) with the relay's centre 0.5 B off the loop's balance (as
+    # relay 1 leaves it after re-centring on a transient's bias): the integrator holds the
+    # mean error at 0, so the settled cycles carry the whole offset in the relay's mean
+    # output; the centre takes it, and the cycles counted then are those of the balanced
+    # loop, period 4 theta (without the re-centring: load_disturbance after two recounts)
+    tp = params(profile="short")
+    delay = 50
+    st = _cycle_state(integrator=0.0, u_bias=0.5 * B, dead_time=delay * H,
+                      period1_relay=2.0 * delay * H)
+    u = []
+
+    def pv(j):
+        return Y0 + 2.0 * (u[j - 1 - delay] if j - 1 - delay >= 0 else 0.0)
+
+    def each(j, st, pv_j):
+        u.append(st[0]["u_bias"] + st[0]["relay_out"])
+
+    nxt, j = drive(phase_relay2, Phase.RELAY2, st, tp, pv, 50_000, each)
+    assert nxt == Phase.COMPUTE
+    s = st[0]
+    assert s["bias_recounts"] >= 1
+    assert abs(s["u_bias"]) < 0.05 * B
+    assert s["period2_relay"] == pytest.approx(4.0 * delay * H, rel=0.02)
+
+
 def test_short_relay2_holds_its_first_switch_inside_the_ripple_band():
     # z = 0.01 sin(w t), inside the band of 0.02: the relay holds its output; without the
     # band it switches on z's sign
