@@ -188,6 +188,18 @@ lag), and stays within GAIN_AGREEMENT standard errors of the pretest's gain."""
 STEP_FIT_STEPS = 8
 """Levenberg-Marquardt steps per scan of the SOPDT fit to the gain model's step response
 (oe_fit.STEP_BLOCKS blocks, a sixteenth of the record's: the same work per scan)."""
+NOISE_FREE_GAIN_MODEL_SHARE = 0.5
+"""Noise-free, the gain model's shape replaces the SOPDT fit's when it leaves at most this
+share of the residual of the record fit's shape (and that residual is more than
+NOISE_FREE_EXACT of the record's sum of squares: a process of the SOPDT form is fitted
+exactly)."""
+NOISE_FREE_EXACT = 1e-9
+NOISE_FREE_GAIN_MODEL_TOL = 0.01
+"""Noise-free, the gain model's fit has converged when a step lowers the residual by at
+most this share of the record fit's: against NOISE_FREE_GAIN_MODEL_SHARE, nothing."""
+STEP_FIT_MAX_RESIDUAL = 0.1
+"""The SOPDT fit to the gain model's step is used only when it leaves at most this share of
+the step's sum of squares (a fit that did not converge to the step's shape is no model)."""
 GAIN_MODEL_TOL = 0.1
 """The gain model's fit has converged when a step lowers the residual by at most this many
 block noise variances: against GAIN_MODEL_EVIDENCE, nothing."""
@@ -1138,7 +1150,7 @@ def _theta_floor(st):
 
 
 @inline
-def _start_gain_model(st, h, drift, zero_rhp):
+def _start_gain_model(st, h, drift, zero_rhp, gain):
     """Start the fit of the gain model (autotuner.oe_fit) from the record fit's model, its
     lead-lag's zero in the left or (``zero_rhp``) the right half plane; the first start
     keeps the residual of the record fit's shape, its gain free, for the comparison;
@@ -1146,9 +1158,11 @@ def _start_gain_model(st, h, drift, zero_rhp):
     if not zero_rhp:
         st.fit_sse_free = oe_free_gain_sse(st.ftheta, st.fa, st.fb, st.oe_u, st.oe_y,
                                            st.oe_info, h, drift)
+    tol = GAIN_MODEL_TOL * _block_variance(st)
+    if st.noise_std == 0.0:
+        tol = NOISE_FREE_GAIN_MODEL_TOL * st.fit_sse_free
     return oe_fit_start(st.oe_fit, st.ftheta, st.fa, st.fb, st.oe_u, st.oe_y, st.oe_info, h,
-                        drift, math.nan, _theta_floor(st), True,
-                        GAIN_MODEL_TOL * _block_variance(st), zero_rhp)
+                        drift, gain, _theta_floor(st), True, tol, zero_rhp)
 
 
 @inline
@@ -1172,15 +1186,27 @@ def _gain_model_evidence(st):
 
 
 @inline
+def _gain_model_explains_more(st):
+    """Whether the gain model in oe_fit explains the record beyond the SOPDT form: with
+    noise by more than GAIN_MODEL_EVIDENCE block variances, noise-free by
+    NOISE_FREE_GAIN_MODEL_SHARE of the residual."""
+    if st.noise_std > 0.0:
+        return _gain_model_evidence(st) > GAIN_MODEL_EVIDENCE
+    free = st.fit_sse_free
+    return (st.oe_fit[FIT_SSE] < NOISE_FREE_GAIN_MODEL_SHARE * free
+            and free > NOISE_FREE_EXACT * st.oe_fit[FIT_SST])
+
+
+@inline
 def _take_gain_model(st):
     """The gain model's gain replaces the record fit's when the model explains the record
-    better beyond the noise (GAIN_MODEL_EVIDENCE) and agrees with the pretest's gain
-    (GAIN_AGREEMENT): a process of higher order than the SOPDT, whose shape then comes from
-    the gain model's step (_start_step_fit)."""
+    better (_gain_model_explains_more) and agrees with the pretest's gain (GAIN_AGREEMENT;
+    noise-free the fit held it): a process of higher order than the SOPDT, whose shape then
+    comes from the gain model's step (_start_step_fit)."""
     K = st.oe_fit[FIT_K]
     st.K_gain_model = K
-    agrees = abs(K - st.K_pretest) <= GAIN_AGREEMENT * st.K_pretest_se
-    if _gain_model_evidence(st) > GAIN_MODEL_EVIDENCE and agrees and K * st.plant_sign > 0.0:
+    agrees = abs(K - st.K_pretest) <= GAIN_AGREEMENT * st.K_pretest_se or st.noise_std == 0.0
+    if _gain_model_explains_more(st) and agrees and K * st.plant_sign > 0.0:
         st.fK = K
         st.gain_from_model = 1
 
@@ -1205,7 +1231,8 @@ def _start_step_fit(st, h):
 @inline
 def _step_fit_scan(st, tp):
     """STEP_FIT_STEPS steps of the step fit; once done, its model is the record fit's (the
-    gain model's gain kept); returns 1 when done."""
+    gain model's gain kept) when it follows the step (STEP_FIT_MAX_RESIDUAL); returns 1 when
+    done."""
     sf = st.step_fit
     for _ in range(STEP_FIT_STEPS):
         if oe_fit_step(sf, st.step_u, st.step_y, st.step_info, st.step_dt, False, 1.0,
@@ -1213,7 +1240,7 @@ def _step_fit_scan(st, tp):
             break
     if sf[FIT_DONE] == 0.0:
         return 0
-    if sf[FIT_SSE] < math.inf and sf[FIT_THETA] >= 0.0:
+    if sf[FIT_SSE] <= STEP_FIT_MAX_RESIDUAL * sf[FIT_SST] and sf[FIT_THETA] >= 0.0:
         st.ftheta, st.fa, st.fb = sf[FIT_THETA], math.exp(sf[FIT_LNA]), math.exp(sf[FIT_LNB])
         st.fform = model_form(st.fa, st.fb)
         st.step_approx = 1
@@ -1235,7 +1262,9 @@ def phase_fit(st, tp, pv, t, h):
     noise, the gain model follows from two starts, the better kept and refitted with a
     further lag (fit_stage 2, 3 and 4: _start_gain_model, _take_gain_model), and when its
     gain is taken the SOPDT fit to its step (fit_stage 5: _start_step_fit, _step_fit_scan)
-    gives the record fit's model."""
+    gives the record fit's model. Noise-free the same stages follow the first fit (not on a
+    deferred record), the gain held at the pretest's exact one, and the gain model's shape is
+    taken when it explains the record beyond the SOPDT form (_gain_model_explains_more)."""
     st.relay_out = 0.0
     if st.phase_scans > 1 and st.fit_stage == 5:
         if _step_fit_scan(st, tp) == 0:
@@ -1243,7 +1272,7 @@ def phase_fit(st, tp, pv, t, h):
         return _choose_model(st, tp, t, h)
     fit = st.oe_fit
     drift = fit_drift(st)  # (autotuner.conditioning)
-    gain = fit_gain(st, tp) if st.fit_stage == 0 else math.nan
+    gain = fit_gain(st, tp) if st.fit_stage == 0 or st.noise_std == 0.0 else math.nan
     if st.phase_scans == 1:
         st.fitted = 0
         st.fit_stage = 0
@@ -1261,15 +1290,15 @@ def phase_fit(st, tp, pv, t, h):
     if st.fit_stage == 2:  # the gain model from its first start; from the second and with
         # the further lag only when the first shows more in the record than the SOPDT form
         st.gain_fit_kept[:] = fit
-        st.fit_stage = 3 if _gain_model_evidence(st) > GAIN_MODEL_EVIDENCE else 4
-        if st.fit_stage == 3 and _start_gain_model(st, h, drift, True) == 1:
+        st.fit_stage = 3 if _gain_model_explains_more(st) else 4
+        if st.fit_stage == 3 and _start_gain_model(st, h, drift, True, gain) == 1:
             return Phase.FIT
     if st.fit_stage == 3:  # the better of the two, then refitted with the further lag
         _keep_better_gain_model(st)
         st.gain_fit_kept[:] = fit
         st.fit_stage = 4
         if fit[FIT_SSE] < math.inf and oe_fit_add_lag(fit, st.oe_u, st.oe_y, st.oe_info, h,
-                                                      drift, math.nan) == 1:
+                                                      drift, gain) == 1:
             return Phase.FIT
     if st.fit_stage == 4:
         _keep_better_gain_model(st)
@@ -1301,9 +1330,11 @@ def phase_fit(st, tp, pv, t, h):
         if oe_fit_start(fit, st.ftheta, st.fa, st.fb, st.oe_u, st.oe_y, st.oe_info, h, drift,
                         math.nan, _theta_floor(st)) == 1:
             return Phase.FIT
-    if st.fit_stage == 1 and st.fitted == 1:
+    noise_free = st.fit_stage == 0 and st.noise_std == 0.0 and not math.isnan(gain)
+    noise_free = noise_free and st.oe_info[OE_LIMIT] == 0.0
+    if (st.fit_stage == 1 or noise_free) and st.fitted == 1:
         st.fit_stage = 2
-        if _start_gain_model(st, h, drift, False) == 1:
+        if _start_gain_model(st, h, drift, False, gain) == 1:
             return Phase.FIT
     # (not on a deferred record: whether the SOPDT explains it decides the second experiment)
     if st.fit_stage == 4 and st.gain_from_model == 1 and st.oe_info[OE_LIMIT] == 0.0:

@@ -39,7 +39,19 @@ from autotuner.identify import (
     critically_damped,
     solve_ab,
 )
-from autotuner.oe_fit import FIT_LEAD, FIT_NP, FIT_SSE, OE_COUNT, OE_LIMIT, oe_record_reset
+from autotuner.oe_fit import (
+    FIT_DONE,
+    FIT_LEAD,
+    FIT_LNA,
+    FIT_LNB,
+    FIT_NP,
+    FIT_SSE,
+    FIT_SST,
+    FIT_THETA,
+    OE_COUNT,
+    OE_LIMIT,
+    oe_record_reset,
+)
 from autotuner.phases import (
     AMPLITUDE_STEP,
     FILTER_SHARE,
@@ -47,6 +59,7 @@ from autotuner.phases import (
     SHORT_CYCLES_NOISY,
     SHORT_CYCLES_NOISY_MIN,
     _amplitude_dead_time,
+    _step_fit_scan,
     phase_compute,
     phase_dead_time,
     phase_fit,
@@ -1781,12 +1794,12 @@ def test_noisy_fit_finds_the_gain_behind_a_right_half_plane_zero():
     assert s["oe_fit"][FIT_SSE] < s["gain_fit_kept"][FIT_SSE]
 
 
-@pytest.mark.parametrize("noise_std, step_approx", [(1e-3, 1), (0.0, 0)])
-def test_the_gain_models_step_approximation_is_tuned_from(noise_std, step_approx):
+@pytest.mark.parametrize("noise_std", [1e-3, 0.0])
+def test_the_gain_models_step_approximation_is_tuned_from(noise_std):
     """Two lags of 4 s, one of 1 s and a zero at 0.5 s behind 0.3 s: the SOPDT that fits the
     relay record best is not the one that fits the step (8 times the best SOPDT's step
-    index, noise-free where no gain model is fitted); with noise the SOPDT fitted to the
-    gain model's step is chosen, within 1.5 times the best SOPDT's index."""
+    index); with noise and without, the SOPDT fitted to the gain model's step is chosen,
+    within 1.5 times the best SOPDT's index."""
     from plant_sim.reference import ar_index, ar_reference, best_sopdt
 
     spec = PlantSpec.from_factored(2.0, (4.0, 4.0, 1.0), (0.5,), 0.3)
@@ -1797,14 +1810,38 @@ def test_the_gain_models_step_approximation_is_tuned_from(noise_std, step_approx
                    edge_scan=n // 4 - 1)
     _fit_to_tune(st, params(), max_scans=400)
     s = st[0]
-    assert s["step_approx"] == step_approx and s["model_used"] == Candidate.RECORD_FIT
+    assert s["step_approx"] == 1 and s["model_used"] == Candidate.RECORD_FIT
+    if noise_std == 0.0:
+        assert s["fK"] == s["K_gain_model"] == 2.0  # held at the pretest's exact gain
     ref = ar_reference(spec)
     best = best_sopdt(spec, ref)["I"]
-    index = ar_index(ref, s["fK"], s["ftheta"], s["fa"], s["fb"])
-    if step_approx:
-        assert index <= 1.5 * best
-    else:
-        assert index > 3.0 * best
+    assert ar_index(ref, s["fK"], s["ftheta"], s["fa"], s["fb"]) <= 1.5 * best
+
+
+def test_noise_free_fit_of_an_sopdt_record_takes_no_gain_model():
+    """Noise-free, the record fit of an SOPDT record is exact: the gain model (its gain held
+    at the pretest's) cannot halve its residual and is not taken."""
+    st = _oe_state((P1_K, P1_THETA, 20.0, 12.0), 40000, K=P1_K, plant_sign=1.0, theta=3.2,
+                   a=23.0, b=12.8, form=ModelForm.OVERDAMPED, omega1=P1_W1, Tm=5.2,
+                   theta_c=2.38)
+    _fit_to_tune(st, params(), max_scans=400)
+    s = st[0]
+    assert s["gain_from_model"] == 0 and s["step_approx"] == 0
+    assert s["fK"] == P1_K and s["model_used"] == Candidate.RECORD_FIT
+    assert s["ftheta"] == pytest.approx(P1_THETA, abs=1e-3)
+
+
+def test_a_step_fit_that_does_not_follow_the_step_is_no_model():
+    """The SOPDT fit to the gain model's step replaces the record fit's shape only when it
+    leaves at most STEP_FIT_MAX_RESIDUAL of the step's sum of squares."""
+    for sse, taken in ((0.5, False), (1e-4, True)):
+        st = state(ftheta=1.0, fa=2.0, fb=3.0, step_approx=0)
+        sf = st[0]["step_fit"]
+        sf[FIT_DONE], sf[FIT_SST], sf[FIT_SSE] = 1.0, 1.0, sse
+        sf[FIT_THETA], sf[FIT_LNA], sf[FIT_LNB] = 5e5, math.log(4.0), math.log(5.0)
+        assert _step_fit_scan(st[0], params()[0]) == 1
+        assert st[0]["step_approx"] == int(taken)
+        assert st[0]["ftheta"] == (5e5 if taken else 1.0)
 
 
 def test_noisy_fit_of_an_sopdt_record_keeps_the_sopdt_gain():
