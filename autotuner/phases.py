@@ -744,6 +744,17 @@ def _integral_noise(st, h):
     return st.noise_std * math.sqrt(h * st.period1_relay)
 
 
+@inline
+def _undoes_recentring(st, tp):
+    """Whether relay2's settled biased cycles show that relay1's re-centring (u_bias) took a
+    transient's bias for a load: the integrator holds the mean error at 0, so their mean
+    relay output is the loop's whole offset, and it cancels u_bias to within
+    DISTURBANCE_BIAS B (a dead-time dominant process's relay1 half periods are the dead
+    time whatever the centre, and its cycles hide the offset)."""
+    left = abs(st.u_bias + st.cycle_bias)
+    return st.u_bias != 0.0 and left <= DISTURBANCE_BIAS * tp.relay_amplitude
+
+
 @jit
 def phase_relay2(st, tp, pv, t, h):
     """Ideal relay on the integrated error (loop phase -90 deg lower): Ku2 of G/s. With noise
@@ -763,12 +774,13 @@ def phase_relay2(st, tp, pv, t, h):
     if fault != 0:
         return _fail(st, fault)
     short = _short_settled(st, tp, cycles_before, SHORT_CYCLES_NOISY_MIN)
-    if short == -1:  # settled biased cycles: an offset of the loop, re-centred
+    if short == -1:  # biased cycles: the integrator's own transient, or a load step
         if st.bias_recounts >= tp.max_disturbance_retries:
             return _fail(st, _named(st, h, ErrorId.LOAD_DISTURBANCE))
-        st.bias_recounts += 1  # the integrator holds the mean error at 0, so the relay's
-        st.u_bias += st.cycle_bias  # mean output is the whole offset (a load, or relay 1's
-        cycle_reset(st.cycle)  # re-centring on a transient's bias): the centre takes it
+        st.bias_recounts += 1  # the transient's bias decays, a load's stays: count anew
+        if _undoes_recentring(st, tp):
+            st.u_bias = 0.0
+        cycle_reset(st.cycle)
     if st.cycle[CY_CONVERGED] == 1.0:
         st.amplitude2 = st.cycle[CY_AMPLITUDE]
         st.Ku2 = ultimate_gain(tp.relay_amplitude, st.amplitude2)
