@@ -1139,10 +1139,14 @@ def _score(st, i, h):
 
 @inline
 def _fit_start(st, h):
-    """(theta, a, b) the record fit starts from: the best of the other candidates, else a
-    critically damped lag of 1/w1 behind the measured dead time."""
-    best = -math.inf
+    """(theta, a, b) the record fit starts from: the best on the record of the other
+    candidates and a critically damped lag of 1/w1 behind the measured dead time (a start
+    that fits the record worse than that lag may end in a model with no response in it)."""
     theta, a, b = max(st.dead_time, h), 1.0 / (st.omega1 * st.omega1), 2.0 / st.omega1
+    sse = oe_model_sse(st.K, theta, a, b, st.oe_u, st.oe_y, st.oe_info, h, fit_drift(st))
+    best = fit_percent(sse, st.oe_fit[FIT_SST]) if sse < math.inf else math.nan
+    if math.isnan(best):
+        best = -math.inf
     for i in range(N_CANDIDATES - 1):
         f = _score(st, i, h)
         if f > best:

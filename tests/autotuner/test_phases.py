@@ -51,6 +51,7 @@ from autotuner.oe_fit import (
     OE_COUNT,
     OE_LIMIT,
     oe_record_reset,
+    oe_sst,
 )
 from autotuner.phases import (
     AMPLITUDE_STEP,
@@ -59,6 +60,7 @@ from autotuner.phases import (
     SHORT_CYCLES_NOISY,
     SHORT_CYCLES_NOISY_MIN,
     _amplitude_dead_time,
+    _fit_start,
     _step_fit_scan,
     phase_compute,
     phase_dead_time,
@@ -1865,6 +1867,23 @@ def test_fit_without_a_closed_form_starts_from_the_relay_frequency():
                    dead_time=0.8, form=ModelForm.NONE, Tm=math.nan, theta_c=math.nan)
     _fit_to_tune(st, params())
     s = st[0]
+    assert s["model_used"] == Candidate.RECORD_FIT
+    assert (s["ftheta"], s["fa"], s["fb"]) == pytest.approx((0.9, 2.8, 4.7), rel=2e-3)
+
+
+def test_fit_starts_from_the_relay_frequency_lag_when_it_fits_better_than_the_candidates():
+    # a closed form and a critically damped model that fit the record worse than its mean
+    # (a lightly damped ringing, a lag 50 times too long): the critically damped lag of 1/w1
+    # fits it better, the fit starts from there and recovers the plant (from such a
+    # candidate it once ended in a model with no response in the record, a fit of 0 %)
+    st = _oe_state((-1.5, 0.9, 4.0 * 0.7, 4.7), 30000, K=-1.5, plant_sign=-1.0, omega1=0.9,
+                   dead_time=0.8, theta=0.8, a=1.0, b=0.05, form=ModelForm.UNDERDAMPED,
+                   Tm=50.0, theta_c=0.1)
+    s = st[0]
+    s["oe_fit"][FIT_SST] = oe_sst(s["oe_y"], s["oe_info"])
+    assert _fit_start(s, H) == pytest.approx((0.8, 1.0 / 0.81, 2.0 / 0.9), rel=1e-12)
+    assert s["cand_fit"][Candidate.CLOSED_FORM] < 0.0 and s["cand_fit"][Candidate.CRITICAL] < 0.0
+    _fit_to_tune(st, params())
     assert s["model_used"] == Candidate.RECORD_FIT
     assert (s["ftheta"], s["fa"], s["fb"]) == pytest.approx((0.9, 2.8, 4.7), rel=2e-3)
 
