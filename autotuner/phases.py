@@ -1132,9 +1132,16 @@ def _candidate(st, i):
 def _score(st, i, h):
     """Candidate i's fit on the record [%] (stored in cand_fit; NaN without the model)."""
     K, theta, a, b = _candidate(st, i)
-    sse = oe_model_sse(K, theta, a, b, st.oe_u, st.oe_y, st.oe_info, h, fit_drift(st))
-    st.cand_fit[i] = fit_percent(sse, st.oe_fit[FIT_SST]) if sse < math.inf else math.nan
+    st.cand_fit[i] = _record_fit_percent(st, K, theta, a, b, h)
     return st.cand_fit[i]
+
+
+@inline
+def _record_fit_percent(st, K, theta, a, b, h):
+    """The model's fit on the record [%] (autotuner.oe_fit.fit_percent; NaN when it has no
+    finite residual)."""
+    sse = oe_model_sse(K, theta, a, b, st.oe_u, st.oe_y, st.oe_info, h, fit_drift(st))
+    return fit_percent(sse, st.oe_fit[FIT_SST]) if sse < math.inf else math.nan
 
 
 @inline
@@ -1143,8 +1150,7 @@ def _fit_start(st, h):
     candidates and a critically damped lag of 1/w1 behind the measured dead time (a start
     that fits the record worse than that lag may end in a model with no response in it)."""
     theta, a, b = max(st.dead_time, h), 1.0 / (st.omega1 * st.omega1), 2.0 / st.omega1
-    sse = oe_model_sse(st.K, theta, a, b, st.oe_u, st.oe_y, st.oe_info, h, fit_drift(st))
-    best = fit_percent(sse, st.oe_fit[FIT_SST]) if sse < math.inf else math.nan
+    best = _record_fit_percent(st, st.K, theta, a, b, h)
     if math.isnan(best):
         best = -math.inf
     for i in range(N_CANDIDATES - 1):
@@ -1346,8 +1352,8 @@ def phase_fit(st, tp, pv, t, h):
         if oe_fit_start(fit, st.ftheta, st.fa, st.fb, st.oe_u, st.oe_y, st.oe_info, h, drift,
                         math.nan, _theta_floor(st)) == 1:
             return Phase.FIT
-    noise_free = st.fit_stage == 0 and st.noise_std == 0.0 and not math.isnan(gain)
-    noise_free = noise_free and st.oe_info[OE_LIMIT] == 0.0
+    noise_free = (st.fit_stage == 0 and st.noise_std == 0.0 and not math.isnan(gain)
+                  and st.oe_info[OE_LIMIT] == 0.0)
     if (st.fit_stage == 1 or noise_free) and st.fitted == 1:
         st.fit_stage = 2
         if _start_gain_model(st, h, drift, False, gain) == 1:
