@@ -14,7 +14,8 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Timing:
-    """Scan start lateness [s] and overruns of a fixed-period run."""
+    """Scan start lateness [s] and overruns of a fixed-period run; ``skipped`` counts the
+    deadlines that passed with no scan (an overrun resynchronises past them)."""
 
     period: float
     scans: int
@@ -22,6 +23,7 @@ class Timing:
     lateness_p50: float
     lateness_p99: float
     lateness_max: float
+    skipped: int = 0
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -51,4 +53,4 @@ def run_fixed_period(step, period: float, n_scans: int, clock=time.monotonic,
             slot = int((end - t0) // period) + 1
     late = lateness[:k] if k else np.zeros(1)
     return Timing(period, k, overruns, float(np.percentile(late, 50)),
-                  float(np.percentile(late, 99)), float(late.max()))
+                  float(np.percentile(late, 99)), float(late.max()), slot - k)

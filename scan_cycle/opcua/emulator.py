@@ -60,6 +60,7 @@ class OpcUaPlantEmulator:
         self._u = sim.u_last
         self._last_write = None
         self._clock = None  # real time: the thread that steps the plant at its period
+        self.clock_timing = None  # real time: the plant clock's Timing once it has ended
 
     @property
     def k(self) -> int:
@@ -199,7 +200,7 @@ class OpcUaPlantEmulator:
                 self.sim.step(self._u)
                 self._show(self._measure())
 
-        run_fixed_period(tick, period, max_steps, stop=self._stop.is_set)
+        self.clock_timing = run_fixed_period(tick, period, max_steps, stop=self._stop.is_set)
 
     async def _secure(self, server) -> None:
         """The one security policy and mode of the settings; the client certificate pinned."""

@@ -298,7 +298,8 @@ def test_realtime_session_against_the_free_running_server(tmp_path):
         assert em.ready.wait(0) and em.status == 0  # the block's error id: none
     assert timing.scans == 75 == len(x.trace) and io.counters.fault is None
     assert io.counters.status_error is None and em.ended == "status"
-    assert io.step0 == 0 and em.k >= 70  # the plant ran from the first cv write on
+    # the plant ran from the first cv write on: a step or a skipped deadline for each period
+    assert io.step0 == 0 and em.k + em.clock_timing.skipped >= 70
     assert io.counters.stale_scans < 20 and np.all(np.isfinite(x.trace.cv))
     np.testing.assert_array_equal(x.trace.sp, cfg.plant.gain * cfg.process.operating_point)
 
