@@ -212,9 +212,12 @@ state the previous phase left and is a transient; the results are the means of t
 SHORT_CYCLES_NOISY = 6
 """The same with noise: more cycles average the noise of their periods and amplitudes ..."""
 SHORT_CYCLES_NOISY_MIN = 4
-"""... (relay2 measures this many in any case: the record fit takes its low-frequency point
-from the whole record, and its cycles last three times relay1's, 10 to 20 average residence
-times at six on a lag-dominant process) ..."""
+"""... (relay1 measures at least this many) ..."""
+SHORT_CYCLES_RELAY2_NOISY = 3
+"""... and relay2 this many in any case, the transient first and two more: the record fit
+takes the low-frequency point from the whole record, and relay2's cycles last three times
+relay1's (on the plant family at 1 % noise a fourth cycle left every model's index target
+as it was and made the median test 11 % longer) ..."""
 SHORT_SPREAD_TOL = 0.01
 """... unless, from SHORT_CYCLES_NOISY_MIN cycles on, the means of those after the first are
 known to this relative standard error (period and amplitude)."""
@@ -558,8 +561,8 @@ def _cycles_spread(c, k):
 @inline
 def _short_settled(st, tp, cycles_before, noisy_needed):
     """Short profile: 1 on the scan the phase has measured its cycles (SHORT_CYCLES, or
-    ``noisy_needed`` with noise, SHORT_CYCLES_NOISY_MIN for relay2; noise-free the newest two
-    periods within SHORT_PERIOD_TOL),
+    ``noisy_needed`` with noise, SHORT_CYCLES_RELAY2_NOISY for relay2; noise-free the newest
+    two periods within SHORT_PERIOD_TOL),
     -1 when the last cycle's mean relay output is off zero by more than DISTURBANCE_BIAS B (a
     load step). The period and first-harmonic amplitude, the means of all but the first
     cycle, are left in the detector's result slots. Cycles the detector finds converged
@@ -773,7 +776,7 @@ def phase_relay2(st, tp, pv, t, h):
     fault = _cycle(st, tp, z, _error_signal(st, pv), z, t, h, eps, noise, limit)
     if fault != 0:
         return _fail(st, fault)
-    short = _short_settled(st, tp, cycles_before, SHORT_CYCLES_NOISY_MIN)
+    short = _short_settled(st, tp, cycles_before, SHORT_CYCLES_RELAY2_NOISY)
     if short == -1:  # biased cycles: the integrator's own transient, or a load step
         if st.bias_recounts >= tp.max_disturbance_retries:
             return _fail(st, _named(st, h, ErrorId.LOAD_DISTURBANCE))

@@ -59,6 +59,7 @@ from autotuner.phases import (
     FILTER_TARGET,
     SHORT_CYCLES_NOISY,
     SHORT_CYCLES_NOISY_MIN,
+    SHORT_CYCLES_RELAY2_NOISY,
     _amplitude_dead_time,
     _fit_start,
     _step_fit_scan,
@@ -2299,8 +2300,8 @@ def test_short_noisy_relay2_ends_after_fewer_settling_cycles_than_relay1():
     # cycles still settling (their means known to worse than SHORT_SPREAD_TOL): relay1, whose
     # cycles the fit reads for the dead time, measures SHORT_CYCLES_NOISY of them; relay2,
     # whose low-frequency point the record fit takes from the whole record, ends at
-    # SHORT_CYCLES_NOISY_MIN, two cycles sooner (each a few % shorter than PERIOD, still
-    # settling)
+    # SHORT_CYCLES_RELAY2_NOISY, three cycles sooner (each a few % shorter than PERIOD,
+    # still settling)
     tp = params(profile="short")
     st1 = _cycle_state(noise_std=1e-9)
     nxt1, j1 = drive(phase_relay1, Phase.RELAY1, st1, tp,
@@ -2312,8 +2313,8 @@ def test_short_noisy_relay2_ends_after_fewer_settling_cycles_than_relay1():
 
     nxt2, j2 = drive(phase_relay2, Phase.RELAY2, st2, tp, pv2, 50_000)
     assert nxt1 == nxt2 == Phase.COMPUTE
-    cycles = SHORT_CYCLES_NOISY - SHORT_CYCLES_NOISY_MIN
-    assert 0.9 * cycles * PERIOD < (j1 - j2) * H < cycles * PERIOD
+    cycles = SHORT_CYCLES_NOISY - SHORT_CYCLES_RELAY2_NOISY
+    assert cycles == 3 and 0.9 * cycles * PERIOD < (j1 - j2) * H < cycles * PERIOD
 
 
 def test_relay1_cycling_on_the_sampling_is_a_too_coarse_sample_time():
