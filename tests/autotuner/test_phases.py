@@ -60,6 +60,7 @@ from autotuner.phases import (
     SHORT_CYCLES_NOISY,
     SHORT_CYCLES_NOISY_MIN,
     SHORT_CYCLES_RELAY2_NOISY,
+    SHORT_PERIOD_TOL,
     _amplitude_dead_time,
     _fit_start,
     _step_fit_scan,
@@ -2105,8 +2106,8 @@ def test_short_relay1_defers_the_second_experiment_after_two_agreeing_cycles():
 
 
 def test_short_relay1_waits_while_the_cycles_disagree():
-    # the period grows to 1.6 PERIOD a quarter into the third cycle: the second cycle
-    # (1.45 PERIOD) disagrees with the first by more than SHORT_PERIOD_TOL, the third agrees
+    # the period grows to 3 PERIOD a quarter into the third cycle: the second cycle
+    # (2.5 PERIOD) disagrees with the first by more than SHORT_PERIOD_TOL, the third agrees
     # with the second
     tp = params(profile="short")
     st = _cycle_state()
@@ -2116,12 +2117,13 @@ def test_short_relay1_waits_while_the_cycles_disagree():
         t = j * H
         if t < t_switch:
             return Y0 - AMP * math.sin(W * t)
-        return Y0 - AMP * math.sin(W * t_switch + W / 1.6 * (t - t_switch))
+        return Y0 - AMP * math.sin(W * t_switch + W / 3.0 * (t - t_switch))
 
+    assert (2.5 - 1.0) / 2.5 > SHORT_PERIOD_TOL > (3.0 - 2.5) / 3.0
     nxt, j = drive(phase_relay1, Phase.RELAY1, st, tp, pv, 50_000)
     assert nxt == Phase.COMPUTE
-    assert st[0]["period1_relay"] == pytest.approx((1.45 + 1.6) / 2.0 * PERIOD, rel=0.01)
-    assert j * H == pytest.approx((2.0 + 1.45 + 1.6) * PERIOD, abs=2.0 * H)
+    assert st[0]["period1_relay"] == pytest.approx((2.5 + 3.0) / 2.0 * PERIOD, rel=0.01)
+    assert j * H == pytest.approx((2.0 + 2.5 + 3.0) * PERIOD, abs=2.0 * H)
 
 
 def test_short_relay2_goes_to_compute_with_w2_from_the_relay():
