@@ -29,8 +29,8 @@ if str(ROOT) not in sys.path:
 from plant_sim.family import FAMILIES, plant_family  # noqa: E402
 from plant_sim.quality import sampled_step_response  # noqa: E402
 from plant_sim.reference import ultimate_period  # noqa: E402
+from tools.plant_family import INDEX_SLACK, LENGTH_P90_TU  # noqa: E402
 
-INDEX_SLACK = 0.01  # I_ar <= 2 I_best + this at 1 % noise (tools/plant_family.py)
 GAIN_ERROR_INDEX = 9.0  # I_ar of a gain error e is 9 e
 MAX_TARS = 50.0  # the longest step record searched [Tar]
 
@@ -56,7 +56,8 @@ def plant_bound(fp, noise: float, sigmas: float) -> tuple[float, float]:
     unit = sampled_step_response(p, n * h, n + 1)[1:] / (p.num[-1] / p.den[-1])
     # d/dc of s(delay + (t - delay)/c) at c = 1: the response stretched about its dead time
     ds = -np.gradient(unit, h) * np.clip(t - p.delay, 0.0, None)
-    meets = np.nonzero(GAIN_ERROR_INDEX * sigmas * gain_sd(unit, ds, noise) <= INDEX_SLACK)[0]
+    slack = INDEX_SLACK["noisy"]
+    meets = np.nonzero(GAIN_ERROR_INDEX * sigmas * gain_sd(unit, ds, noise) <= slack)[0]
     return (t[meets[0]] if len(meets) else np.inf) / tu, fp.tar / tu
 
 
@@ -78,12 +79,13 @@ def main(argv=None) -> int:
         return 2
     plants = plant_family(seed=args.seed)
     rows = [(fp.family, *plant_bound(fp, args.noise, args.sigmas)) for fp in plants]
-    lines = ["| family | plants | bound [Tu] med / p90 | Tar/Tu med / p90 | bound > 30 Tu |",
+    lines = ["| family | plants | bound [Tu] med / p90 | Tar/Tu med / p90 | "
+             f"bound > {LENGTH_P90_TU:g} Tu |",
              "|---|---|---|---|---|"]
     for fam in (*FAMILIES, None):
         sel = [r for r in rows if fam is None or r[0] == fam]
         bound = [r[1] for r in sel]
-        over = 100.0 * np.mean(np.asarray(bound) > 30.0)
+        over = 100.0 * np.mean(np.asarray(bound) > LENGTH_P90_TU)
         name = "**all**" if fam is None else fam
         lines.append(f"| {name} | {len(sel)} | {_percentiles(bound)} | "
                      f"{_percentiles([r[2] for r in sel])} | {over:.1f} % |")
