@@ -223,9 +223,9 @@ SHORT_SPREAD_TOL = 0.01
 known to this relative standard error (period and amplitude)."""
 SHORT_PERIOD_TOL = 0.5
 """Short profile, noise-free: the newest two periods agree to this (relative), else the phase
-measures more cycles (the refinement and the record fit take the rest; on the plant family
-0.2 measured a cycle more on 57 of 610 tests, a lag-dominant process's relay cycles shrinking
-slowly from the pretest's step, and left every model's index as it was)."""
+measures more cycles (the refinement and the record fit take the rest; on the plant family,
+against 0.2, it shortens 55 of 610 tests by a cycle, a lag-dominant process's relay cycles
+shrinking slowly from the pretest's step, and moves no model across the index target)."""
 SKIP_NOISE_RATIO = 1.1
 """Short profile: the second experiment is skipped when the record fit's mean square
 residual is at most this many times the noise floor (white noise and LSB; chi-square
