@@ -28,6 +28,7 @@ from .conditioning import (
     conditioned_reset,
     drift_named,
 )
+from .detectors import SS_N, SS_SUM
 from .enums import (
     N_CANDIDATES,
     N_PHASES,
@@ -40,9 +41,10 @@ from .enums import (
 )
 from .identify import THETA_CRITICAL_CAP, THETA_LIMIT_CYCLE
 from .jit import inline, jit
-from .oe_fit import OE_LIMIT, oe_record_reset, oe_record_sample
+from .oe_fit import OE_COUNT, OE_DECIM, OE_LIMIT, OE_N, OE_YSUM, oe_record_reset, oe_record_sample
 from .phases import run_phase, used_model
 from .pid import clip, pid_step, pid_track
+from .step_fit import REC_COUNT, REC_DECIM, REC_N, REC_SUM
 from .tuning import RULE_NAMES
 
 
@@ -120,6 +122,8 @@ def _start_test(st, tp, pp, ps, mode_request, sp):
     st.stale_count = 0
     st.pv_good = ps.pv_prev
     st.pv_slope = 0.0
+    st.bridge_scans = 0
+    st.bridge_error = 0.0
     st.disturbance_retries = 0
     st.u_bias = 0.0
     st.recommended_amplitude = np.nan
@@ -206,6 +210,8 @@ def _tuning_scan(st, tp, pp, ps, pv, sp, h):
     replaced, a drift removed)."""
     st.tune_scans += 1
     st.phase_scans += 1
+    if st.stale_count == 0 and 0 < st.bridge_scans <= BRIDGE_SCANS and st.phase < Phase.COMPUTE:
+        _correct_bridged(st)
     pv = conditioned(st, tp, pv, h)
     current = st.phase
     nxt = run_phase(st, tp, pv, st.tune_scans * h, h)
@@ -273,10 +279,48 @@ def _supervise(st, tp, pv, sp, mode_request, abort_edge, pv_fresh):
         return ErrorId.SETPOINT_CHANGED
     if st.phase > Phase.FREEZE and abs(pv - st.y0) > _pv_band(st, tp):
         return drift_named(st, ErrorId.PV_OUT_OF_BAND)
+    st.bridge_scans = st.stale_count
+    st.bridge_error = pv - (st.pv_good + st.pv_slope * (st.stale_count + 1))
     st.pv_slope = (pv - st.pv_good) / (st.stale_count + 1)
     st.pv_good = pv
     st.stale_count = 0
     return 0
+
+
+@inline
+def _correct_block_record(st, buf, info, count, decim, running_sum, running_n):
+    """Move the bridged scans before this fresh one in a record of block means (slots of
+    ``info``): their substitute continued the last slope, and this pv's departure from that
+    (st.bridge_error) puts on held scan i of n the share i (i+1) / ((n+1) (n+2)) that a
+    constant curvature gives it (its error then falls from second to third order in the
+    sample time). The newest scans are in the running block, the others in the closed
+    blocks before it."""
+    n = st.bridge_scans
+    d = max(1, int(info[decim]))
+    for back in range(n):
+        i = n - back
+        c = st.bridge_error * i * (i + 1) / ((n + 1) * (n + 2))
+        if back < info[running_n]:
+            info[running_sum] += c
+        else:
+            block = int(info[count]) - 1 - (back - int(info[running_n])) // d
+            if block >= 0:
+                buf[block] += c / d
+
+
+@inline
+def _correct_bridged(st):
+    """The first fresh scan after bridged ones corrects their substitutes in the whole-test
+    record, the step record and the pretest's running steady-state window (held scans of a
+    window already closed stay as they were fed): a noise-free pretest that extrapolates its
+    final value needs its window means to about 1e-5 of the step, and the record fit that
+    decides on the second experiment its blocks to 1e-4 of |K B|."""
+    _correct_block_record(st, st.oe_y, st.oe_info, OE_COUNT, OE_DECIM, OE_YSUM, OE_N)
+    _correct_block_record(st, st.record, st.record_info, REC_COUNT, REC_DECIM, REC_SUM, REC_N)
+    if st.phase == Phase.GAIN_PRETEST:
+        n = st.bridge_scans
+        for i in range(max(1, n - int(st.steady[SS_N]) + 1), n + 1):
+            st.steady[SS_SUM] += st.bridge_error * i * (i + 1) / ((n + 1) * (n + 2))
 
 
 @inline

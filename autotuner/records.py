@@ -106,6 +106,8 @@ TUNER_STATE = np.dtype(
         ("stale_count", "i8"),
         ("pv_good", "f8"),  # last fresh pv of the test [pv units]
         ("pv_slope", "f8"),  # its change per scan over the last fresh pair [pv units]
+        ("bridge_scans", "i8"),  # held scans right before this fresh one
+        ("bridge_error", "f8"),  # this fresh pv less their extrapolation [pv units]
         ("disturbance_retries", "i8"),
         ("recommended_amplitude", "f8"),  # relay amplitude for noise_ratio_max [cv]
         ("y0", "f8"),
