@@ -208,7 +208,8 @@ def steady_update(m, y, window, y_start, tol, noise, max_window=0.0, predict=0.0
     A response much slower than the window (successive changes shrink by less than
     SLOW_RATIO, or grow) doubles the window, up to ``max_window`` samples (0: never), so a lag
     far longer than the window is still seen to slow down (see _double_window for what the
-    doublings tell of an integrating or unstable process). The final value estimate is left
+    doublings tell of an integrating or unstable process); with ``predict``, only once
+    neither extrapolation below follows it. The final value estimate is left
     in m[SS_FINAL].
 
     ``predict`` > 0 (a share of the step) also counts as steady a response whose final value
@@ -273,7 +274,15 @@ def steady_update(m, y, window, y_start, tol, noise, max_window=0.0, predict=0.0
         return 1
     if abs(d1) > 10.0 * noise_floor and d1 * d2 > 0.0:
         r = d2 / d1
-        if r >= SLOW_RATIO and 2.0 * n_window <= max_window:
+        # predicting, the window doubles only when neither extrapolation follows the
+        # response: five windows with no pair of decaying modes in them, and no geometric
+        # final value that agrees with the window before's (an S-shaped onset accelerates
+        # before its two modes show, a first-order lag's series is exact at any window)
+        geometric = final_last - m[SS_FINAL_LAST]  # NaN unless both windows extrapolated
+        follows = abs(geometric) <= PREDICT_AGREEMENT * tol * step or math.isfinite(
+            m[SS_FINAL2_LAST])
+        blind = m[SS_COUNT] >= 5.0 and not follows
+        if r >= SLOW_RATIO and (predict == 0.0 or blind) and 2.0 * n_window <= max_window:
             _double_window(m, r, extreme)
     return 0
 

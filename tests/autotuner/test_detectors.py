@@ -635,3 +635,58 @@ def test_cycles_that_wander_quasi_periodically_converge_on_their_spread():
     m = _cycles(wander)
     assert m[CY_CONVERGED] == 1.0 and m[CY_N] >= 13
     assert m[CY_PERIOD] == pytest.approx(1.0, abs=0.005)
+
+
+@pytest.mark.parametrize("t1, t2", [(2.0, 1.0), (1.5, 1.5 * (1 - 1e-4)), (3.0, 0.3)])
+def test_an_s_shaped_onset_keeps_the_window_for_the_two_mode_extrapolation(t1, t2):
+    """A second-order lag's step seen through windows of a fifteenth of its residence time:
+    the accelerating onset (successive changes growing) does not double the window, so the
+    two-mode extrapolation has its five windows early and the final value is known to 1e-6
+    about when half the step has come (a doubled window needs five windows of the new
+    length first: 2.2 residence times)."""
+    from autotuner.detectors import SS_SCALE
+
+    def y(k):
+        t = k * H
+        return 1.0 - (t1 * math.exp(-t / t1) - t2 * math.exp(-t / t2)) / (t1 - t2)
+
+    window = (t1 + t2) / 15.0 / H
+    k, m = _first_predicted(y, 100_000, window, 1e-4, 0.5)
+    assert k is not None and m[SS_SCALE] == 1.0
+    assert m[SS_FINAL] == pytest.approx(1.0, abs=1e-6)
+    assert k * H < 1.2 * (t1 + t2)
+
+
+def test_a_lag_the_geometric_extrapolation_follows_keeps_its_window():
+    """A first-order lag of fifteen windows (ratio 0.936 per window): the geometric
+    extrapolation follows it, so it is predicted at the window length asked for, right after
+    half of the step has come."""
+    from autotuner.detectors import SS_SCALE
+
+    tau = 3.0
+    k, m = _first_predicted(lambda k: 1.0 - math.exp(-k * H / tau), 100_000,
+                            tau / 15.0 / H, 1e-4, 0.5)
+    assert k is not None and m[SS_SCALE] == 1.0
+    assert m[SS_FINAL] == pytest.approx(1.0, abs=1e-6)
+    assert 0.5 <= 1.0 - math.exp(-k * H / tau) < 0.6
+
+
+def test_a_response_neither_extrapolation_follows_still_doubles_the_window():
+    """A lead with a pair of lags that is barely complex, (4.207 s + 1) / (8.146 s^2 + 5.708 s
+    + 1): the step overshoots by 2 % and peaks after 120 s, where successive window means
+    agree as they would at steady state. Through windows of 0.105 s neither extrapolation
+    follows it (no pair of real decaying modes, and the geometric final values drift), so
+    the window doubles until the two-mode one does: the final value is predicted, and the
+    peak is never taken for it."""
+    import scipy.signal
+
+    from autotuner.detectors import SS_SCALE
+
+    _, ys = scipy.signal.step(([4.207, 1.0], [8.146, 5.708, 1.0]), T=np.arange(200_000) * H)
+    m = np.zeros(STEADY_SLOTS)
+    steady_reset(m)
+    verdict = next(r for r in (steady_update(m, float(v), 10.55, 0.0, 1e-4, 0.0, 1e9, 0.5)
+                               for v in ys) if r != 0)  # the pretest's first verdict
+    assert ys.max() > 1.02
+    assert verdict == 2 and m[SS_SCALE] > 1.0
+    assert m[SS_FINAL] == pytest.approx(1.0, abs=1e-6)

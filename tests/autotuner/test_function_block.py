@@ -38,13 +38,15 @@ def test_scan_equals_the_kernel_on_copies_of_the_records_through_a_test():
     records = [r.copy() for r in (fb.state, fb.tuner_params, fb.pid_params, fb.pid_state)]
     dp = discretize(PlantSpec.from_factored(2.0, (10.0, 2.0), delay=3.0), H)
     x_fb, x_k = dp.new_state(U0), dp.new_state(U0)
+    phases = set()
     for k in range(8_000):
         cv_fb = fb.scan(output(dp, x_fb), SP, Mode.AUTO, start=k >= 5, manual_value=U0)
         cv_k = scan_step(*records, output(dp, x_k), SP, Mode.AUTO, k >= 5, False, U0, True)
         assert cv_fb == cv_k, k
         advance(dp, x_fb, cv_fb)
         advance(dp, x_k, cv_k)
-    assert fb.phase >= Phase.RELAY1  # the test got past the pretest
+        phases.add(int(fb.phase))
+    assert Phase.RELAY1 in phases  # the test got past the pretest
     mine = (fb.state, fb.tuner_params, fb.pid_params, fb.pid_state)
     for facade, kernels in zip(mine, records, strict=True):
         assert facade.tobytes() == kernels.tobytes()

@@ -2,6 +2,7 @@
 thread, the block through the CAN adapter, frames from configs/autotuner.dbc."""
 
 import contextlib
+import functools
 import json
 import threading
 import time
@@ -13,7 +14,7 @@ import pytest
 
 can = pytest.importorskip("can")
 
-from autotuner.enums import ErrorId  # noqa: E402
+from autotuner.enums import ErrorId, Phase  # noqa: E402
 from plant_sim.model import discretize  # noqa: E402
 from scan_cycle import emulated_plant as emulator_module  # noqa: E402
 from scan_cycle.can.adapter import CanProcessIO, load_dbc  # noqa: E402
@@ -36,6 +37,15 @@ SLOW_SCAN = Path(__file__).resolve().parents[2] / "configs" / "plant1_slow_scan.
 FRAMES = protected_frames(load_dbc())
 U_ID, Y_ID, STATUS_ID = (FRAMES[n].frame_id for n in
                          ("ControllerOutput", "PlantMeasurement", "TunerStatus"))
+
+
+@functools.cache
+def relay_scan(path=SLOW_SCAN):
+    """The scan in the middle of the relay cycles of the config's test (lockstep over the
+    bus runs the simulation's scans)."""
+    phase = run_experiment(load_config(path), quality=False).trace.phase
+    scans = np.flatnonzero(phase == Phase.RELAY1)
+    return int(scans[len(scans) // 2])
 
 
 def bus(channel):
@@ -309,7 +319,7 @@ def test_the_emulator_compiles_before_it_sends_y0(monkeypatch, slow_scan_referen
 
 def test_emulator_stop_is_a_stale_input_fault_with_u0_restored():
     cfg = load_config(SLOW_SCAN)
-    x, io, _, _ = over_the_bus(cfg, timeout_s=0.05, stop_after=450)  # 90 s in: relay1 runs
+    x, io, _, _ = over_the_bus(cfg, timeout_s=0.05, stop_after=relay_scan())
     r = x.result
     assert r.status == "error" and r.error["code"] == ErrorId.STALE_INPUT
     assert x.trace.cv[-1] == pytest.approx(cfg.process.operating_point, abs=1e-9)
@@ -320,12 +330,12 @@ def test_emulator_stop_is_a_stale_input_fault_with_u0_restored():
 def test_a_bus_error_ends_the_test_through_the_block_with_io_fault(side):
     cfg = load_config(SLOW_SCAN)
     u0 = cfg.process.operating_point
-    # scan 450 of the test's 590, in the relay cycles (two receive calls a scan)
-    after = {"recv_after": 900} if side == "recv" else {"send_after": 450}
+    scan = relay_scan()  # in the relay cycles (two receive calls a scan)
+    after = {"recv_after": 2 * scan} if side == "recv" else {"send_after": scan}
     x, io, emulator, seen = over_the_bus(cfg, wrap=lambda b: FailingBus(b, **after), spy=True)
     r = x.result
     assert r.status == "error" and r.error["name"] == "io_fault"
-    assert len(x.trace) == 451 and x.trace.cv[-1] == pytest.approx(u0, abs=1e-12)
+    assert len(x.trace) == scan + 1 and x.trace.cv[-1] == pytest.approx(u0, abs=1e-12)
     assert x.trace.phase[-1] == 0 and not np.isnan(x.trace.cv).any()
     assert f"failed to {side}" in io.counters.fault.replace("receive", "recv")
     assert "Network is down" in io.counters.fault
@@ -400,7 +410,7 @@ def test_realtime_session_bus_error_is_an_io_fault():
 
 def test_stuck_alive_counter_is_a_stale_input_fault():
     cfg = load_config(SLOW_SCAN)
-    x, io, _, _ = over_the_bus(cfg, timeout_s=0.05, stuck_counter_after=430)
+    x, io, _, _ = over_the_bus(cfg, timeout_s=0.05, stuck_counter_after=relay_scan())
     assert x.result.error["code"] == ErrorId.STALE_INPUT
     assert io.counters.alive_repeated > cfg.tuner.stale_scans
     assert x.trace.cv[-1] == pytest.approx(cfg.process.operating_point, abs=1e-9)
@@ -408,9 +418,9 @@ def test_stuck_alive_counter_is_a_stale_input_fault():
 
 def test_dropped_frames_are_skipped_counters_and_held_scans():
     cfg = load_config(SLOW_SCAN)
-    x, io, _, _ = over_the_bus(cfg, timeout_s=0.05, drop_rate=0.02, seed=3)  # of ~1,250
+    x, io, _, _ = over_the_bus(cfg, timeout_s=0.05, drop_rate=0.02, seed=3)
     # every dropped frame is a skipped counter and a held (stale) scan
-    assert io.counters.stale_scans >= io.counters.alive_skipped > 10
+    assert io.counters.stale_scans >= io.counters.alive_skipped > 0.01 * len(x.trace)
     assert x.result.status == "done"
     assert x.result.model.T1 == pytest.approx(10.0, rel=0.01)
 
@@ -496,7 +506,8 @@ def test_cli_bus_log_is_written_whole_or_not_at_all(tmp_path, capsys):
 def test_cli_can_bus_fault_is_one_line_exit_1_with_the_outputs(tmp_path, capsys, monkeypatch):
     from scan_cycle.cli import main
 
-    _first_bus_fails(monkeypatch, recv_after=900)  # scan 450, in the relay cycles
+    scan = relay_scan()
+    _first_bus_fails(monkeypatch, recv_after=2 * scan)  # in the relay cycles
     paths = {k: tmp_path / n for k, n in (("json", "r.json"), ("trace", "t.csv"),
                                           ("log", "bus.asc"))}
     rc = main(["can", str(SLOW_SCAN), "--interface", "virtual", "--channel",
@@ -510,7 +521,7 @@ def test_cli_can_bus_fault_is_one_line_exit_1_with_the_outputs(tmp_path, capsys,
     assert d["status"] == "error" and d["error"]["name"] == "io_fault"
     assert "Network is down" in d["bus"]["fault"]
     rows = paths["trace"].read_text().splitlines()
-    assert len(rows) == 1 + 451
+    assert len(rows) == 1 + scan + 1
     frames = list(can.LogReader(str(paths["log"])))
     assert decoded(frames, U_ID)[-1]["U"] == pytest.approx(50.0, abs=1e-12)
 

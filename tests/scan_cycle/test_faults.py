@@ -111,7 +111,7 @@ def test_pv_out_of_band_configured_band_in_the_pretest():
 
 
 def test_pv_out_of_band_default_band_after_the_pretest():
-    fb, before, cvs = run(when=in_phase(Phase.DEAD_TIME, 0.5), pv=lambda y: y + 1.0)
+    fb, before, cvs = run(when=in_phase(Phase.RELAY1, 0.5), pv=lambda y: y + 1.0)
     assert_aborted(fb, before, cvs, ErrorId.PV_OUT_OF_BAND)
 
 
@@ -132,9 +132,17 @@ def test_no_steady_state():
 
 
 def test_no_response():
-    tuner = TunerSettings(sample_time=H, relay_amplitude=0.1, dead_time_timeout=1.0)
+    # the falling edge's timer (the paper profile: a converged pretest) waits 1 s of the 3 s
+    tuner = TunerSettings(sample_time=H, relay_amplitude=0.1, dead_time_timeout=1.0,
+                          profile="paper")
     fb, before, cvs = run(tuner)
     assert_aborted(fb, before, cvs, ErrorId.NO_RESPONSE)
+    assert fb.state[0]["phase_end"][Phase.GAIN_PRETEST] > 0.0  # the pretest saw the step
+    # the rising step's (the short profile's dead time when it extrapolated the final value)
+    tuner = TunerSettings(sample_time=H, relay_amplitude=0.1, pretest_timeout=2.0)
+    fb, before, cvs = run(tuner)
+    assert_aborted(fb, before, cvs, ErrorId.NO_RESPONSE)
+    assert fb.state[0]["response_scans"] == 0
 
 
 def test_no_oscillation_when_the_sensor_freezes():

@@ -4,6 +4,7 @@ test without noise, and a noisy one with a load step that ends in a fault)."""
 import numpy as np
 import pytest
 
+from autotuner.enums import Phase
 from scan_cycle.config import parse_config
 from scan_cycle.experiment import run_experiment
 
@@ -49,7 +50,8 @@ def test_stepped_equals_jitted(text, status):
     fast = run_experiment(cfg, quality=False)
     assert fast.result.status == status
     slow = run_experiment(cfg, stepped=True, quality=False)
-    assert len(fast.trace) == len(slow.trace) > 10_000
+    assert len(fast.trace) == len(slow.trace)
+    assert Phase.RELAY1 in set(fast.trace.phase)  # through the relay cycles
     for name in ("pv", "cv", "phase"):
         np.testing.assert_array_equal(getattr(fast.trace, name), getattr(slow.trace, name))
     assert fast.result == slow.result
