@@ -125,6 +125,43 @@ def test_stale_input():
     assert fb.busy and fb.phase == Phase.RELAY1
 
 
+def _phases_with_lost_pv(drop, seed, h=0.2):
+    """Plant 1 at a scan of h, a share ``drop`` of the pv scans lost (held); the phases
+    entered, with their first scans, and the block."""
+    rng = np.random.default_rng(seed)
+    fb = FunctionBlock(TunerSettings(sample_time=h, relay_amplitude=0.1), PID)
+    fb.settle(U0, PLANT1.gain * U0)
+    sim = SimulatedProcess(discretize(PLANT1, h), U0, np.zeros(0), 10**9, 0.0)
+    phases = [(0, Phase.IDLE)]
+    for k in range(20_000):
+        y, _ = sim.read()
+        fresh = k <= 10 or rng.random() >= drop
+        sim.write(fb.scan(y, PLANT1.gain * U0, Mode.AUTO, start=k >= 10, manual_value=U0,
+                          pv_fresh=fresh))
+        if fb.phase != phases[-1][1]:
+            phases.append((k, fb.phase))
+        if k > 10 and not fb.busy:
+            break
+    return phases, fb
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_lost_pv_scans_leave_a_noise_free_test_as_it_was(seed):
+    """2 % of the pv lost: the next fresh pv corrects the held scans' substitutes, so the
+    pretest ends on its extrapolated final value at the same scan and the record fit still
+    finds no need for the second experiment (uncorrected: 191-239 pretest scans against 111,
+    and two of these three tests ran it)."""
+    clean, _ = _phases_with_lost_pv(0.0, seed)
+    lossy, fb = _phases_with_lost_pv(0.02, seed)
+    assert fb.done
+    assert [p for _, p in lossy[:5]] == [p for _, p in clean[:5]]  # to relay1
+    assert lossy[3][0] == clean[3][0]  # the pretest's end
+    assert Phase.RELAY2 not in [p for _, p in lossy]
+    m = fb.result().model
+    assert m.K == pytest.approx(2.0, rel=1e-5) and m.theta == pytest.approx(3.0, abs=1e-3)
+    assert m.T1 == pytest.approx(10.0, rel=1e-3) and m.T2 == pytest.approx(2.0, rel=1e-3)
+
+
 def test_no_steady_state():
     tuner = TunerSettings(sample_time=H, relay_amplitude=0.1, pretest_timeout=20.0)
     fb, before, cvs = run(tuner)
