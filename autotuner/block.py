@@ -288,18 +288,25 @@ def _supervise(st, tp, pv, sp, mode_request, abort_edge, pv_fresh):
 
 
 @inline
+def _bridged_error(st, i):
+    """What held scan i (1 to n) of the n bridged ones before this fresh scan was off [pv
+    units]: their substitute continued the last slope, and this pv's departure from that
+    (st.bridge_error) puts on scan i the share i (i+1) / ((n+1) (n+2)) that a constant
+    curvature gives it (its error then falls from second to third order in the sample
+    time)."""
+    n = st.bridge_scans
+    return st.bridge_error * i * (i + 1) / ((n + 1) * (n + 2))
+
+
+@inline
 def _correct_block_record(st, buf, info, count, decim, running_sum, running_n):
-    """Move the bridged scans before this fresh one in a record of block means (slots of
-    ``info``): their substitute continued the last slope, and this pv's departure from that
-    (st.bridge_error) puts on held scan i of n the share i (i+1) / ((n+1) (n+2)) that a
-    constant curvature gives it (its error then falls from second to third order in the
-    sample time). The newest scans are in the running block, the others in the closed
-    blocks before it."""
+    """Correct the bridged scans before this fresh one in a record of block means (slots of
+    ``info``): the newest are in the running block, the others in the closed blocks before
+    it."""
     n = st.bridge_scans
     d = max(1, int(info[decim]))
     for back in range(n):
-        i = n - back
-        c = st.bridge_error * i * (i + 1) / ((n + 1) * (n + 2))
+        c = _bridged_error(st, n - back)
         if back < info[running_n]:
             info[running_sum] += c
         else:
@@ -320,7 +327,7 @@ def _correct_bridged(st):
     if st.phase == Phase.GAIN_PRETEST:
         n = st.bridge_scans
         for i in range(max(1, n - int(st.steady[SS_N]) + 1), n + 1):
-            st.steady[SS_SUM] += st.bridge_error * i * (i + 1) / ((n + 1) * (n + 2))
+            st.steady[SS_SUM] += _bridged_error(st, i)
 
 
 @inline
