@@ -6,8 +6,8 @@ Measures: scans per second of the jitted simulation loop with the whole function
 plant 1 with and without the trace, and plant 4: five lags and a lead, 5 states); the jitted
 and the plain-Python loop (the same code with numba's JIT disabled, in a subprocess) timed on
 the same work, and their ratio: a whole short experiment (plant 1 at a 0.2 s scan,
-configs/plant1_slow_scan.toml: every phase, the refinement and the record fit included) and the
-first 20,000 scans of plant 1 at 0.01 s (freeze and pretest); the wall time of one whole
+configs/plant1_slow_scan.toml: the short profile's phases and the record fit) and the first
+20,000 scans of plant 1 at 0.01 s (its whole test when that is shorter); the wall time of one whole
 plant-1 experiment after warm-up; `autotune run` wall time with a cold numba cache (each of
 ``--cold`` runs in a new empty cache, and their median) and a warm one, and its peak memory;
 the wall time of `autotune sweep configs/sweep_plant1_noise.toml` (10,000 noisy plant-1
@@ -45,7 +45,7 @@ os.environ["OPENBLAS_NUM_THREADS"] = "1"  # before numpy and scipy load OpenBLAS
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
 REFERENCE_SCANS = 20_000
-SHORT_EXPERIMENT = CONFIGS / "plant1_slow_scan.toml"  # plant 1 at h = 0.2 s, ~5,500 scans
+SHORT_EXPERIMENT = CONFIGS / "plant1_slow_scan.toml"  # plant 1 at h = 0.2 s
 SWEEP_SPEC = CONFIGS / "sweep_plant1_noise.toml"
 BENCHMARKS_MD = ROOT / "docs" / "benchmarks.md"
 
@@ -188,7 +188,7 @@ def main() -> None:
         (f"jitted loop, plant 4 (5 states, {n4} scans)", f"{rate4 / 1e6:.2f} M scans/s"),
     ]
     for label, w in ((f"whole plant-1 experiment at h = 0.2 s ({short['scans']} scans)", short),
-                     (f"plant 1, first {first['scans']} scans (freeze, pretest)", first)):
+                     (f"plant 1 at h = 0.01 s, first {first['scans']} scans", first)):
         rows += [
             (f"{label}: jitted", f"{1e3 * w['jitted']:.2f} ms "
                                  f"({w['scans'] / w['jitted'] / 1e6:.2f} M scans/s)"),
