@@ -6,9 +6,10 @@ import math
 import numpy as np
 import pytest
 
-from autotuner.block import scan_step
+from autotuner.block import _correct_block_record, scan_step
 from autotuner.enums import Candidate, ErrorId, Mode, Phase, WarningBit
 from autotuner.identify import time_constants
+from autotuner.oe_fit import OE_COUNT, OE_DECIM, OE_N, OE_YSUM, oe_record_reset, oe_record_sample
 from autotuner.records import PID_STATE, TUNER_STATE, new_record
 from autotuner.result import THETA_SOURCES
 from autotuner.settings import PidSettings, TunerSettings
@@ -663,3 +664,46 @@ def test_high_order_warning_says_what_theta_source_says(gain, lags, delay, h):
     from_rule = THETA_SOURCES[s["theta_source"]] in ("limit_cycle", "critical_cap")
     assert bool(s["warnings"] & WarningBit.HIGH_ORDER) == from_rule
     assert from_rule == (len(lags) > 2)
+
+
+# --- held scans ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("decim", [1, 2, 4])
+@pytest.mark.parametrize("held", [1, 3, 10])
+@pytest.mark.parametrize("offset", [0, 1, 3])
+def test_held_scans_are_corrected_exactly_under_a_constant_curvature(decim, held, offset):
+    """pv = 1 + 0.3 k - 0.02 k^2 at scan k; the held scans' substitutes continue the last
+    slope; the next fresh pv's correction gives the block record of the true pv, in the
+    running block and in the closed ones."""
+    def pv(k):
+        return 1.0 + 0.3 * k - 0.02 * k * k
+
+    last_fresh = 20 + offset
+    records = []
+    for substitute in (True, False):
+        st = new_record(TUNER_STATE)[0]
+        oe_record_reset(st.oe_info)
+        st.oe_info[OE_DECIM] = decim
+        for k in range(last_fresh + held + 1):  # up to the scan before the fresh one
+            y = pv(k)
+            if substitute and k > last_fresh:  # held: the last fresh pv along its last slope
+                y = pv(last_fresh) + (pv(last_fresh) - pv(last_fresh - 1)) * (k - last_fresh)
+            oe_record_sample(st.oe_u, st.oe_y, st.oe_info, 0.0, y)
+        records.append(st)
+    held_st, true_st = records
+    fresh = pv(last_fresh + held + 1)
+    slope = pv(last_fresh) - pv(last_fresh - 1)
+    held_st.bridge_scans = held
+    held_st.bridge_error = fresh - (pv(last_fresh) + slope * (held + 1))
+    assert held_st.bridge_error != 0.0
+    n = int(true_st.oe_info[OE_COUNT])
+
+    def off():
+        return (np.abs(held_st.oe_y[:n] - true_st.oe_y[:n]).max()
+                + abs(held_st.oe_info[OE_YSUM] - true_st.oe_info[OE_YSUM]))
+
+    assert off() > 1e-6  # the substitutes were off
+    _correct_block_record(held_st, held_st.oe_y, held_st.oe_info, OE_COUNT, OE_DECIM,
+                          OE_YSUM, OE_N)
+    assert off() < 1e-12
