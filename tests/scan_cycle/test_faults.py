@@ -24,9 +24,9 @@ class Faulty:
     """A simulated process with a fault switched on when ``when(fb)`` first holds."""
 
     def __init__(self, fb, plant=PLANT1, noise=None, when=None, pv=None, fresh=True,
-                 load=0.0):
+                 load=0.0, h=H):
         self.fb = fb
-        self.sim = SimulatedProcess(discretize(plant, H), U0, np.zeros(0) if noise is None
+        self.sim = SimulatedProcess(discretize(plant, h), U0, np.zeros(0) if noise is None
                                     else noise, 10**9, 0.0)
         self.when = when or (lambda fb: False)
         self.pv = pv
@@ -39,7 +39,8 @@ class Faulty:
         self.active = self.active or self.when(self.fb)
         if not self.active:
             return y, True
-        return (self.pv(y) if self.pv else y), self.fresh
+        fresh = self.fresh() if callable(self.fresh) else self.fresh
+        return (self.pv(y) if self.pv else y), fresh
 
     def write(self, cv):
         self.sim.write(cv + (self.load if self.active else 0.0))
@@ -52,11 +53,12 @@ def run(tuner=None, max_scans=300_000, sp=None, mode=lambda fb, k: Mode.AUTO,
         abort=lambda fb, k: False, plant=PLANT1, **fault):
     """A whole test from a loop settled at U0 (setpoint K*U0); returns the block, the PID
     settings before the test and the outputs."""
+    h = tuner.sample_time if tuner else H
     fb = FunctionBlock(tuner or TunerSettings(sample_time=H, relay_amplitude=0.1), PID)
     sp0 = plant.gain * U0
     sp = sp or (lambda fb, k: sp0)
     fb.settle(U0, sp0)
-    process = Faulty(fb, plant=plant, **fault)
+    process = Faulty(fb, plant=plant, h=h, **fault)
     before = fb.pid_settings
     cvs = []
     for k in range(max_scans):
@@ -125,39 +127,27 @@ def test_stale_input():
     assert fb.busy and fb.phase == Phase.RELAY1
 
 
-def _phases_with_lost_pv(drop, seed, h=0.2):
-    """Plant 1 at a scan of h, a share ``drop`` of the pv scans lost (held); the phases
-    entered, with their first scans, and the block."""
-    rng = np.random.default_rng(seed)
-    fb = FunctionBlock(TunerSettings(sample_time=h, relay_amplitude=0.1), PID)
-    fb.settle(U0, PLANT1.gain * U0)
-    sim = SimulatedProcess(discretize(PLANT1, h), U0, np.zeros(0), 10**9, 0.0)
-    phases = [(0, Phase.IDLE)]
-    for k in range(20_000):
-        y, _ = sim.read()
-        fresh = k <= 10 or rng.random() >= drop
-        sim.write(fb.scan(y, PLANT1.gain * U0, Mode.AUTO, start=k >= 10, manual_value=U0,
-                          pv_fresh=fresh))
-        if fb.phase != phases[-1][1]:
-            phases.append((k, fb.phase))
-        if k > 10 and not fb.busy:
-            break
-    return phases, fb
-
-
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_lost_pv_scans_leave_a_noise_free_test_as_it_was(seed):
-    """2 % of the pv lost: the next fresh pv corrects the held scans' substitutes, so the
-    pretest ends on its extrapolated final value at the same scan and the record fit still
-    finds no need for the second experiment (uncorrected: 191-239 pretest scans against 111,
-    and two of these three tests ran it)."""
-    clean, _ = _phases_with_lost_pv(0.0, seed)
-    lossy, fb = _phases_with_lost_pv(0.02, seed)
-    assert fb.done
-    assert [p for _, p in lossy[:5]] == [p for _, p in clean[:5]]  # to relay1
-    assert lossy[3][0] == clean[3][0]  # the pretest's end
-    assert Phase.RELAY2 not in [p for _, p in lossy]
-    m = fb.result().model
+    """Plant 1 at a 0.2 s scan, 2 % of the pv lost through the test: the next fresh pv
+    corrects the held scans' substitutes, so the pretest ends on its extrapolated final
+    value at the same time and the record fit still finds no need for the second
+    experiment (uncorrected, the pretest ends 48-58 s into the test against 32 s)."""
+    tuner = TunerSettings(sample_time=0.2, relay_amplitude=0.1)
+    rng = np.random.default_rng(seed)
+    lost = []
+
+    def fresh():
+        lost.append(rng.random() < 0.02)
+        return not lost[-1]
+
+    clean, _, _ = run(tuner)
+    lossy, _, cvs = run(tuner, when=lambda fb: fb.busy, fresh=fresh)
+    assert lossy.done and sum(lost) > 0.01 * len(cvs)
+    ends = [fb.state[0]["phase_end"][Phase.GAIN_PRETEST] for fb in (clean, lossy)]
+    assert ends[1] == ends[0]
+    assert math.isnan(lossy.state[0]["phase_start"][Phase.RELAY2])  # no second experiment
+    m = lossy.result().model
     assert m.K == pytest.approx(2.0, rel=1e-5) and m.theta == pytest.approx(3.0, abs=1e-3)
     assert m.T1 == pytest.approx(10.0, rel=1e-3) and m.T2 == pytest.approx(2.0, rel=1e-3)
 
