@@ -70,6 +70,7 @@ def _clear_results(st):
     st.K = st.K_pretest = st.K_pretest_se = st.dead_time = st.limit_cycle_delay = nan
     st.K_gain_model = st.fit_sse_free = nan
     st.gain_from_model = st.step_approx = 0
+    st.floored[:] = nan
     st.amplitude1 = st.Ku1 = st.period1_relay = st.period1 = st.omega1 = nan
     st.amplitude2 = st.Ku2 = st.period2_relay = st.period2 = st.omega2 = nan
     st.slope1 = st.slope2 = nan
@@ -174,6 +175,7 @@ def _clear_model(st):
     st.new_kp = st.new_ti = st.new_td = st.ms_model = st.detune = nan
     st.form = st.rform = st.refined = st.fform = st.fitted = st.gain_from_model = 0
     st.step_approx = 0
+    st.floored[:] = nan
     for i in range(N_CANDIDATES):
         st.cand_fit[i] = nan
 

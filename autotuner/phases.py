@@ -197,6 +197,8 @@ NOISE_FREE_EXACT = 1e-9
 NOISE_FREE_GAIN_MODEL_TOL = 0.01
 """Noise-free, the gain model's fit has converged when a step lowers the residual by at
 most this share of the record fit's: against NOISE_FREE_GAIN_MODEL_SHARE, nothing."""
+FLOOR_HELD = 1e-6
+"""A step fit's dead time within this share of the floor is held there."""
 STEP_FIT_MAX_RESIDUAL = 0.1
 """The SOPDT fit to the gain model's step is used only when it leaves at most this share of
 the step's sum of squares (a fit that did not converge to the step's shape is no model)."""
@@ -1258,8 +1260,10 @@ def _start_step_fit(st, h):
 @inline
 def _step_fit_scan(st, tp):
     """STEP_FIT_STEPS steps of the step fit; once done, its model is the record fit's (the
-    gain model's gain kept) when it follows the step (STEP_FIT_MAX_RESIDUAL); returns 1 when
-    done."""
+    gain model's gain kept) when it follows the step (STEP_FIT_MAX_RESIDUAL). A fit held at
+    the dead-time floor (_theta_floor) then fits again without it (fit_stage 6): a lead's
+    step is approximated better by a shorter dead time, and the floored model stays the
+    alternative the tuning is checked on (st.floored, phase_tune). Returns 1 when done."""
     sf = st.step_fit
     for _ in range(STEP_FIT_STEPS):
         if oe_fit_step(sf, st.step_u, st.step_y, st.step_info, st.step_dt, False, 1.0,
@@ -1267,10 +1271,21 @@ def _step_fit_scan(st, tp):
             break
     if sf[FIT_DONE] == 0.0:
         return 0
-    if sf[FIT_SSE] <= STEP_FIT_MAX_RESIDUAL * sf[FIT_SST] and sf[FIT_THETA] >= 0.0:
-        st.ftheta, st.fa, st.fb = sf[FIT_THETA], math.exp(sf[FIT_LNA]), math.exp(sf[FIT_LNB])
-        st.fform = model_form(st.fa, st.fb)
+    theta, a, b = sf[FIT_THETA], math.exp(sf[FIT_LNA]), math.exp(sf[FIT_LNB])
+    if sf[FIT_SSE] <= STEP_FIT_MAX_RESIDUAL * sf[FIT_SST] and theta >= 0.0:
+        if st.fit_stage == 6 and not theta < st.floored[0]:
+            return 1  # no shorter dead time: the floored model stands
+        st.ftheta, st.fa, st.fb = theta, a, b
+        st.fform = model_form(a, b)
         st.step_approx = 1
+        floor = _theta_floor(st)
+        if st.fit_stage == 5 and floor > 0.0 and theta <= floor * (1.0 + FLOOR_HELD):
+            st.floored[0], st.floored[1], st.floored[2] = theta, a, b
+            st.fit_stage = 6
+            if oe_fit_start(sf, theta, a, b, st.step_u, st.step_y, st.step_info,
+                            st.step_dt, False, 1.0, 0.0) == 1:
+                return 0
+            st.floored[:] = math.nan
     return 1
 
 
@@ -1293,7 +1308,7 @@ def phase_fit(st, tp, pv, t, h):
     deferred record), the gain held at the pretest's exact one, and the gain model's shape is
     taken when it explains the record beyond the SOPDT form (_gain_model_explains_more)."""
     st.relay_out = 0.0
-    if st.phase_scans > 1 and st.fit_stage == 5:
+    if st.phase_scans > 1 and st.fit_stage >= 5:
         if _step_fit_scan(st, tp) == 0:
             return Phase.FIT
         return _choose_model(st, tp, t, h)
@@ -1473,10 +1488,13 @@ def phase_tune(st, tp, pv, t, h):
     K, theta, a, b, _ = used_model(st, tp)
     Tu = 2.0 * math.pi / st.omega1
     theta_alt, a_alt, b_alt = _lag_as_dead_time(st, theta, a, b)
+    if st.model_used == Candidate.RECORD_FIT and st.floored[0] > theta:
+        theta_alt, a_alt, b_alt = st.floored[0], st.floored[1], st.floored[2]
     scale = measured_gain_scale(K, a, b, st.Ku1, st.omega1)
+    scale_alt = measured_gain_scale(K, a_alt, b_alt, st.Ku1, st.omega1)
     st.new_kp, st.new_ti, st.new_td, st.ms_model, st.detune = robust_tune(
         tp.rule, K, theta, a, b, tp.tau_c, st.Ku1, Tu, st.deriv_filter, h, tp.ms_max,
-        theta_alt, a_alt, b_alt, scale)
+        theta_alt, a_alt, b_alt, scale, scale_alt)
     if not (math.isfinite(st.new_kp) and math.isfinite(st.new_ti) and math.isfinite(st.new_td)):
         return _fail(st, ErrorId.MEASUREMENTS_INCONSISTENT)
     fault = _sampling_check(st, tp, theta, a, b, h)

@@ -220,7 +220,7 @@ TUNER_STATE = np.dtype(
         ("fitted", "i8"),  # 1: the record fit gave a model
         ("fit_stage", "i8"),  # 0: the fit with the pretest's gain, 1: with the gain fitted,
         # 2, 3: the gain model's fit from its first and second start, 4: with its further
-        # lag, 5: the fit of its step
+        # lag, 5: the fit of its step, 6: the same without the dead-time floor
         ("gain_fit_kept", "f8", (FIT_SLOTS,)),  # the best gain model fitted before this one
         ("fit_sse_free", "f8"),  # the record fit's residual with its gain free [pv^2]
         ("K_gain_model", "f8"),  # the gain model's gain (NaN: not fitted)
@@ -232,6 +232,8 @@ TUNER_STATE = np.dtype(
         ("step_fit", "f8", (FIT_SLOTS,)),
         ("step_dt", "f8"),  # its block length [s]
         ("step_approx", "i8"),  # 1: the record fit's model is that approximation
+        ("floored", "f8", (3,)),  # noise-free: (theta, a, b) of that approximation with the
+        # measured dead time as its floor, when the one without a floor answers sooner
         ("fit_sse_held", "f8"),  # that fit's residual over the freeze and pretest [pv^2]
         ("cand_fit", "f8", (N_CANDIDATES,)),  # each candidate's fit on the record [%]
         ("model_used", "i8"),  # the candidate tuned from (autotuner.enums.Candidate)

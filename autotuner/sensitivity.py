@@ -148,14 +148,15 @@ def measured_gain_scale(K, a, b, Ku, w):
 
 @jit
 def robust_tune(rule, K, theta, a, b, tau_c, Ku, Tu, n_filter, h, ms_max, theta_alt=math.nan,
-                a_alt=math.nan, b_alt=math.nan, gain_scale=1.0):
+                a_alt=math.nan, b_alt=math.nan, gain_scale=1.0, gain_scale_alt=1.0):
     """(Kp, Ti [s], Td [s], Ms, detune): the rule's settings (autotuner.tuning.tune), detuned
     until model_ms <= ms_max, on the model, when theta_alt is finite also on the alternative
     (K, theta_alt, a_alt, b_alt) the record does not tell apart from it, and when gain_scale
-    > 1 also on the model with its gain raised by that factor (measured_gain_scale); Ms is
-    the largest of them. simc and imc raise the closed-loop time constant from tau_c
-    (theta when tau_c <= 0, at least one scan h: the loop cannot close faster than it
-    samples, and a dead time rounded to 1e-17 s would start it at no speed), zn and amigo
+    (gain_scale_alt) > 1 also on the model (the alternative) with its gain raised by that
+    factor (measured_gain_scale); Ms is the largest of them. simc and imc raise the
+    closed-loop time constant from tau_c (theta when tau_c <= 0, at least one scan h: the
+    loop cannot close faster than it samples, and a dead time rounded to 1e-17 s would start
+    it at no speed), zn and amigo
     divide Kp and multiply Ti by the same factor; detune is that factor (1.0: the rule's own
     settings), in steps of DETUNE_STEP. After DETUNE_STEPS steps without meeting ms_max: the
     last (most detuned) settings and their Ms. Non-finite settings from the rule: nan."""
@@ -175,6 +176,9 @@ def robust_tune(rule, K, theta, a, b, tau_c, Ku, Tu, n_filter, h, ms_max, theta_
         ms = model_ms(K, theta, a, b, kp, ti, td, n_filter, h)
         if math.isfinite(theta_alt):
             ms = max(ms, model_ms(K, theta_alt, a_alt, b_alt, kp, ti, td, n_filter, h))
+            if gain_scale_alt > 1.0:
+                ms = max(ms, model_ms(K * gain_scale_alt, theta_alt, a_alt, b_alt, kp, ti,
+                                      td, n_filter, h))
         if gain_scale > 1.0:
             ms = max(ms, model_ms(K * gain_scale, theta, a, b, kp, ti, td, n_filter, h))
         if ms <= ms_max:

@@ -1822,6 +1822,31 @@ def test_the_gain_models_step_approximation_is_tuned_from(noise_std):
     assert ar_index(ref, s["fK"], s["ftheta"], s["fa"], s["fb"]) <= 1.5 * best
 
 
+def test_a_leads_step_approximation_fits_below_the_measured_dead_time():
+    """Two lags of 4 s, a zero at 1 s and 0.3 s of dead time, noise-free: the SOPDT that
+    follows the step best has no dead time, and the step fit held at the measured 0.3 s
+    leaves twice its index. Held at that floor, the step fit fits again without it (1.5
+    times the best index); the floored model is kept as the alternative the tuning is
+    checked on."""
+    from plant_sim.reference import ar_index, ar_reference, best_sopdt
+
+    spec = PlantSpec.from_factored(2.0, (4.0, 4.0), (1.0,), 0.3)
+    n = 60000
+    st = _oe_state((2.0, 0.0, 0.0, 0.0), n, spec=spec, K=2.0, plant_sign=1.0, theta=0.3,
+                   dead_time=0.3, a=16.0, b=8.5, form=ModelForm.OVERDAMPED, omega1=0.5,
+                   Tm=4.0, theta_c=0.3, edge_scan=n // 4 - 1)
+    _fit_to_tune(st, params(), max_scans=600)
+    s = st[0]
+    assert s["step_approx"] == 1 and s["model_used"] == Candidate.RECORD_FIT
+    assert s["floored"][0] == pytest.approx(0.3, rel=1e-6)  # held at the floor
+    assert s["ftheta"] < 0.1
+    ref = ar_reference(spec)
+    best = best_sopdt(spec, ref)["I"]
+    index = ar_index(ref, s["fK"], s["ftheta"], s["fa"], s["fb"])
+    assert index <= 1.5 * best
+    assert index < 0.8 * ar_index(ref, 2.0, *s["floored"])
+
+
 def test_noise_free_fit_of_an_sopdt_record_takes_no_gain_model():
     """Noise-free, the record fit of an SOPDT record is exact: the gain model (its gain held
     at the pretest's) cannot halve its residual and is not taken."""

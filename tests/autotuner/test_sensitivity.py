@@ -228,3 +228,27 @@ def test_detuning_also_holds_on_the_model_raised_to_the_gain_relay_1_measured():
     assert model_ms(K, theta, a, b, *both[:3], N, h) <= both[3]
     true = loop_robustness(plant.num, plant.den, plant.delay + 0.5 * h, *both[:3], N)
     assert true["stable"] and true["Ms"] <= 2.0
+
+
+def test_detuning_holds_on_the_alternative_raised_to_the_gain_relay_1_measured():
+    # the same lead, its step approximation fitted without the dead-time floor (theta 0) and
+    # the floored fit as the alternative (theta 0.122 s): the model without dead time allows
+    # any gain, the alternative at its own fitted gain lets the process's loop reach Ms 40;
+    # met also on the alternative raised to the gain relay 1 measured, it stays below 2
+    plant = PlantSpec(num=(-0.1315186457777801, -0.11022053712416305),
+                      den=(23.236051174468916, 9.640757475316743, 1.0), delay=0.12188957)
+    K, h = -0.11022053712, 0.024377914
+    ku, w1 = 2470.07, 10.8631
+    tu = 2.0 * math.pi / w1
+    model, alt = (0.0, 13.4441, 8.79262), (0.12188957, 12.3182, 8.70059)
+    scale = measured_gain_scale(K, *model[1:], ku, w1)
+    scale_alt = measured_gain_scale(K, *alt[1:], ku, w1)
+    assert scale_alt == pytest.approx(4.3, abs=0.1)
+    plain = robust_tune(RULE_SIMC, K, *model, 0.0, ku, tu, N, h, 1.8, *alt, scale)
+    true = loop_robustness(plant.num, plant.den, plant.delay + 0.5 * h, *plain[:3], N)
+    assert plain[3] <= 1.8 and true["Ms"] > 10.0
+    both = robust_tune(RULE_SIMC, K, *model, 0.0, ku, tu, N, h, 1.8, *alt, scale, scale_alt)
+    assert both[4] > plain[4]
+    assert model_ms(K * scale_alt, *alt, *both[:3], N, h) <= both[3] <= 1.8
+    true = loop_robustness(plant.num, plant.den, plant.delay + 0.5 * h, *both[:3], N)
+    assert true["stable"] and true["Ms"] <= 2.0

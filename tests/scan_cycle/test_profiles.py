@@ -130,18 +130,20 @@ def test_pv_excursion_stays_within_the_pretest_step(runs, n):
     assert excursion <= kb * (1.0 + 1e-6)
 
 
-def test_a_model_never_answers_before_the_measured_dead_time():
+def test_a_lead_model_below_the_measured_dead_time_is_tuned_on_the_floored_one_too():
     # lhp_zero-19 of the plant family, (2.65 s + 1) e^-2.03 s / ((14.5 s + 1)(8.3 s + 1))
     # over its gain: its best step approximation has a dead time of 0.28 s, and a PID tuned
-    # from that model is unstable on the process. The record fit keeps the measured dead time
-    # as its floor.
+    # from that model alone is unstable on the process. The step approximation fitted below
+    # the measured dead time is the model (within the index target, against 0.034 held at
+    # the floor), and the settings also meet ms_max on the floored fit.
     from plant_sim.family import plant_family
     from scan_cycle.sweep.family import plant_rows
 
     fp = next(p for p in plant_family(1) if p.name == "lhp_zero-19")
     (row,) = plant_rows(fp, (0.0,))
     assert row["status"] == "done", row["error"]
-    assert row["theta"] >= 0.98 * fp.plant.delay
+    assert row["theta"] < 0.5 * fp.plant.delay
+    assert row["I_ar"] <= 2.0 * row["I_best"] + 0.005
     assert row["stable"] is True and row["Ms"] <= 2.0
 
 
