@@ -1490,6 +1490,7 @@ def phase_tune(st, tp, pv, t, h):
     theta_alt, a_alt, b_alt = _lag_as_dead_time(st, theta, a, b)
     if st.model_used == Candidate.RECORD_FIT and st.floored[0] > theta:
         theta_alt, a_alt, b_alt = st.floored[0], st.floored[1], st.floored[2]
+    st.alternative[0], st.alternative[1], st.alternative[2] = theta_alt, a_alt, b_alt
     scale = measured_gain_scale(K, a, b, st.Ku1, st.omega1)
     scale_alt = measured_gain_scale(K, a_alt, b_alt, st.Ku1, st.omega1)
     st.new_kp, st.new_ti, st.new_td, st.ms_model, st.detune = robust_tune(

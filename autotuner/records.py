@@ -202,6 +202,8 @@ TUNER_STATE = np.dtype(
         ("new_td", "f8"),
         ("deriv_filter", "f8"),  # the PID's derivative filter N, copied at the test start
         ("ms_model", "f8"),  # Ms of the new PID on the model tuned from
+        ("alternative", "f8", (3,)),  # (theta, a, b) of the alternative model the settings
+        # were also held on (autotuner.sensitivity.robust_tune), NaN without one
         ("detune", "f8"),  # factor the rule's settings were detuned by (1: none)
         # detector memories of the refinement's simulated loop (autotuner.refine.model_cycle)
         ("model_cycle", "f8", (CYCLE_SLOTS,)),

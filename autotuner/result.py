@@ -26,6 +26,16 @@ def _num(x) -> float | None:
     return x if math.isfinite(x) else None
 
 
+def _alternative(st) -> dict | None:
+    """The alternative model the settings were also held on, with the tuning model's gain
+    (docs/method.md 7.6: a lag taken for dead time, or the step approximation held at the
+    measured dead time); None without one."""
+    theta, a, b = (float(v) for v in st["alternative"])
+    if not math.isfinite(theta):
+        return None
+    return {"theta": theta, "a": a, "b": b}
+
+
 def damped_form(a, b):
     """(T [s], xi [-]) with a s^2 + b s + 1 = T^2 s^2 + 2 xi T s + 1; nan if a or b <= 0.
 
@@ -177,6 +187,7 @@ def read_result(state: np.ndarray, rule: str, tune_from_refined: bool,
             "Td": _num(st["new_td"]),
             "ms_model": _num(st["ms_model"]),
             "detune": _num(st["detune"]),
+            "alternative": _alternative(st),
         }
     # the test's length in ultimate periods: Tu from the first experiment (its saturation
     # relay, or the relay cycle when that phase was skipped or not reached)

@@ -31,8 +31,11 @@ def _pid_line(p: dict | None) -> str:
     if p is None:
         return "none: the settings before the test were restored"
     detuned = p["detune"] is not None and p["detune"] > 1.0
+    alt = p.get("alternative")
     return (f"{p['rule']}, {p['form']}: Kp {_f(p['Kp'])}, Ti {_f(p['Ti'])} s, "
             f"Td {_f(p['Td'])} s; Ms on the model {_f(p['ms_model'], '.3g')}"
+            + (f", also on the alternative with dead time {_f(alt['theta'])} s"
+               if alt is not None else "")
             + (f", detuned by {p['detune']:.4g} (ms_max {p['ms_max']:g})" if detuned else ""))
 
 

@@ -124,6 +124,10 @@ def _pid_lines(p: dict | None) -> list[str]:
     lines = [f"PID ({p['rule']}, {p['form']}):",
              f"  Kp {_f(p['Kp'])}   Ti {_f(p['Ti'])} s   Td {_f(p['Td'])} s"
              f"   Ms on the model {_f(p['ms_model'], '.3g')}"]
+    alt = p.get("alternative")
+    if alt is not None:
+        lines.append(f"  also held on the alternative model theta {_f(alt['theta'])} s, "
+                     f"a {_f(alt['a'])} s^2, b {_f(alt['b'])} s (docs/method.md 7.6)")
     if p["detune"] is not None and p["detune"] > 1.0:
         met = p["ms_model"] is not None and p["ms_model"] <= p["ms_max"]
         lines.append(f"  detuned by {p['detune']:.4g} from the {p['rule']} settings: Ms on the "

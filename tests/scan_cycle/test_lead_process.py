@@ -6,11 +6,12 @@ a loop with Ms below 2."""
 
 import pytest
 
-from autotuner.sensitivity import TRIANGLE_HARMONIC
+from autotuner.sensitivity import TRIANGLE_HARMONIC, model_ms
 from plant_sim.family import FamilyPlant
 from plant_sim.model import PlantSpec
 from plant_sim.robustness import loop_robustness
 from scan_cycle.experiment import run_experiment
+from scan_cycle.report.result import summary, to_json_dict
 from scan_cycle.sweep.family import family_config
 
 pytestmark = pytest.mark.slow
@@ -42,3 +43,21 @@ def test_a_strong_lead_is_tuned_for_the_gain_relay_1_measured():
     true = loop_robustness(plant.num, plant.den, plant.delay + 0.5 * LEAD_PROCESS.sample_time,
                            p["Kp"], p["Ti"], p["Td"], 10.0)
     assert true["stable"] and true["Ms"] <= 2.0
+
+
+def test_a_lead_fitted_below_its_dead_time_is_also_held_on_the_floored_model():
+    """The same process: the gain model's step is approximated best with no dead time; the
+    settings also meet ms_max on the approximation held at the measured dead time, which
+    the result reports (pid.alternative) and the summary names."""
+    x = run_experiment(family_config(LEAD_PROCESS))
+    d = to_json_dict(x)
+    m, p = d["model"], d["pid"]
+    alt = p["alternative"]
+    assert d["record_fit_source"] == "gain_model_step"
+    assert m["theta"] < 0.5 * d["measurements"]["dead_time"]
+    assert alt["theta"] == pytest.approx(d["measurements"]["dead_time"])
+    h = LEAD_PROCESS.sample_time
+    on_alt = model_ms(m["K"], alt["theta"], alt["a"], alt["b"], p["Kp"], p["Ti"], p["Td"],
+                      10.0, h)
+    assert on_alt <= p["ms_model"] <= x.config.tuner.ms_max
+    assert "also held on the alternative model" in summary(x, d)
