@@ -1320,6 +1320,7 @@ def phase_fit(st, tp, pv, t, h):
         st.fit_stage = 0
         st.gain_from_model = 0
         st.step_approx = 0
+        st.floored[:] = math.nan
         st.K_gain_model = math.nan
         gain = fit_gain(st, tp)
         fit[FIT_SST] = oe_sst(st.oe_y, st.oe_info)  # the scores' reference

@@ -156,10 +156,10 @@ def robust_tune(rule, K, theta, a, b, tau_c, Ku, Tu, n_filter, h, ms_max, theta_
     factor (measured_gain_scale); Ms is the largest of them. simc and imc raise the
     closed-loop time constant from tau_c (theta when tau_c <= 0, at least one scan h: the
     loop cannot close faster than it samples, and a dead time rounded to 1e-17 s would start
-    it at no speed), zn and amigo
-    divide Kp and multiply Ti by the same factor; detune is that factor (1.0: the rule's own
-    settings), in steps of DETUNE_STEP. After DETUNE_STEPS steps without meeting ms_max: the
-    last (most detuned) settings and their Ms. Non-finite settings from the rule: nan."""
+    it at no speed), zn and amigo divide Kp and multiply Ti by the same factor; detune is
+    that factor (1.0: the rule's own settings), in steps of DETUNE_STEP. After DETUNE_STEPS
+    steps without meeting ms_max: the last (most detuned) settings and their Ms. Non-finite
+    settings from the rule: nan."""
     lam = rule == RULE_SIMC or rule == RULE_IMC
     tc0 = tau_c if tau_c > 0.0 else max(theta, h)
     kp0, ti0, td0 = tune(rule, K, theta, a, b, tau_c, Ku, Tu)
