@@ -61,11 +61,12 @@ def fit_scores(y: np.ndarray, y_m: np.ndarray) -> dict:
 
 
 def validate(x: ExperimentResult) -> dict:
-    """{"models": {name: {fit_percent, nrmse}}, "best": name or None} for the trace of x."""
+    """{"models": {name: {fit_percent, nrmse}}, "best": name or None} for the trace of x
+    (no models when it ran without a trace)."""
     tr = x.trace
     h = x.config.scan.sample_time
     out = {}
-    if len(tr) >= 2:
+    if tr is not None and len(tr) >= 2:
         for name, spec in candidate_models(x).items():
             out[name] = fit_scores(tr.pv, replay(spec, h, tr.cv, float(tr.pv[0])))
     scored = [(v["fit_percent"], k) for k, v in out.items() if math.isfinite(v["fit_percent"])]

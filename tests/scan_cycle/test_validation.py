@@ -66,3 +66,16 @@ def test_validation_in_json_and_summary():
     assert d["model_used"] == "record_fit"
     assert set(d["validation"]["models"]["critical"]) == {"fit_percent", "nrmse"}
     assert "Validation on the recorded test" in summary(x)
+
+
+@pytest.mark.slow
+def test_a_run_without_a_trace_reports_no_validation_rather_than_failing():
+    from scan_cycle.config import load_config
+    from scan_cycle.experiment import run_experiment
+    from scan_cycle.report.result import summary, to_json_dict
+
+    x = run_experiment(load_config(None), trace=False)
+    d = to_json_dict(x)
+    assert d["status"] == "done"
+    assert d["validation"]["models"] == {} and d["validation"]["best"] is None
+    assert "Validation on the recorded test: no model" in summary(x, d)
