@@ -146,6 +146,16 @@ def measured_gain_scale(K, a, b, Ku, w):
     return 1.0
 
 
+@inline
+def _held_ms(K, theta, a, b, gain_scale, kp, ti, td, n_filter, h):
+    """model_ms of the settings on the model, and when gain_scale > 1 the larger of it and
+    the Ms on the model with its gain raised by that factor."""
+    ms = model_ms(K, theta, a, b, kp, ti, td, n_filter, h)
+    if gain_scale > 1.0:
+        ms = max(ms, model_ms(K * gain_scale, theta, a, b, kp, ti, td, n_filter, h))
+    return ms
+
+
 @jit
 def robust_tune(rule, K, theta, a, b, tau_c, Ku, Tu, n_filter, h, ms_max, theta_alt=math.nan,
                 a_alt=math.nan, b_alt=math.nan, gain_scale=1.0, gain_scale_alt=1.0):
@@ -173,14 +183,10 @@ def robust_tune(rule, K, theta, a, b, tau_c, Ku, Tu, n_filter, h, ms_max, theta_
             kp, ti, td = kp0 / factor, ti0 * factor, td0
         if not (math.isfinite(kp) and math.isfinite(ti) and math.isfinite(td)):
             return math.nan, math.nan, math.nan, math.nan, factor
-        ms = model_ms(K, theta, a, b, kp, ti, td, n_filter, h)
+        ms = _held_ms(K, theta, a, b, gain_scale, kp, ti, td, n_filter, h)
         if math.isfinite(theta_alt):
-            ms = max(ms, model_ms(K, theta_alt, a_alt, b_alt, kp, ti, td, n_filter, h))
-            if gain_scale_alt > 1.0:
-                ms = max(ms, model_ms(K * gain_scale_alt, theta_alt, a_alt, b_alt, kp, ti,
-                                      td, n_filter, h))
-        if gain_scale > 1.0:
-            ms = max(ms, model_ms(K * gain_scale, theta, a, b, kp, ti, td, n_filter, h))
+            ms = max(ms, _held_ms(K, theta_alt, a_alt, b_alt, gain_scale_alt, kp, ti, td,
+                                  n_filter, h))
         if ms <= ms_max:
             break
     return kp, ti, td, ms, factor
