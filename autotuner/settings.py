@@ -13,6 +13,10 @@ from .enums import PROFILE_NAMES
 from .records import PID_PARAMS, TUNER_PARAMS, new_record
 from .tuning import RULE_NAMES
 
+INTEGER_MAX = 2**53
+"""The largest whole-number setting: exact as a float, and within the records' 64-bit
+integers."""
+
 
 class SettingsError(ValueError):
     """A parameter is out of its bounds; the message is one line naming it."""
@@ -50,10 +54,12 @@ def check_settings(obj) -> None:
 def _check(name, value, *, above=None, minval=None, maxval=None, integer=False):
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise SettingsError(f"{name} must be a number, got {value!r}")
-    if integer and int(value) != value:
-        raise SettingsError(f"{name} must be a whole number, got {value!r}")
     if not math.isfinite(value):
         raise SettingsError(f"{name} must be finite, got {value!r}")
+    if integer and int(value) != value:
+        raise SettingsError(f"{name} must be a whole number, got {value!r}")
+    if integer and abs(value) > INTEGER_MAX:
+        raise SettingsError(f"{name} must be at most {INTEGER_MAX}, got {value!r}")
     if above is not None and not value > above:
         raise SettingsError(f"{name} must be greater than {above}, got {value!r}")
     if minval is not None and value < minval:

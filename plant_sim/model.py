@@ -281,6 +281,22 @@ def split_delay(delay: float, h: float) -> tuple[int, float]:
     return d, delay - d * h
 
 
+SLOWEST_POLE_SCANS = 1e12
+"""A pole at most 1 / (this many sample times) from 0 is 1 to double precision once sampled:
+the sampled plant has no steady state (and a step response that never ends at any budget)."""
+
+
+def check_sample_time(spec: PlantSpec, sample_time: float) -> None:
+    """PlantError when a time constant of spec (an integrating plant's integrator aside) is
+    more than SLOWEST_POLE_SCANS sample times long."""
+    den = spec.den[:-1] if spec.integrating else spec.den
+    poles = np.roots(den) if len(den) > 1 else np.zeros(0)
+    if poles.size and np.min(np.abs(poles)) * sample_time * SLOWEST_POLE_SCANS < 1.0:
+        raise PlantError(f"a time constant of {1.0 / np.min(np.abs(poles)):.3g} s is more than "
+                         f"{SLOWEST_POLE_SCANS:g} sample times of {sample_time:g} s: sampled, "
+                         f"the plant has no steady state")
+
+
 def discretize(spec: PlantSpec, sample_time: float) -> DiscretePlant:
     """Exact ZOH discretisation of spec at sample_time (s); the dead time is not rounded."""
     h = float(sample_time)

@@ -1,7 +1,9 @@
 """Outputs written whole or not at all: each file goes to a temporary file in the same folder
 and is renamed over the target only once it is complete (a crash or Ctrl-C leaves the old
 file, never half a new one). The file gets the mode a plain ``open`` would give it (the
-target's own mode when it exists, else 0o666 less the umask)."""
+target's own mode when it exists, else 0o666 less the umask). A symbolic link is followed
+(its target is replaced, the link stays); a target that is not a regular file (a pipe, a
+terminal, /dev/stdout) is written directly, as there is nothing to rename over."""
 
 import contextlib
 import os
@@ -21,6 +23,8 @@ def check_output_path(path: str | Path, directory: bool = False,
     ``option`` (e.g. ``"--json"``) starts the message."""
     p = Path(path)
     name = f"{option} {p}" if option else str(p)
+    if not str(path):
+        raise OutputPathError(f"{option or 'output'}: the path is empty")
     if directory:
         if p.exists() and not p.is_dir():
             raise OutputPathError(f"{name}: exists and is not a folder")
@@ -33,7 +37,40 @@ def check_output_path(path: str | Path, directory: bool = False,
             raise OutputPathError(f"{name}: the folder does not exist")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise OutputPathError(f"{name}: the folder {parent} is not writable")
+    if not directory and not _direct(p):
+        try:  # what the write will do (os.access does not know /proc, read-only mounts, ...)
+            fd, tmp = tempfile.mkstemp(prefix=".check.", dir=_real(p).parent)
+        except OSError as exc:
+            raise OutputPathError(f"{name}: cannot create a file in {_real(p).parent} "
+                                  f"({exc.strerror})") from None
+        os.close(fd)
+        os.unlink(tmp)
     return p
+
+
+def check_distinct_outputs(paths: dict) -> None:
+    """OutputPathError when two of the options' paths ({option: path or None}) name the same
+    file: the second would overwrite the first."""
+    seen = {}
+    for option, path in paths.items():
+        if path:
+            real = os.path.realpath(path)
+            if real in seen:
+                raise OutputPathError(f"{seen[real]} and {option} name the same file {path}")
+            seen[real] = option
+
+
+def _real(p: Path) -> Path:
+    """The file a write to ``p`` lands in: the target of a symbolic link."""
+    return p.resolve() if p.is_symlink() else p
+
+
+def _direct(p: Path) -> bool:
+    """Whether ``p`` exists and is not a regular file (written in place, not renamed over)."""
+    try:
+        return not stat.S_ISREG(os.stat(p).st_mode)
+    except OSError:
+        return False
 
 
 def _existing_parent(p: Path, name: str) -> Path:
@@ -61,7 +98,10 @@ def atomic_path(path: str | Path, keep_partial: bool = False):
     format by suffix still work); it replaces ``path`` when the block ends without an
     exception, and is removed otherwise. With ``keep_partial`` it replaces ``path`` in both
     cases: for a stream whose every record is whole once written (a sweep's rows)."""
-    target = Path(path)
+    if _direct(Path(path)):
+        yield Path(path)
+        return
+    target = _real(Path(path))
     fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}.", suffix=f".tmp{target.suffix}",
                                dir=target.parent if str(target.parent) else ".")
     os.close(fd)
@@ -94,4 +134,5 @@ def atomic_open(path: str | Path, mode: str = "w", keep_partial: bool = False, *
     with atomic_path(path, keep_partial) as tmp, open(tmp, mode, **kwargs) as f:
         yield f
         f.flush()
-        os.fsync(f.fileno())
+        if stat.S_ISREG(os.fstat(f.fileno()).st_mode):  # (a pipe or terminal has no fsync)
+            os.fsync(f.fileno())

@@ -8,7 +8,7 @@ import math
 import os
 import sys
 
-from scan_cycle.atomic import atomic_open, check_output_path
+from scan_cycle.atomic import atomic_open, check_distinct_outputs, check_output_path
 from scan_cycle.config import ConfigError, check_size, load_config
 
 # The exceptions that are a user's mistake (one line, exit code 2), by module. A command
@@ -203,11 +203,13 @@ def _require_plotting(args) -> None:
 def _check_outputs(args, cfg=None) -> None:
     """Fail before the run when an output path cannot be written, or (given the config) when
     the figures asked for would need more than the memory allowed (scan_cycle.budget)."""
-    for option in ("json", "trace", "report"):
-        if getattr(args, option, None):
-            check_output_path(getattr(args, option), option=f"--{option}")
+    files = {f"--{option}": getattr(args, option, None) for option in ("json", "trace", "report")}
+    for option, path in files.items():
+        if path is not None:
+            check_output_path(path, option=option)
+    check_distinct_outputs(files)
     plot, report = getattr(args, "plot", None), getattr(args, "report", None)
-    if plot:
+    if plot is not None:
         check_output_path(plot, directory=True, option="--plot")
     if report:
         from scan_cycle.report.markdown import default_figure_dir

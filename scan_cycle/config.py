@@ -19,7 +19,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from autotuner.settings import PidSettings, SettingsError, TunerSettings, setting
-from plant_sim.model import PlantError, PlantSpec
+from plant_sim.model import PlantError, PlantSpec, check_sample_time
 from scan_cycle.budget import over_budget
 from scan_cycle.opcua.settings import OpcUaConfig, parse_opcua
 from scan_cycle.textfile import UnreadableInput, read_text
@@ -255,6 +255,10 @@ def check_size(scan: ScanConfig, plant: PlantSpec, figures: bool = False) -> Non
     if plant.delay >= scan.max_duration:
         raise ConfigError(f"[plant] delay ({plant.delay:g} s) must be below [scan] "
                           f"max_duration ({scan.max_duration:g} s)")
+    try:
+        check_sample_time(plant, scan.sample_time)
+    except PlantError as exc:
+        raise ConfigError(f"[plant] {exc}") from None
     message = over_budget(scan, plant, figures)
     if message is not None:
         raise ConfigError(message)

@@ -56,9 +56,13 @@ def _setup(cfg: Config):
     max_scans = int(round(cfg.scan.max_duration / h))
     u_init = cfg.process.operating_point
     sp = 0.0 if cfg.plant.integrating else cfg.plant.gain * u_init
-    start_scan = int(round(cfg.scan.start_time / h))
-    post_scans = int(round(cfg.scan.post_time / h))
-    load_scan = int(round(cfg.process.load_time / h)) if cfg.process.load_step else max_scans
+
+    def scans(t: float) -> int:  # (the run ends at max_scans: a later time is never reached)
+        return int(round(min(t, cfg.scan.max_duration) / h))
+
+    start_scan = scans(cfg.scan.start_time)
+    post_scans = scans(cfg.scan.post_time)
+    load_scan = scans(cfg.process.load_time) if cfg.process.load_step else max_scans
     return dplant, max_scans, u_init, sp, start_scan, post_scans, load_scan
 
 

@@ -31,6 +31,9 @@ from plant_sim.model import DiscretePlant, PlantError, discretize
 from plant_sim.quality import sopdt
 from scan_cycle.textfile import UnreadableInput, read_text
 
+MAX_STEPS = 1e7
+"""Scans of the load-step simulation (and of the model's dead time) at most: its buffers
+then stay within some 250 MB."""
 DERIV_FILTER = 10.0
 
 
@@ -133,6 +136,10 @@ def load_step_iae(K, theta, a, b, kp, ti, td, h, t_end=None, n=DERIV_FILTER) -> 
     model discretised exactly at sample time h, over t_end (default 10 (theta + b + Ti))."""
     if t_end is None:
         t_end = 10.0 * (theta + b + ti)
+    if not (t_end / h <= MAX_STEPS and theta / h <= MAX_STEPS):
+        raise RetuneError(f"the load step would be simulated over {t_end / h:.3g} scans of "
+                          f"{h:g} s (dead time {theta / h:.3g} scans), more than {MAX_STEPS:g}: "
+                          f"the model's time scales and the sample time are too far apart")
     steps = int(math.ceil(t_end / h))
     dplant = discretize(sopdt(K, theta, a=a, b=b), h)
     y, _ = closed_loop(dplant, pid_record(kp, ti, td, n), np.zeros(steps), 1.0)
@@ -148,6 +155,9 @@ def robustness(K, theta, a, b, kp, ti, td, h, n=DERIV_FILTER) -> dict:
         out = loop_robustness([K], [a, b, 1.0], theta, kp, ti, td, n)
     except RobustnessError as exc:
         raise RetuneError(f"the loop cannot be analysed: {exc}") from None
+    except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:  # a model far out
+        raise RetuneError(f"the loop of this model cannot be analysed numerically ({exc}); "
+                          f"K {K:g}, theta {theta:g} s, a {a:g} s^2, b {b:g} s") from None
     out["iae_load_step"] = load_step_iae(K, theta, a, b, kp, ti, td, h, n=n) if out[
         "stable"] else math.inf
     return out
@@ -160,6 +170,9 @@ def retune(d: dict, rule: str, tau_c: float | None = None, h: float | None = Non
     default); h to the experiment's sample time (else (theta + b)/1000)."""
     if tau_c is None:
         tau_c = d["pid"].get("tau_c", 0.0) if isinstance(d["pid"], dict) else 0.0
+        if not (_finite(tau_c) and tau_c >= 0.0):
+            raise RetuneError(f"the result's pid.tau_c must be a finite number >= 0, got "
+                              f"{tau_c!r}")
     kp, ti, td = pid_from_result(d, rule, tau_c)
     m = d["model"]
     K, theta, a, b = (float(m[k]) for k in ("K", "theta", "a", "b"))

@@ -12,8 +12,9 @@ class UnreadableInput(ValueError):
 
 
 def read_text(path: str | Path) -> str:
-    """The file's text; UnreadableInput when it is missing, unreadable, a folder, larger than
-    MAX_INPUT_BYTES or not UTF-8 (a binary file)."""
+    """The file's text (a leading byte-order mark, as some Windows editors write, dropped);
+    UnreadableInput when it is missing, unreadable, a folder, larger than MAX_INPUT_BYTES or
+    not UTF-8 (a binary file)."""
     try:
         with open(path, "rb") as f:
             data = f.read(MAX_INPUT_BYTES + 1)
@@ -26,7 +27,7 @@ def read_text(path: str | Path) -> str:
     if len(data) > MAX_INPUT_BYTES:
         raise UnreadableInput(f"larger than {MAX_INPUT_BYTES >> 20} MiB")
     try:
-        return data.decode("utf-8")
+        return data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise UnreadableInput(f"not UTF-8 text (byte 0x{data[exc.start]:02x} at offset "
                               f"{exc.start}; a binary file?)") from None

@@ -30,6 +30,7 @@ Keys (all optional; paths are relative to the config file's folder):
 
 from dataclasses import dataclass, field, fields
 from pathlib import Path
+from urllib.parse import urlsplit
 
 DEFAULT_ENDPOINT = "opc.tcp://127.0.0.1:4840"
 POLICIES = ("None", "Basic256Sha256")
@@ -109,6 +110,12 @@ def check_opcua(cfg: OpcUaConfig, error) -> None:
     """Raise error(text) unless the settings fit together (also after command-line flags)."""
     if not cfg.endpoint.startswith("opc.tcp://"):
         raise error(f"[opcua] endpoint must be an opc.tcp:// URL, got {cfg.endpoint!r}")
+    try:
+        port = urlsplit(cfg.endpoint).port
+    except ValueError:  # not a number, or out of 0-65535
+        port = 0
+    if port == 0:
+        raise error(f"[opcua] endpoint's port must be a number 1-65535, got {cfg.endpoint!r}")
     if cfg.security_policy not in POLICIES:
         raise error(f"[opcua] security_policy must be one of {', '.join(POLICIES)}")
     if cfg.security_mode not in MODES:

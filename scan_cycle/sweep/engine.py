@@ -41,7 +41,7 @@ from tqdm import tqdm
 
 from plant_sim.model import PlantError
 from plant_sim.quality import plant_reference, sopdt_index
-from scan_cycle.atomic import atomic_open, check_output_path
+from scan_cycle.atomic import atomic_open, check_distinct_outputs, check_output_path
 from scan_cycle.config import ConfigError
 from scan_cycle.experiment import run_experiment
 from scan_cycle.sweep.spec import SweepSpec, Task, Variant, load_sweep_spec
@@ -483,6 +483,7 @@ def sweep_command(args) -> int:
     for option in ("csv", "json"):
         if getattr(args, option) is not None:
             check_output_path(getattr(args, option), option=f"--{option}")
+    check_distinct_outputs({"--csv": args.csv, "--json": args.json})
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"--workers must be at least 1, got {args.workers}")
     if args.workers is not None and args.scheduler is not None:

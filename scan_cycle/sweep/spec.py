@@ -235,21 +235,29 @@ def _variants(source, base_dir: Path, plants, grid: dict) -> tuple[Variant, ...]
         except ConfigError as exc:
             msg = str(exc)
             raise _err(source, msg if str(path) in msg else f"{path}: {msg}") from None
-        for g, c, d in product(*scales):
-            try:
-                plant = perturb(cfg.plant, g, c, d)
-            except PlantError as exc:
-                raise _err(source, f"{name} scaled by gain {g}, time constants {c}, "
-                           f"delay {d}: {exc}") from None
-            label = name if (g, c, d) == (1.0, 1.0, 1.0) else (
-                f"{name} (gain x{g:g}, time constants x{c:g}, delay x{d:g})")
-            try:
-                check_size(cfg.scan, plant)
-            except ConfigError as exc:
-                raise _err(source, f"{label}: {exc}") from None
-            out.append(Variant(name, g, c, d, replace(cfg, plant=plant, source=label),
-                               true_sopdt(plant)))
+        out += _scaled_variants(source, name, cfg, scales)
     return tuple(out)
+
+
+def _scaled_variants(source, name: str, cfg, scales) -> list[Variant]:
+    """The variants of one plant config, its plant scaled by each grid point; each checked
+    to be a plant whose run fits in memory (check_size)."""
+    out = []
+    for g, c, d in product(*scales):
+        try:
+            plant = perturb(cfg.plant, g, c, d)
+        except PlantError as exc:
+            raise _err(source, f"{name} scaled by gain {g}, time constants {c}, "
+                       f"delay {d}: {exc}") from None
+        label = name if (g, c, d) == (1.0, 1.0, 1.0) else (
+            f"{name} (gain x{g:g}, time constants x{c:g}, delay x{d:g})")
+        try:
+            check_size(cfg.scan, plant)
+        except ConfigError as exc:
+            raise _err(source, f"{label}: {exc}") from None
+        out.append(Variant(name, g, c, d, replace(cfg, plant=plant, source=label),
+                           true_sopdt(plant)))
+    return out
 
 
 def _family_variants(source, sweep: dict, grid: dict) -> tuple[Variant, ...]:
@@ -274,13 +282,7 @@ def _family_variants(source, sweep: dict, grid: dict) -> tuple[Variant, ...]:
               for k in _GRID_KEYS]
     out = []
     for fp in plants:
-        cfg = family_config(fp)
-        for g, c, d in product(*scales):
-            plant = perturb(cfg.plant, g, c, d)
-            label = fp.name if (g, c, d) == (1.0, 1.0, 1.0) else (
-                f"{fp.name} (gain x{g:g}, time constants x{c:g}, delay x{d:g})")
-            out.append(Variant(fp.name, g, c, d, replace(cfg, plant=plant, source=label),
-                               true_sopdt(plant)))
+        out += _scaled_variants(source, fp.name, family_config(fp), scales)
     return tuple(out)
 
 

@@ -6,7 +6,13 @@ import stat
 
 import pytest
 
-from scan_cycle.atomic import OutputPathError, atomic_open, atomic_path, check_output_path
+from scan_cycle.atomic import (
+    OutputPathError,
+    atomic_open,
+    atomic_path,
+    check_distinct_outputs,
+    check_output_path,
+)
 
 
 def _umask() -> int:
@@ -84,3 +90,33 @@ def test_unwritable_paths_are_one_line_errors(tmp_path, path, directory, message
 def test_writable_paths_pass(tmp_path):
     assert check_output_path(tmp_path / "x.json") == tmp_path / "x.json"
     assert check_output_path(tmp_path / "new" / "figs", directory=True)
+
+
+def test_a_symbolic_link_is_followed_and_kept(tmp_path):
+    target = tmp_path / "real.json"
+    target.write_text("old")
+    link = tmp_path / "link.json"
+    link.symlink_to(target)
+    with atomic_open(link) as f:
+        f.write("new")
+    assert link.is_symlink() and target.read_text() == "new"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link.json", "real.json"]
+
+
+def test_a_target_that_is_not_a_regular_file_is_written_in_place(tmp_path):
+    # /dev/null stands for a pipe or a terminal: there is nothing to rename over
+    check_output_path("/dev/null", option="--json")
+    with atomic_open("/dev/null") as f:
+        f.write("x")
+    assert stat.S_ISCHR(os.stat("/dev/null").st_mode)
+
+
+def test_an_empty_path_a_folder_no_file_can_be_made_in_and_a_path_given_twice(tmp_path):
+    with pytest.raises(OutputPathError, match="^--json: the path is empty$"):
+        check_output_path("", option="--json")
+    with pytest.raises(OutputPathError, match="cannot create a file in /proc"):
+        check_output_path("/proc/x.json", option="--json")  # (os.access passes it as root)
+    a, b = tmp_path / "x.json", tmp_path / "." / "x.json"
+    with pytest.raises(OutputPathError, match="--json and --trace name the same file"):
+        check_distinct_outputs({"--json": a, "--report": None, "--trace": b})
+    check_distinct_outputs({"--json": a, "--trace": tmp_path / "y.csv"})

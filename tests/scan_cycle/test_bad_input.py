@@ -159,3 +159,75 @@ def test_json_of_a_result_file_still_loads(tmp_path):
     path.write_text(json.dumps({"status": "done", "model": {"K": 1, "theta": 1, "a": 1, "b": 2},
                                 "measurements": {}, "pid": {}, "experiment": None}))
     assert load_result(path)["pid"] == {}
+
+
+BASE = CONFIGS / "plant1.toml"
+
+
+@pytest.mark.parametrize("extra, message", [
+    ("min_cycles = nan", "min_cycles must be finite, got nan"),
+    ("max_cycles = inf", "max_cycles must be finite, got inf"),
+    ("max_cycles = 100000000000000000000", "max_cycles must be at most 9007199254740992"),
+    ("min_cycles = 1e300", "min_cycles must be at most"),
+])
+def test_a_whole_number_setting_that_is_not_finite_or_too_large(capsys, tmp_path, extra,
+                                                                 message):
+    path = tmp_path / "c.toml"
+    path.write_text(BASE.read_text() + extra + "\n")
+    _one_line_error(capsys, main(["run", str(path)]), message)
+
+
+def test_a_time_constant_the_sample_time_cannot_resolve(capsys, tmp_path):
+    # 1e300 s at h = 0.01 s: the sampled pole is 1 to double precision, no steady state
+    path = tmp_path / "c.toml"
+    path.write_text("[scan]\nsample_time = 0.01\n[plant]\nnum = [2.0]\nden = [1e300, 1.0]\n"
+                    "delay = 1.0\n")
+    _one_line_error(capsys, main(["run", str(path)]), "a time constant of 1e+300 s",
+                    "no steady state")
+
+
+def test_times_past_max_duration_are_never_reached_and_overflow_nothing():
+    from scan_cycle.experiment import _setup
+
+    cfg = parse_config("[scan]\npost_time = 1e308\n" + PLANT + "delay = 3.0\n"
+                       "load_step = 1.0\nload_time = 1e308\n")
+    _, max_scans, _, _, _, post_scans, load_scan = _setup(cfg)
+    assert post_scans == load_scan == max_scans == round(cfg.scan.max_duration / 0.01)
+
+
+@pytest.mark.parametrize("grid, message", [
+    ("delay = 1e9", "must be below [scan] max_duration"),
+    ("time_constants = 1e300", "no steady state"),
+    ("gain = 1e308", "non-finite coefficient"),
+])
+def test_a_family_sweep_scaled_out_of_range_is_refused_before_it_runs(grid, message):
+    spec = f'[sweep]\nfamily = 1\nfamilies = ["fopdt"]\n[grid]\n{grid}\n'
+    with pytest.raises(SweepSpecError, match=message.replace("[", r"\[")):
+        parse_sweep_spec(spec)
+
+
+def test_a_utf8_config_with_a_byte_order_mark_is_read(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_bytes(b"\xef\xbb\xbf" + BASE.read_bytes())
+    from scan_cycle.config import load_config
+
+    assert load_config(path).plant == load_config(BASE).plant
+
+
+@pytest.mark.parametrize("change, message", [
+    (("model", "a", 1e308), "cannot be analysed numerically"),
+    (("model", "theta", 1e7), "too far apart"),
+    (("experiment", "sample_time", 1e-300), "too far apart"),
+    (("pid", "tau_c", -1.0), "the result's pid.tau_c must be"),
+])
+def test_a_hand_edited_result_far_out_of_range_is_refused_in_one_line(capsys, tmp_path,
+                                                                     change, message):
+    good = tmp_path / "good.json"
+    assert main(["run", "--json", str(good)]) == 0
+    capsys.readouterr()
+    d = json.loads(good.read_text())
+    section, key, value = change
+    d[section][key] = value
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(d))
+    _one_line_error(capsys, main(["tune", str(bad)]), message)

@@ -313,6 +313,8 @@ def test_opcua_settings_are_checked_in_one_line(tmp_path, capsys):
                            ('security_policy = "Basic256Sha256"', "needs certificate"),
                            ('password = "x"', "password needs user"),
                            ('endpoint = "http://127.0.0.1"', "opc.tcp:// URL"),
+                           ('endpoint = "opc.tcp://127.0.0.1:99999"', "port must be"),
+                           ('endpoint = "opc.tcp://127.0.0.1:abc"', "port must be"),
                            ("timeout = 0", "timeout must be")):
         with pytest.raises(ConfigError, match=message.replace("[", r"\[")):
             parse_config(base + extra)
