@@ -100,6 +100,7 @@ def _start_test(st, tp, pp, ps, mode_request, sp):
     st.done = 0
     st.warnings = 0
     st.recommended_sample_time = np.nan
+    st.recommended_pretest_timeout = np.nan
     if not _params_valid(tp, pp):
         st.error = 1
         st.error_id = ErrorId.PARAMETER_INVALID

@@ -175,6 +175,7 @@ class _WarningBit(NamedTuple):
     HIGH_ORDER: int = 16
     SAMPLE_TIME_TOO_COARSE: int = 32
     DETUNED: int = 64
+    PRETEST_UNSETTLED: int = 128
 
 
 WarningBit = _WarningBit()
@@ -186,6 +187,7 @@ WARNING_NAMES = {
     16: "high_order",
     32: "sample_time_too_coarse",
     64: "detuned",
+    128: "pretest_unsettled",
 }
 WARNING_MESSAGES = {
     1: "the model refinement did not converge: there is no refined model (see model_used)",
@@ -198,4 +200,7 @@ WARNING_MESSAGES = {
     "relay period); see recommended_sample_time",
     64: "the rule's settings gave a sensitivity peak Ms above ms_max on the model and were "
     "detuned until they did not; see pid.detune and pid.ms_model",
+    128: "the gain pretest reached its time limit before its tail settled beyond the noise: the "
+    "gain comes from the record fit and may be off by more than K_pretest_se; see "
+    "recommended_pretest_timeout",
 }

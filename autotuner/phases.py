@@ -175,6 +175,10 @@ TAIL_WINDOWS = 3
 PRETEST_UNSETTLED = 2
 """st.pretest_predicted of a noisy pretest whose tail had not settled (while it waits, and
 when it timed out so): the record fit may replace its gain by one that fits better."""
+UNSETTLED_TIMEOUT_FACTOR = 2.0
+"""A pretest that pretest_timeout ended unsettled recommends this many times that timeout:
+the tail test needs the response's last half flat, and twice the time puts the whole span
+that was seen, still settling, in the first half."""
 GAIN_AGREEMENT = 3.0
 """After a settled noisy pretest, the record fit's free gain replaces the pretest's when
 within this many of its standard errors (the pretest's own noise then rarely keeps it, while
@@ -360,7 +364,8 @@ def phase_gain_pretest(st, tp, pv, t, h):
         return _fail(st, ErrorId.PLANT_NOT_STABLE)
     if st.steady[SS_FLAT] >= SIGNATURE_DOUBLINGS or st.steady[SS_RAMP] >= RAMP_WINDOWS:
         return _fail(st, drift_named(st, ErrorId.PLANT_INTEGRATING))
-    timed_out = t_phase > _pretest_timeout(st, tp, window * h)
+    limit = _pretest_timeout(st, tp, window * h)
+    timed_out = t_phase > limit
     waited = st.pretest_predicted == PRETEST_UNSETTLED  # steady once, its tail not yet
     if steady == 0 and timed_out and not waited:
         if st.steady[SS_RAMP] >= 3.0:
@@ -373,6 +378,9 @@ def phase_gain_pretest(st, tp, pv, t, h):
         st.pretest_predicted = PRETEST_UNSETTLED
         if not timed_out:
             return Phase.GAIN_PRETEST
+        st.warnings |= WarningBit.PRETEST_UNSETTLED
+        if limit >= tp.pretest_timeout:  # the user's limit, not the response's own
+            st.recommended_pretest_timeout = UNSETTLED_TIMEOUT_FACTOR * tp.pretest_timeout
     else:
         st.pretest_predicted = 1 if steady == 2 else 0
     dy = st.steady[SS_FINAL] - st.y0

@@ -248,6 +248,8 @@ TUNER_STATE = np.dtype(
         ("lsb", "f8", (LSB_SLOTS,)),
         ("actuator", "f8", (ACTUATOR_SLOTS,)),
         # diagnosis
+        ("recommended_pretest_timeout", "f8"),  # pretest_timeout for a settled tail [s] (NaN:
+        # settled, or a limit of its own ended it: docs/method.md 2.2)
         ("recommended_sample_time", "f8"),  # largest h the measurements support [s] (NaN: ok)
     ]
 )

@@ -152,6 +152,7 @@ def read_result(state: np.ndarray, rule: str, tune_from_refined: bool,
             ("load_compensation", "u_bias"),
             ("recommended_relay_amplitude", "recommended_amplitude"),
             ("recommended_sample_time", "recommended_sample_time"),
+            ("recommended_pretest_timeout", "recommended_pretest_timeout"),
             ("max_pv_excursion", "max_excursion"),
             ("pretest_pv_excursion", "pretest_excursion"),
         )

@@ -87,7 +87,8 @@ class TunerSettings:
     steady_tol: float = setting(1e-4, "of the step", "steady state: remaining change below "
                                 "this share of the pretest step", above=0.0, maxval=0.5)
     pretest_timeout: float = setting(3600.0, "s", "longest pretest (no_steady_state, "
-                                     "no_response)", above=0.0)
+                                     "no_response; a noisy tail not yet settled warns "
+                                     "pretest_unsettled)", above=0.0)
     dead_time_threshold: float = setting(1e-7, "of abs(K B)", "pv change that ends the "
                                          "dead-time timer", above=0.0, maxval=0.5)
     dead_time_timeout: float = setting(0.0, "s", "longest dead-time phase (0: the pretest's "

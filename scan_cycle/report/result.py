@@ -153,6 +153,9 @@ def summary(x: ExperimentResult, d: dict | None = None) -> str:
         if w["name"] == "noise_high":
             lines.append(f"  recommended relay amplitude: "
                          f"{_f(d['measurements']['recommended_relay_amplitude'])}")
+        rec = d["measurements"]["recommended_pretest_timeout"]
+        if w["name"] == "pretest_unsettled" and rec is not None:
+            lines.append(f"  recommended pretest_timeout: {_f(rec)} s")
     skipped = d["experiment"]["skipped_phases"]
 
     def saturation(n: int) -> str:

@@ -477,9 +477,45 @@ def test_noisy_gain_pretest_of_a_lag_far_longer_than_the_window_waits_for_its_ta
     assert nxt == Phase.DEAD_TIME, st[0]["error_id"]
     s = st[0]
     assert s["pretest_predicted"] != PRETEST_UNSETTLED
+    assert not s["warnings"] & WarningBit.PRETEST_UNSETTLED
     assert 0.0 < s["K_pretest_se"] < 1e-3 * K
     assert abs(s["K"] - K) <= 4.0 * s["K_pretest_se"]
     assert j * H > 5.0 * tau
+
+
+@pytest.mark.parametrize("theta, tau, window, timeout, recommended", [
+    # the lag of the test above, whose tail is flat at 520 s: pretest_timeout ends it at 250 s
+    (0.5, 40.0, 1.0, 250.0, 500.0),
+    # the response's own limit ends it (docs/method.md 2.2): no pretest_timeout to raise
+    (0.05, 100.0, 0.5, 36000.0, math.nan),
+])
+def test_noisy_pretest_that_times_out_before_its_tail_settles_goes_on_and_warns(
+        theta, tau, window, timeout, recommended):
+    # the window detector is steady, the response's last half is not yet flat beyond the
+    # noise: the pretest ends unsettled, the record fit will give the gain (2.8), and the
+    # warning says the gain is less certain than its standard error
+    from autotuner.phases import PRETEST_UNSETTLED
+
+    K, sigma = 2.0, 0.01 * 2.0 * B
+    tp = params(steady_window=window, pretest_timeout=timeout)
+    freeze = 1000
+    st = state(y0=0.0, step_sign=1.0, plant_sign=1.0, relay_out=B, noise_std=sigma,
+               record_scans=freeze, step_scan=freeze - 1, recommended_pretest_timeout=math.nan)
+    for e in white(freeze, sigma, 100):
+        record_sample(st[0]["record"], st[0]["record_info"], e)
+    n = int(20.0 * tau / H)
+    pv = _first_order_response(0.0, K, B, theta, tau, white(n + 1, sigma, 0))
+    nxt, j = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, tp, pv, n)
+    assert nxt == Phase.DEAD_TIME, st[0]["error_id"]
+    s = st[0]
+    assert s["pretest_predicted"] == PRETEST_UNSETTLED
+    assert s["warnings"] & WarningBit.PRETEST_UNSETTLED
+    assert j * H < min(timeout, 10.0 * tau) + 2 * H
+    if math.isnan(recommended):
+        assert math.isnan(s["recommended_pretest_timeout"])
+    else:
+        assert j * H == pytest.approx(timeout, abs=2 * H)
+        assert s["recommended_pretest_timeout"] == recommended
 
 
 # --- dead_time -> relay1 ----------------------------------------------------------------------

@@ -265,6 +265,26 @@ def test_the_record_fit_identifies_a_dead_time_dominant_first_order_process():
     assert m.T1 == pytest.approx(1.0, rel=0.02)
 
 
+def test_a_noisy_pretest_its_timeout_ends_unsettled_warns_and_recommends_a_timeout():
+    # 1 % noise: the tail is not flat at 80 s (it is at about 130 s with the default
+    # timeout); the test goes on, the record fit gives the gain, and the result says so
+    noise = np.random.default_rng(3).normal(0.0, 0.002, 300_000)
+    tuner = TunerSettings(sample_time=H, relay_amplitude=0.1, pretest_timeout=80.0)
+    fb, _, _ = run(tuner, noise=noise, when=lambda fb: True, pv=lambda y: y)
+    st, r = fb.state[0], fb.result()
+    assert r.status == "done", r.error
+    assert st["warnings"] & WarningBit.PRETEST_UNSETTLED
+    assert "pretest_unsettled" in [w["name"] for w in r.warnings]
+    assert st["pretest_duration"] == pytest.approx(80.0, abs=2 * H)
+    assert r.measurements["recommended_pretest_timeout"] == pytest.approx(160.0)
+    assert r.model.K == pytest.approx(2.0, rel=2e-3)
+    default, _, _ = run(TunerSettings(sample_time=H, relay_amplitude=0.1), noise=noise,
+                        when=lambda fb: True, pv=lambda y: y)
+    assert default.done and not default.state[0]["warnings"] & WarningBit.PRETEST_UNSETTLED
+    assert default.state[0]["pretest_duration"] > 80.0
+    assert math.isnan(default.state[0]["recommended_pretest_timeout"])
+
+
 def test_noise_high_warns_and_recommends_an_amplitude():
     noise = np.random.default_rng(3).normal(0.0, 0.02, 300_000)  # 10 % of K B
     fb, _, _ = run(noise=noise, when=lambda fb: True, pv=lambda y: y)
