@@ -15,6 +15,7 @@ from scan_cycle.config import load_config
 SLOW_SCAN = Path(__file__).resolve().parents[2] / "configs" / "plant1_slow_scan.toml"
 
 pytestmark = pytest.mark.slow
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
 @pytest.fixture(scope="module")
@@ -50,3 +51,17 @@ def test_without_a_trace_the_result_is_the_same(noisy):
     assert bare.trace is None
     assert bare.scans == with_trace.scans == len(with_trace.trace)
     assert bare.result.model == with_trace.result.model
+
+
+def test_the_summary_names_an_unsettled_pretest_and_the_timeout_to_set():
+    # plant 1 at 1 % noise settles its tail at about 140 s: a pretest_timeout of 80 s ends
+    # the pretest unsettled; the summary says so and what pretest_timeout to give instead
+    from scan_cycle.config import parse_config
+    from scan_cycle.report.result import summary
+
+    cfg = parse_config((CONFIGS / "plant1.toml").read_text().replace(
+        "delay = 3.0", "delay = 3.0\nnoise_std = 0.002\nseed = 3") + "pretest_timeout = 80.0\n")
+    text = summary(experiment.run_experiment(cfg))
+    assert "Status: done" in text
+    assert "Warning 128 pretest_unsettled" in text
+    assert "  recommended pretest_timeout: 160 s" in text
