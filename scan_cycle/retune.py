@@ -155,7 +155,7 @@ def robustness(K, theta, a, b, kp, ti, td, h, n=DERIV_FILTER) -> dict:
         out = loop_robustness([K], [a, b, 1.0], theta, kp, ti, td, n)
     except RobustnessError as exc:
         raise RetuneError(f"the loop cannot be analysed: {exc}") from None
-    except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:  # a model far out
+    except (ArithmeticError, ValueError) as exc:  # a model far out (LinAlgError is a ValueError)
         raise RetuneError(f"the loop of this model cannot be analysed numerically ({exc}); "
                           f"K {K:g}, theta {theta:g} s, a {a:g} s^2, b {b:g} s") from None
     out["iae_load_step"] = load_step_iae(K, theta, a, b, kp, ti, td, h, n=n) if out[
