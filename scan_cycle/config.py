@@ -47,7 +47,7 @@ class ProcessConfig:
                                minval=0.0)
     seed: int = setting(0, "", "seed of the noise", minval=0, integer=True)
     operating_point: float = setting(50.0, "cv", "cv before the test (within [pid] out_min.."
-                                     "out_max); the setpoint is the matching pv", minval=0.0)
+                                     "out_max); the setpoint is the matching pv")
     load_step: float = setting(0.0, "cv", "load step added to the plant input")
     load_time: float = setting(0.0, "s", "time of the load step", minval=0.0)
     quantization: float = setting(0.0, "pv", "measurement resolution (LSB); 0 = none",

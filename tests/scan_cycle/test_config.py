@@ -87,11 +87,22 @@ BAD = [
         "operating_point must lie inside",
     ),
     (
+        "[plant]\nnum = [1.0]\nden = [1.0, 1.0]\ndelay = 1.0\noperating_point = -5.0\n",
+        "operating_point must lie inside",
+    ),
+    (
         "[plant]\nnum = [1.0]\nden = [1.0, 1.0]\ndelay = 1.0\n"
         "[pid]\nout_min = 5.0\nout_max = 1.0\n",
         "out_max must be greater than",
     ),
 ]
+
+
+def test_an_operating_point_below_zero_is_valid_within_output_limits_below_zero():
+    # a split-range or bipolar output (-100..100 %): the limits bound the operating point
+    cfg = parse_config("[plant]\nnum = [1.0]\nden = [1.0, 1.0]\ndelay = 1.0\n"
+                       "operating_point = -5.0\n[pid]\nout_min = -100.0\nout_max = 100.0\n")
+    assert cfg.process.operating_point == -5.0
 
 
 @pytest.mark.parametrize("text, message", BAD)
