@@ -57,6 +57,7 @@ COLUMNS = (
 ERROR_KEYS = ("K_err", "theta_err", "T1_err", "T2_err")  # relative: model / true - 1
 STAT_KEYS = ERROR_KEYS + ("I",)
 CHUNK = 8  # experiments per task sent to a worker, at most
+CRASH = "exception:"  # starts the error of a row whose experiment raised (exit status 1)
 _CACHE_PLANTS = 4  # true step responses kept per process (1.6 MB each)
 NAN = math.nan
 
@@ -136,7 +137,7 @@ def run_task(index: int, task: Task) -> dict:
         row["error"] = f"plant_invalid: {exc}"
         return row
     except Exception as exc:  # a crash is one bad row, not a lost sweep
-        row["error"] = f"exception: {type(exc).__name__}: {exc}"
+        row["error"] = f"{CRASH} {type(exc).__name__}: {exc}"
         return row
     r = x.result
     row.update(scans=x.scans, kernel_s=x.wall_time_s,
@@ -511,4 +512,11 @@ def sweep_command(args) -> int:
     if args.json:
         write_json(res, args.json)
         print(f"wrote {args.json}")
-    return 130 if res.interrupted else 0
+    if res.interrupted:
+        return 130
+    crashed = sum(str(r["error"]).startswith(CRASH) for r in res.rows)
+    if crashed:  # a defect of the autotuner, not a fault of the plant: worth a report
+        print(f"autotune: {crashed} experiment(s) crashed (error '{CRASH} ...' in their rows)",
+              file=sys.stderr)
+        return 1
+    return 0

@@ -338,6 +338,28 @@ def test_faulty_experiments_are_rows_with_their_error(tmp_path, method):
     assert res.summary["errors"] == {"output_limits": 2, "simulation_too_short": 2}
 
 
+def test_a_sweep_whose_experiment_crashed_keeps_its_rows_and_exits_1(tmp_path, capsys,
+                                                                  monkeypatch):
+    def crash(cfg, **kwargs):
+        if cfg.plant.gain > 10.0:  # the second grid point only
+            raise ZeroDivisionError("boom")
+        return real(cfg, **kwargs)
+
+    real = sweep.run_experiment
+    monkeypatch.setattr(sweep, "run_experiment", crash)
+    spec = tmp_path / "spec.toml"
+    spec.write_text(f'[sweep]\nplants = ["{PLANT1}"]\nnoise_std = [0.0]\n'
+                    "[grid]\ngain = [1.0, 10.0]\n")
+    c = tmp_path / "rows.csv"
+    assert main(["sweep", str(spec), "--workers", "1", "--csv", str(c), "--no-progress"]) == 1
+    err = capsys.readouterr().err
+    assert "1 experiment(s) crashed" in err
+    with open(c, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["status"] for r in rows] == ["done", "error"]
+    assert rows[1]["error"] == "exception: ZeroDivisionError: boom"
+
+
 @pytest.mark.slow
 def test_cli_sweep_writes_csv_and_json(tmp_path, capsys):
     c, j = tmp_path / "rows.csv", tmp_path / "sweep.json"
