@@ -44,7 +44,8 @@ FREEZE_SCANS = 3
 FREEZE_CONFIDENT = 30.0
 """... widened by sqrt(FREEZE_CONFIDENT / n) below this many."""
 ROUNDING = 1e-9
-"""Jumps below this (relative to 1 + |pv|) are rounding, never suspect."""
+"""Jumps below this (relative to |pv|: pv's unit is the user's, from m^3/s to Pa) are rounding,
+never suspect."""
 
 
 @inline
@@ -63,7 +64,7 @@ def spike_threshold(st, tp, freeze, pretest):
         if n >= FREEZE_SCANS:  # (wider while the spread rests on few differences)
             confidence = max(1.0, math.sqrt(FREEZE_CONFIDENT / n))
             spread = SPIKE_NOISE * confidence * math.sqrt(st.dy2_sum / (2.0 * n))
-            threshold = max(spread, ROUNDING * (1.0 + abs(st.outlier[OL_PREV])))
+            threshold = max(spread, ROUNDING * abs(st.outlier[OL_PREV]))
     elif math.isfinite(st.K_pretest):
         threshold = SPIKE_SHARE * abs(st.K_pretest * tp.relay_amplitude)
     elif pretest:
@@ -166,7 +167,7 @@ def drift_freeze_sample(m, pv, t, window_scans, noise_std, h):
         slope, y_end = _window_fit(m, tau)
         # standard error of a least-squares slope of n samples h apart, white noise
         se = noise_std * math.sqrt(12.0 / (n * (n * n - 1.0))) / h
-        still = abs(slope) * n * h <= ROUNDING * (1.0 + abs(pv))
+        still = abs(slope) * n * h <= ROUNDING * abs(pv)
         significant = not still and abs(slope) > DRIFT_SIGNIFICANCE * se
         last = m[DR_SLOPE_LAST]
         settled = abs(slope - last) <= DRIFT_TOL * abs(slope) + 3.0 * math.sqrt(2.0) * se
@@ -311,7 +312,7 @@ def lsb_sample(m, pv):
         m[LS_STARTED] = 1.0
     elif m[LS_GRID] == 1.0:
         d = abs(pv - m[LS_PREV])
-        rounding = ROUNDING * (1.0 + abs(pv))
+        rounding = ROUNDING * abs(pv)
         if d > rounding:
             g = d if m[LS_MIN] == 0.0 else _common_divisor(d, m[LS_MIN], rounding)
             m[LS_MAX] = max(m[LS_MAX], d)

@@ -130,7 +130,8 @@ PRETEST_WINDOWS = 100.0
 PRETEST_TAUS = 30.0
 """... and this many of the settling time constants seen (capped by pretest_timeout)."""
 RESPONSE_EPS = 1e-9
-"""Smallest pv change (relative to 1 + |y0|) that counts as a response in the pretest."""
+"""Smallest pv change (relative to |y0|, so in any unit of pv) that counts as a response in the
+pretest, and the largest freeze noise that is rounding."""
 FIT_TOL = 0.01
 """Change of the fitted dead time, in scan periods, that ends the alternation."""
 JITTER_RATIO = 0.5
@@ -284,7 +285,7 @@ def phase_freeze(st, tp, pv, t, h):
         return Phase.FREEZE
     st.y0 = freeze_y0(st, st.y_sum / st.phase_scans)
     st.noise_std = freeze_noise(st, st.phase_scans - 1, h)
-    if st.noise_std <= RESPONSE_EPS * (1.0 + abs(st.y0)):
+    if st.noise_std <= RESPONSE_EPS * abs(st.y0):
         st.noise_std = 0.0  # rounding, not noise
     st.relay_out = st.step_sign * tp.relay_amplitude
     st.step_scan = st.record_scans - 1
@@ -348,7 +349,7 @@ def phase_gain_pretest(st, tp, pv, t, h):
     if st.response_scans == 0:
         if t_phase > tp.pretest_timeout:
             return _fail(st, ErrorId.NO_RESPONSE)
-        floor = max(RESPONSE_EPS * (1.0 + abs(st.y0)), 5.0 * st.noise_std)
+        floor = max(RESPONSE_EPS * abs(st.y0), 5.0 * st.noise_std)
         if abs(pv - st.y0) <= response_floor(st, floor):  # (autotuner.conditioning)
             return Phase.GAIN_PRETEST
         st.response_scans = st.phase_scans

@@ -82,3 +82,18 @@ def test_the_trace_is_sized_by_the_scans_run_not_by_max_duration():
         tracemalloc.stop()
     assert x.result.status == "done" and len(x.trace) == x.scans < 200_000
     assert peak < 16 << 20
+
+
+@pytest.mark.parametrize("gain", [1e-9, 1e-6, 2.0, 1e4])
+def test_the_model_is_the_same_in_any_unit_of_pv(gain):
+    # plant 1 with pv in another unit (m^3/s to Pa): every threshold is relative to pv's
+    # own scale, so the model is plant 1's (before, 1e-6 gave theta +2.6 %, 1e-9 no_response)
+    cfg = parse_config(f"[plant]\nnum = [{gain!r}]\nden = [20.0, 12.0, 1.0]\ndelay = 3.0\n"
+                       f"[autotune]\nrelay_amplitude = 0.1\n[pid]\nkp = {0.5 / gain!r}\n"
+                       "ti = 10.0\n")
+    r = run_experiment(cfg).result
+    assert r.status == "done", r.error
+    m = r.model
+    assert m.K == pytest.approx(gain, rel=1e-8)
+    assert m.theta == pytest.approx(3.0, abs=1e-4)
+    assert m.T1 == pytest.approx(10.0, rel=1e-5) and m.T2 == pytest.approx(2.0, rel=1e-5)
