@@ -53,13 +53,13 @@ def _setup(cfg: Config):
     (the pv at the operating point: 0 for an integrating plant, which rests there)."""
     h = cfg.scan.sample_time
     dplant = _discrete_plant(cfg.plant, h)
-    max_scans = int(round(cfg.scan.max_duration / h))
-    u_init = cfg.process.operating_point
-    sp = 0.0 if cfg.plant.integrating else cfg.plant.gain * u_init
 
-    def scans(t: float) -> int:  # (the run ends at max_scans: a later time is never reached)
+    def scans(t: float) -> int:  # (the run ends at max_duration: a later time is never reached)
         return int(round(min(t, cfg.scan.max_duration) / h))
 
+    max_scans = scans(cfg.scan.max_duration)
+    u_init = cfg.process.operating_point
+    sp = 0.0 if cfg.plant.integrating else cfg.plant.gain * u_init
     start_scan = scans(cfg.scan.start_time)
     post_scans = scans(cfg.scan.post_time)
     load_scan = scans(cfg.process.load_time) if cfg.process.load_step else max_scans

@@ -153,8 +153,8 @@ def summary(x: ExperimentResult, d: dict | None = None) -> str:
         if w["name"] == "noise_high":
             lines.append(f"  recommended relay amplitude: "
                          f"{_f(d['measurements']['recommended_relay_amplitude'])}")
-        rec = d["measurements"]["recommended_pretest_timeout"]
         if w["name"] == "pretest_unsettled":
+            rec = d["measurements"]["recommended_pretest_timeout"]
             lines.append(f"  recommended pretest_timeout: {_f(rec)} s" if rec is not None else
                          "  the pretest's own limit ended it (200 response delays or 100 "
                          "windows, docs/method.md 2.2), not pretest_timeout")
