@@ -39,7 +39,8 @@ OE_USUM = 2  # sums and count of the running block
 OE_YSUM = 3
 OE_N = 4
 OE_LIMIT = 5  # blocks the fit uses while the record grows beyond them (0: all)
-OE_INFO_SLOTS = 6
+OE_AT_REST = 6  # 1: the record starts from rest at pv = 0 (no offset fitted)
+OE_INFO_SLOTS = 7
 
 # fit slots
 FIT_THETA = 0  # dead time [s]
@@ -99,6 +100,7 @@ def oe_record_reset(info):
     info[OE_YSUM] = 0.0
     info[OE_N] = 0.0
     info[OE_LIMIT] = 0.0
+    info[OE_AT_REST] = 0.0
 
 
 @inline
@@ -238,6 +240,27 @@ def oe_project(x, ybuf, n, dt, drift, gain, r):
 
 
 @inline
+def _project_at_rest(x, ybuf, n, gain, r):
+    """(sse, K, 0, 0) of ybuf[:n] = K x, K the given finite ``gain`` or fitted: a record
+    from rest at 0 (the gain model's step), residual in r."""
+    K = gain
+    if not math.isfinite(K):
+        s_xx = s_xy = 0.0
+        for j in range(n):
+            s_xx += x[j] * x[j]
+            s_xy += x[j] * ybuf[j]
+        if not s_xx > 0.0:
+            return math.nan, math.nan, math.nan, math.nan
+        K = s_xy / s_xx
+    sse = 0.0
+    for j in range(n):
+        rj = ybuf[j] - K * x[j]
+        r[j] = rj
+        sse += rj * rj
+    return sse, K, 0.0, 0.0
+
+
+@inline
 def _project_fixed_gain(x, ybuf, n, dt, drift, gain, r, off, tm):
     s_z = s_tz = s_tt = 0.0
     for j in range(n):
@@ -268,6 +291,8 @@ def oe_residual(theta, a, b, ubuf, ybuf, info, h, drift, gain, x, r, d, lead, e=
         lead_lag(x, n, lead * d, d, decim * h)
     if e > 0.0:
         lead_lag(x, n, 0.0, e, decim * h)
+    if info[OE_AT_REST] == 1.0:
+        return _project_at_rest(x, ybuf, n, gain, r)
     return oe_project(x, ybuf, n, decim * h, drift, gain, r)
 
 
@@ -548,6 +573,7 @@ def gain_model_step(fit, ubuf, ybuf, info):
     if e > 0.0:
         lead_lag(ybuf, STEP_BLOCKS, 0.0, e, dt)
     info[OE_COUNT] = STEP_BLOCKS
+    info[OE_AT_REST] = 1.0
     return dt
 
 

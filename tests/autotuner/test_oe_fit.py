@@ -140,6 +140,7 @@ def test_gain_model_step_is_the_models_unit_step_response(theta, c, d, e):
     tar = theta + b + d + e - c
     assert dt == pytest.approx(F.STEP_HORIZON * tar / F.STEP_BLOCKS)
     assert info[F.OE_COUNT] == F.STEP_BLOCKS and info[F.OE_DECIM] == 1.0
+    assert info[F.OE_AT_REST] == 1.0
     t = np.arange(F.STEP_BLOCKS) * dt
     model = signal.lti([c, 1.0], np.polymul(np.polymul([a, b, 1.0], [d, 1.0]), [e, 1.0]))
     fine = np.linspace(0.0, t[-1], 40 * F.STEP_BLOCKS)
@@ -291,3 +292,20 @@ def test_a_limit_fits_the_record_before_it_and_survives_a_merge():
     assert info[F.OE_DECIM] == 2.0 and info[F.OE_LIMIT] == n // 2
     info[F.OE_LIMIT] = 0.0
     assert F.fit_blocks(info) == int(info[F.OE_COUNT])
+
+
+def test_the_fit_of_a_step_from_rest_fits_no_offset():
+    """The gain model's step starts from rest at 0: an SOPDT's residual on it is that of its
+    own unit step, not of the step shifted by a fitted offset (which would trade the
+    response's start and end for its middle)."""
+    fit = np.zeros(F.FIT_SLOTS)
+    fit[F.FIT_THETA], fit[F.FIT_LNA], fit[F.FIT_LNB] = 0.2, math.log(0.5), math.log(2.0)
+    fit[F.FIT_LND], fit[F.FIT_LEAD], fit[F.FIT_NP] = math.log(1.0), 2.5, 5.0
+    ub, yb, info = np.zeros(F.STEP_BLOCKS), np.zeros(F.STEP_BLOCKS), np.zeros(F.OE_INFO_SLOTS)
+    dt = F.gain_model_step(fit, ub, yb, info)
+    x, r = np.empty(F.STEP_BLOCKS), np.empty(F.STEP_BLOCKS)
+    sse, K, y0, _ = F.oe_residual(0.0, 0.2, 1.5, ub, yb, info, dt, False, 1.0, x, r, 0.0, 1.0)
+    assert K == 1.0 and y0 == 0.0
+    assert sse == pytest.approx(float(np.sum((yb - x) ** 2)), rel=1e-12)
+    shifted = yb - x - np.mean(yb - x)
+    assert sse > 1.5 * float(np.sum(shifted ** 2))  # an offset would have hidden a share
