@@ -72,10 +72,18 @@ STEP_HORIZON = 10.0
 GAIN_MODEL_LAG = 0.5
 """The gain model's lead-lag starts with d = GAIN_MODEL_LAG b ..."""
 GAIN_MODEL_LEAD = 0.7
-"""... and c = GAIN_MODEL_LEAD d (at c = d it would vanish, and with it the slope in d); a
-second fit starts at c = -GAIN_MODEL_LEAD d, a right-half-plane zero, with the dead time
-lowered by |c| (the zero's own delay at low frequency): from the first start a zero the
-record fit took as dead time is not reached."""
+"""... and c = GAIN_MODEL_LEAD d (at c = d it would vanish, and with it the slope in d, so
+that a fit does not cross from a lag-lead to a lead). A second fit starts at
+c = -GAIN_MODEL_LEAD d, a right-half-plane zero, with the dead time lowered by |c| (the
+zero's own delay at low frequency): from the first start a zero the record fit took as dead
+time is not reached. A third starts at c = d / GAIN_MODEL_LEAD, a lead, with the dead time
+raised by c (the zero's own advance): a zero beyond the lags, whose lead the record fit took
+as a shorter lag."""
+ZERO_LAG_LEAD = 0
+ZERO_RHP = 1
+ZERO_LEAD = 2
+"""The gain model's starts (oe_fit_start ``zero``): its lead-lag's zero below the lag, in
+the right half plane, beyond the lag."""
 GAIN_MODEL_EXTRA_LAG = 0.25
 """The further lag starts at e = GAIN_MODEL_EXTRA_LAG d, from the better of the two fits."""
 
@@ -324,11 +332,11 @@ def oe_sst(ybuf, info):
 
 @jit
 def oe_fit_start(fit, theta, a, b, ubuf, ybuf, info, h, drift, gain, theta_min=0.0,
-                 gain_model=False, sse_tol=0.0, zero_rhp=False):
+                 gain_model=False, sse_tol=0.0, zero=ZERO_LAG_LEAD):
     """Start a fit from (theta, a, b), the gain fitted too or held at a finite ``gain``, the
     dead time kept at theta_min [s] or above; ``gain_model`` fits the gain model (the
-    lead-lag starting at GAIN_MODEL_LAG and GAIN_MODEL_LEAD, its zero in the right half
-    plane with ``zero_rhp``). The fit has converged when a
+    lead-lag starting at GAIN_MODEL_LAG and GAIN_MODEL_LEAD, its zero placed by ``zero``:
+    ZERO_LAG_LEAD, ZERO_RHP or ZERO_LEAD). The fit has converged when a
     step lowers the residual by at most REL_IMPROVEMENT of it or sse_tol [pv^2]. Returns 0
     when the record or the start is unusable (the fit is then marked done with an infinite
     residual)."""
@@ -348,10 +356,14 @@ def oe_fit_start(fit, theta, a, b, ubuf, ybuf, info, h, drift, gain, theta_min=0
     p[1] = math.log(a)
     p[2] = math.log(b)
     p[3] = math.log(GAIN_MODEL_LAG * b)
-    p[4] = -GAIN_MODEL_LEAD if zero_rhp else GAIN_MODEL_LEAD
+    p[4] = GAIN_MODEL_LEAD
     p[5] = 0.0
-    if gain_model and zero_rhp:
+    if gain_model and zero == ZERO_RHP:
+        p[4] = -GAIN_MODEL_LEAD
         p[0] = max(theta - GAIN_MODEL_LEAD * GAIN_MODEL_LAG * b, fit[FIT_THETA_MIN])
+    elif gain_model and zero == ZERO_LEAD:
+        p[4] = 1.0 / GAIN_MODEL_LEAD
+        p[0] += GAIN_MODEL_LAG * b / GAIN_MODEL_LEAD
     x = np.empty(n)
     r = np.empty(n)
     sse, K, y0, rate = _residual_of(p, int(fit[FIT_NP]), ubuf, ybuf, info, h, drift, gain, x,

@@ -75,6 +75,9 @@ from .oe_fit import (
     FIT_Y0,
     OE_DECIM,
     OE_LIMIT,
+    ZERO_LAG_LEAD,
+    ZERO_LEAD,
+    ZERO_RHP,
     fit_blocks,
     fit_percent,
     gain_model_further_lag,
@@ -202,6 +205,15 @@ NOISE_FREE_EXACT = 1e-9
 NOISE_FREE_GAIN_MODEL_TOL = 0.01
 """Noise-free, the gain model's fit has converged when a step lowers the residual by at
 most this share of the record fit's: against NOISE_FREE_GAIN_MODEL_SHARE, nothing."""
+STAGE_HELD = 0  # the record fit with the pretest's gain
+STAGE_FREE = 1  # ... with its gain fitted (noise)
+STAGE_LAG_LEAD = 2  # the gain model from its first start (oe_fit.ZERO_LAG_LEAD)
+STAGE_RHP = 3  # ... from its second (ZERO_RHP)
+STAGE_LEAD = 4  # ... from its third (ZERO_LEAD; noise-free only)
+STAGE_FURTHER_LAG = 5  # the best of them with the further lag
+STAGE_STEP = 6  # the SOPDT fit to the gain model's step
+STAGE_FLOORLESS = 7  # ... again without the dead-time floor
+"""The record fit's stages (st.fit_stage), in order."""
 FLOOR_HELD = 1e-6
 """A step fit's dead time within this share of the floor is held there."""
 STEP_FIT_MAX_RESIDUAL = 0.1
@@ -1188,19 +1200,19 @@ def _theta_floor(st):
 
 
 @inline
-def _start_gain_model(st, h, drift, zero_rhp, gain):
+def _start_gain_model(st, h, drift, zero, gain):
     """Start the fit of the gain model (autotuner.oe_fit) from the record fit's model, its
-    lead-lag's zero in the left or (``zero_rhp``) the right half plane; the first start
-    keeps the residual of the record fit's shape, its gain free, for the comparison;
-    returns 0 when it cannot start."""
-    if not zero_rhp:
+    lead-lag's zero placed by ``zero`` (oe_fit.ZERO_LAG_LEAD, ZERO_RHP or ZERO_LEAD); the
+    first start keeps the residual of the record fit's shape, its gain free, for the
+    comparison; returns 0 when it cannot start."""
+    if zero == ZERO_LAG_LEAD:
         st.fit_sse_free = oe_free_gain_sse(st.ftheta, st.fa, st.fb, st.oe_u, st.oe_y,
                                            st.oe_info, h, drift)
     tol = GAIN_MODEL_TOL * _block_variance(st)
     if st.noise_std == 0.0:
         tol = NOISE_FREE_GAIN_MODEL_TOL * st.fit_sse_free
     return oe_fit_start(st.oe_fit, st.ftheta, st.fa, st.fb, st.oe_u, st.oe_y, st.oe_info, h,
-                        drift, gain, _theta_floor(st), True, tol, zero_rhp)
+                        drift, gain, _theta_floor(st), True, tol, zero)
 
 
 @inline
@@ -1270,7 +1282,7 @@ def _start_step_fit(st, h):
 def _step_fit_scan(st, tp):
     """STEP_FIT_STEPS steps of the step fit; once done, its model is the record fit's (the
     gain model's gain kept) when it follows the step (STEP_FIT_MAX_RESIDUAL). A fit held at
-    the dead-time floor (_theta_floor) then fits again without it (fit_stage 6): a lead's
+    the dead-time floor (_theta_floor) then fits again without it (STAGE_FLOORLESS): a lead's
     step is approximated better by a shorter dead time, and the floored model stays the
     alternative the tuning is checked on (st.floored, phase_tune). Returns 1 when done."""
     sf = st.step_fit
@@ -1282,15 +1294,15 @@ def _step_fit_scan(st, tp):
         return 0
     theta, a, b = sf[FIT_THETA], math.exp(sf[FIT_LNA]), math.exp(sf[FIT_LNB])
     if sf[FIT_SSE] <= STEP_FIT_MAX_RESIDUAL * sf[FIT_SST] and theta >= 0.0:
-        if st.fit_stage == 6 and not theta < st.floored[0]:
+        if st.fit_stage == STAGE_FLOORLESS and not theta < st.floored[0]:
             return 1  # no shorter dead time: the floored model stands
         st.ftheta, st.fa, st.fb = theta, a, b
         st.fform = model_form(a, b)
         st.step_approx = 1
         floor = _theta_floor(st)
-        if st.fit_stage == 5 and floor > 0.0 and theta <= floor * (1.0 + FLOOR_HELD):
+        if st.fit_stage == STAGE_STEP and floor > 0.0 and theta <= floor * (1.0 + FLOOR_HELD):
             st.floored[0], st.floored[1], st.floored[2] = theta, a, b
-            st.fit_stage = 6
+            st.fit_stage = STAGE_FLOORLESS
             if oe_fit_start(sf, theta, a, b, st.step_u, st.step_y, st.step_info,
                             st.step_dt, False, 1.0, 0.0) == 1:
                 return 0
@@ -1310,23 +1322,24 @@ def phase_fit(st, tp, pv, t, h):
     the freeze and the pretest (where the record shows the static response) better; after a
     settled one, when it is within GAIN_AGREEMENT standard errors of the pretest's: a gain
     fitted to a high-order process trades the static gain for the shape of the cycles. With
-    noise, the gain model follows from two starts, the better kept and refitted with a
-    further lag (fit_stage 2, 3 and 4: _start_gain_model, _take_gain_model), and when its
-    gain is taken the SOPDT fit to its step (fit_stage 5: _start_step_fit, _step_fit_scan)
-    gives the record fit's model. Noise-free the same stages follow the first fit (not on a
-    deferred record), the gain held at the pretest's exact one, and the gain model's shape is
-    taken when it explains the record beyond the SOPDT form (_gain_model_explains_more)."""
+    noise, the gain model follows from two starts (three noise-free), the best kept and
+    refitted with a further lag (STAGE_LAG_LEAD to STAGE_FURTHER_LAG: _start_gain_model,
+    _take_gain_model), and when its gain is taken the SOPDT fit to its step (STAGE_STEP:
+    _start_step_fit, _step_fit_scan) gives the record fit's model. Noise-free the same
+    stages follow the first fit (not on a deferred record), the gain held at the pretest's
+    exact one, and the gain model's shape is taken when it explains the record beyond the
+    SOPDT form (_gain_model_explains_more)."""
     st.relay_out = 0.0
-    if st.phase_scans > 1 and st.fit_stage >= 5:
+    if st.phase_scans > 1 and st.fit_stage >= STAGE_STEP:
         if _step_fit_scan(st, tp) == 0:
             return Phase.FIT
         return _choose_model(st, tp, t, h)
     fit = st.oe_fit
     drift = fit_drift(st)  # (autotuner.conditioning)
-    gain = fit_gain(st, tp) if st.fit_stage == 0 or st.noise_std == 0.0 else math.nan
+    gain = fit_gain(st, tp) if st.fit_stage == STAGE_HELD or st.noise_std == 0.0 else math.nan
     if st.phase_scans == 1:
         st.fitted = 0
-        st.fit_stage = 0
+        st.fit_stage = STAGE_HELD
         st.gain_from_model = 0
         st.step_approx = 0
         st.floored[:] = math.nan
@@ -1339,27 +1352,36 @@ def phase_fit(st, tp, pv, t, h):
             return Phase.FIT
     elif oe_fit_step(fit, st.oe_u, st.oe_y, st.oe_info, h, drift, gain, tp.fit_max_iter) == 0:
         return Phase.FIT
-    if st.fit_stage == 2:  # the gain model from its first start; from the second and with
-        # the further lag only when the first shows more in the record than the SOPDT form
+    if st.fit_stage == STAGE_LAG_LEAD:  # the gain model from its first start; from the
+        # others and with the further lag only when the first shows more in the record than
+        # the SOPDT form
         st.gain_fit_kept[:] = fit
-        st.fit_stage = 3 if _gain_model_explains_more(st) else 4
-        if st.fit_stage == 3 and _start_gain_model(st, h, drift, True, gain) == 1:
+        st.fit_stage = STAGE_RHP if _gain_model_explains_more(st) else STAGE_FURTHER_LAG
+        if st.fit_stage == STAGE_RHP and _start_gain_model(st, h, drift, ZERO_RHP,
+                                                           gain) == 1:
             return Phase.FIT
-    if st.fit_stage == 3:  # the better of the two, then refitted with the further lag
+    if st.fit_stage == STAGE_RHP:  # the better of the two, then (noise-free, its gain
+        # held) from the third start: with noise its lead trades the free gain for the shape
         _keep_better_gain_model(st)
         st.gain_fit_kept[:] = fit
-        st.fit_stage = 4
+        st.fit_stage = STAGE_LEAD
+        if st.noise_std == 0.0 and _start_gain_model(st, h, drift, ZERO_LEAD, gain) == 1:
+            return Phase.FIT
+    if st.fit_stage == STAGE_LEAD:  # the best of the three, refitted with the further lag
+        _keep_better_gain_model(st)
+        st.gain_fit_kept[:] = fit
+        st.fit_stage = STAGE_FURTHER_LAG
         if fit[FIT_SSE] < math.inf and oe_fit_add_lag(fit, st.oe_u, st.oe_y, st.oe_info, h,
                                                       drift, gain) == 1:
             return Phase.FIT
-    if st.fit_stage == 4:
+    if st.fit_stage == STAGE_FURTHER_LAG:
         _keep_better_gain_model(st)
         if fit[FIT_SSE] < math.inf:
             _take_gain_model(st)
     elif fit[FIT_DONE] == 1.0 and fit[FIT_SSE] < math.inf:
         K = fit[FIT_K]
         a, b = math.exp(fit[FIT_LNA]), math.exp(fit[FIT_LNB])
-        held = st.fit_stage == 0
+        held = st.fit_stage == STAGE_HELD
         # the gain is static: judged on the freeze and the pretest, before the falling edge
         pretest_sse = oe_segment_sse(K, fit[FIT_Y0], fit[FIT_THETA], a, b, st.oe_u, st.oe_y,
                                      st.oe_info, h, st.edge_scan)
@@ -1377,20 +1399,22 @@ def phase_fit(st, tp, pv, t, h):
             st.fitted = 1
             if held:
                 st.fit_sse_held = pretest_sse
-    if st.fit_stage == 0 and st.noise_std > 0.0 and st.fitted == 1 and not math.isnan(gain):
-        st.fit_stage = 1
+    if (st.fit_stage == STAGE_HELD and st.noise_std > 0.0 and st.fitted == 1
+            and not math.isnan(gain)):
+        st.fit_stage = STAGE_FREE
         if oe_fit_start(fit, st.ftheta, st.fa, st.fb, st.oe_u, st.oe_y, st.oe_info, h, drift,
                         math.nan, _theta_floor(st)) == 1:
             return Phase.FIT
-    noise_free = (st.fit_stage == 0 and st.noise_std == 0.0 and not math.isnan(gain)
+    noise_free = (st.fit_stage == STAGE_HELD and st.noise_std == 0.0 and not math.isnan(gain)
                   and st.oe_info[OE_LIMIT] == 0.0)
-    if (st.fit_stage == 1 or noise_free) and st.fitted == 1:
-        st.fit_stage = 2
-        if _start_gain_model(st, h, drift, False, gain) == 1:
+    if (st.fit_stage == STAGE_FREE or noise_free) and st.fitted == 1:
+        st.fit_stage = STAGE_LAG_LEAD
+        if _start_gain_model(st, h, drift, ZERO_LAG_LEAD, gain) == 1:
             return Phase.FIT
     # (not on a deferred record: whether the SOPDT explains it decides the second experiment)
-    if st.fit_stage == 4 and st.gain_from_model == 1 and st.oe_info[OE_LIMIT] == 0.0:
-        st.fit_stage = 5
+    if (st.fit_stage == STAGE_FURTHER_LAG and st.gain_from_model == 1
+            and st.oe_info[OE_LIMIT] == 0.0):
+        st.fit_stage = STAGE_STEP
         if _start_step_fit(st, h) == 1:
             return Phase.FIT
     return _choose_model(st, tp, t, h)

@@ -220,9 +220,7 @@ TUNER_STATE = np.dtype(
         ("fb", "f8"),
         ("fform", "i8"),
         ("fitted", "i8"),  # 1: the record fit gave a model
-        ("fit_stage", "i8"),  # 0: the fit with the pretest's gain, 1: with the gain fitted,
-        # 2, 3: the gain model's fit from its first and second start, 4: with its further
-        # lag, 5: the fit of its step, 6: the same without the dead-time floor
+        ("fit_stage", "i8"),  # the record fit's stage (phases.STAGE_HELD and on)
         ("gain_fit_kept", "f8", (FIT_SLOTS,)),  # the best gain model fitted before this one
         ("fit_sse_free", "f8"),  # the record fit's residual with its gain free [pv^2]
         ("K_gain_model", "f8"),  # the gain model's gain (NaN: not fitted)

@@ -39,11 +39,11 @@ def _experiment(plant, h, n, B=1.0, noise=0.0, drift=0.0, seed=0):
 
 
 def _fit(rec, h, theta, a, b, drift=False, gain=math.nan, max_iter=200, gain_model=False,
-         zero_rhp=False):
+         zero=F.ZERO_LAG_LEAD):
     ub, yb, info = rec
     fit = np.zeros(F.FIT_SLOTS)
     assert F.oe_fit_start(fit, theta, a, b, ub, yb, info, h, drift, gain, 0.0,
-                          gain_model, 0.0, zero_rhp) == 1
+                          gain_model, 0.0, zero) == 1
     for _ in range(max_iter + 1):
         if F.oe_fit_step(fit, ub, yb, info, h, drift, gain, max_iter) == 1:
             break
@@ -116,12 +116,30 @@ def test_the_right_half_plane_start_finds_the_gain_behind_a_non_minimum_phase_ze
     sopdt = _fit(rec, h, 2.0, 5.0, 6.0)
     start = sopdt[F.FIT_THETA], math.exp(sopdt[F.FIT_LNA]), math.exp(sopdt[F.FIT_LNB])
     lhp = _fit(rec, h, *start, gain_model=True)
-    rhp = _fit(rec, h, *start, gain_model=True, zero_rhp=True)
+    rhp = _fit(rec, h, *start, gain_model=True, zero=F.ZERO_RHP)
     c, _ = F.gain_model_lead_lag(rhp)
     assert c < 0.0
     assert rhp[F.FIT_THETA] < start[0]
     assert rhp[F.FIT_SSE] < 0.5 * lhp[F.FIT_SSE]
     assert abs(rhp[F.FIT_K] / 2.0 - 1.0) < 1e-4 < abs(lhp[F.FIT_K] / 2.0 - 1.0)
+
+
+def test_the_lead_start_finds_a_zero_beyond_the_lags():
+    """Lags 4 and 1.5 s, a zero (1 + 6 s) and 0.5 s: the SOPDT fit takes the lead for a
+    shorter lag; the gain model's first start (a zero below its lag) cannot cross to a lead
+    (at c = d the lead-lag vanishes, and its slope in d with it) and misses the gain by 1 %;
+    the third (a zero beyond the lag, the dead time raised by it) reaches the process."""
+    plant = PlantSpec.from_factored(2.0, (4.0, 1.5), (6.0,), 0.5)
+    h = 0.02
+    rec = _experiment(plant, h, 2 * F.OE_BLOCKS)
+    sopdt = _fit(rec, h, 1.0, 5.0, 6.0)
+    start = sopdt[F.FIT_THETA], math.exp(sopdt[F.FIT_LNA]), math.exp(sopdt[F.FIT_LNB])
+    lag_lead = _fit(rec, h, *start, gain_model=True)
+    lead = _fit(rec, h, *start, gain_model=True, zero=F.ZERO_LEAD)
+    c, d = F.gain_model_lead_lag(lead)
+    assert c > d
+    assert lead[F.FIT_SSE] < 0.05 * lag_lead[F.FIT_SSE]
+    assert abs(lead[F.FIT_K] / 2.0 - 1.0) < 1e-4 < 1e-3 < abs(lag_lead[F.FIT_K] / 2.0 - 1.0)
 
 
 @pytest.mark.parametrize(("theta", "c", "d", "e"),

@@ -9,6 +9,7 @@ import pytest
 from autotuner.sensitivity import TRIANGLE_HARMONIC, model_ms
 from plant_sim.family import FamilyPlant
 from plant_sim.model import PlantSpec
+from plant_sim.reference import ar_index, ar_reference, best_sopdt
 from plant_sim.robustness import loop_robustness
 from scan_cycle.experiment import run_experiment
 from scan_cycle.report.result import summary, to_json_dict
@@ -61,3 +62,33 @@ def test_a_lead_fitted_below_its_dead_time_is_also_held_on_the_floored_model():
                       10.0, h)
     assert on_alt <= p["ms_model"] <= x.config.tuner.ms_max
     assert "also held on the alternative model" in summary(x, d)
+
+
+TAR_BEYOND = 0.07478751057098819
+LEAD_BEYOND_THE_LAGS = FamilyPlant(
+    name="lead beyond the lags", family="lhp_zero", shape="n 2, alpha 1.47, tau 0.014",
+    plant=PlantSpec(num=(0.8319436190610314, 4.184895936541582),
+                    den=(0.01819121278833312, 0.26974960825427063, 1.0),
+                    delay=0.003834630282324659),
+    tar=TAR_BEYOND, sample_time=0.0004725722856209807, relay_amplitude=4.088195826134755,
+    operating_point=69.86295988527289, out_min=0.0, out_max=100.0,
+    max_duration=2000.0 * TAR_BEYOND, start_time=0.004725722856209807,
+    freeze_time=10.0 * TAR_BEYOND / 15.0, steady_window=TAR_BEYOND / 15.0,
+    pretest_timeout=3600.0 * TAR_BEYOND / 15.0, seed=22438330)
+
+
+def test_a_zero_beyond_the_lags_is_found_by_the_gain_models_lead_start():
+    """K (0.199 s + 1) e^-0.0038s / (0.135 s + 1)^2 (nearly), noise-free: the zero lies
+    beyond the lags, which the gain model reaches only from its lead start (docs/method.md
+    5.4). Its step, approximated without an offset, gives a model within the plant family's
+    index target, 2 I_best + 0.005; from the lag-lead start alone, or with an offset, the
+    index was 0.19 to 0.21 against a limit of 0.167."""
+    x = run_experiment(family_config(LEAD_BEYOND_THE_LAGS), trace=False)
+    r = x.result
+    assert r.status == "done", r.error
+    d = r.to_dict()
+    assert d["record_fit_source"] == "gain_model_step"
+    plant, m = LEAD_BEYOND_THE_LAGS.plant, d["model"]
+    reference = ar_reference(plant)
+    index = ar_index(reference, m["K"], m["theta"], m["a"], m["b"])
+    assert index <= 2.0 * best_sopdt(plant, reference)["I"] + 0.005
