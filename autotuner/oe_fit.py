@@ -39,7 +39,7 @@ OE_USUM = 2  # sums and count of the running block
 OE_YSUM = 3
 OE_N = 4
 OE_LIMIT = 5  # blocks the fit uses while the record grows beyond them (0: all)
-OE_AT_REST = 6  # 1: the record starts from rest at pv = 0 (no offset fitted)
+OE_AT_REST = 6  # 1: the record starts from rest at pv = 0 (no offset fitted, gain held)
 OE_INFO_SLOTS = 7
 
 # fit slots
@@ -76,16 +76,16 @@ GAIN_MODEL_LEAD = 0.7
 that a fit does not cross from a lag-lead to a lead). A second fit starts at
 c = -GAIN_MODEL_LEAD d, a right-half-plane zero, with the dead time lowered by |c| (the
 zero's own delay at low frequency): from the first start a zero the record fit took as dead
-time is not reached. A third starts at c = d / GAIN_MODEL_LEAD, a lead, with the dead time
-raised by c (the zero's own advance): a zero beyond the lags, whose lead the record fit took
-as a shorter lag."""
+time is not reached. A third (noise-free, autotuner.phases) starts at c = d / GAIN_MODEL_LEAD,
+a lead, with the dead time raised by c (the zero's own advance): a zero beyond the lags,
+whose lead the record fit took as a shorter lag."""
 ZERO_LAG_LEAD = 0
 ZERO_RHP = 1
 ZERO_LEAD = 2
 """The gain model's starts (oe_fit_start ``zero``): its lead-lag's zero below the lag, in
 the right half plane, beyond the lag."""
 GAIN_MODEL_EXTRA_LAG = 0.25
-"""The further lag starts at e = GAIN_MODEL_EXTRA_LAG d, from the better of the two fits."""
+"""The further lag starts at e = GAIN_MODEL_EXTRA_LAG d, from the best of the fits."""
 
 LM_LAMBDA0 = 1e-3
 LM_UP = 4.0
@@ -249,23 +249,14 @@ def oe_project(x, ybuf, n, dt, drift, gain, r):
 
 @inline
 def _project_at_rest(x, ybuf, n, gain, r):
-    """(sse, K, 0, 0) of ybuf[:n] = K x, K the given finite ``gain`` or fitted: a record
-    from rest at 0 (the gain model's step), residual in r."""
-    K = gain
-    if not math.isfinite(K):
-        s_xx = s_xy = 0.0
-        for j in range(n):
-            s_xx += x[j] * x[j]
-            s_xy += x[j] * ybuf[j]
-        if not s_xx > 0.0:
-            return math.nan, math.nan, math.nan, math.nan
-        K = s_xy / s_xx
+    """(sse, gain, 0, 0) of ybuf[:n] = gain x: a record from rest at 0 with its gain held
+    (the gain model's step), residual in r."""
     sse = 0.0
     for j in range(n):
-        rj = ybuf[j] - K * x[j]
+        rj = ybuf[j] - gain * x[j]
         r[j] = rj
         sse += rj * rj
-    return sse, K, 0.0, 0.0
+    return sse, gain, 0.0, 0.0
 
 
 @inline

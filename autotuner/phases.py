@@ -191,8 +191,8 @@ GAIN_MODEL_EVIDENCE = 20.0
 """With noise, the gain model's gain replaces the SOPDT fit's when the model lowers the
 record's residual by more than this many block noise variances (fitted from its first start,
 its two more parameters lower it by 2 on average on a process of the SOPDT form: a chance of
-about 5e-5 to exceed 20; only past it is it fitted from the second start and with the further
-lag), and stays within GAIN_AGREEMENT standard errors of the pretest's gain."""
+about 5e-5 to exceed 20; only past it is it fitted from its other starts and with the
+further lag), and stays within GAIN_AGREEMENT standard errors of the pretest's gain."""
 STEP_FIT_STEPS = 8
 """Levenberg-Marquardt steps per scan of the SOPDT fit to the gain model's step response
 (oe_fit.STEP_BLOCKS blocks, a sixteenth of the record's: the same work per scan)."""
