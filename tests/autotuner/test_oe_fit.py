@@ -50,6 +50,15 @@ def _fit(rec, h, theta, a, b, drift=False, gain=math.nan, max_iter=200, gain_mod
     return fit
 
 
+def _sopdt_start(plant, h, theta):
+    """(record, SOPDT fit, its (theta, a, b)): the record of _experiment and the SOPDT fit
+    of it from (theta, 5, 6), the start the gain model is fitted from."""
+    rec = _experiment(plant, h, 2 * F.OE_BLOCKS)
+    sopdt = _fit(rec, h, theta, 5.0, 6.0)
+    return rec, sopdt, (sopdt[F.FIT_THETA], math.exp(sopdt[F.FIT_LNA]),
+                        math.exp(sopdt[F.FIT_LNB]))
+
+
 def test_recorder_keeps_block_means_through_merges():
     ub, yb, info = _recorder()
     rng = np.random.default_rng(3)
@@ -94,9 +103,7 @@ def test_the_gain_model_finds_the_gain_of_a_third_order_process():
     residual far below the SOPDT's."""
     plant = PlantSpec.from_factored(2.0, (4.0, 1.5, 0.8), (), 0.5)
     h = 0.02
-    rec = _experiment(plant, h, 2 * F.OE_BLOCKS)
-    sopdt = _fit(rec, h, 1.0, 5.0, 6.0)
-    start = sopdt[F.FIT_THETA], math.exp(sopdt[F.FIT_LNA]), math.exp(sopdt[F.FIT_LNB])
+    rec, sopdt, start = _sopdt_start(plant, h, 1.0)
     model = _fit(rec, h, *start, gain_model=True)
     sopdt_error, model_error = (abs(f[F.FIT_K] / 2.0 - 1.0) for f in (sopdt, model))
     assert sopdt_error > 5e-4
@@ -112,9 +119,7 @@ def test_the_right_half_plane_start_finds_the_gain_behind_a_non_minimum_phase_ze
     dead time lowered) reaches the zero: a lower residual and the gain to 1e-4."""
     plant = PlantSpec.from_factored(2.0, (4.0, 1.5, 0.8), (-2.0,), 0.5)
     h = 0.02
-    rec = _experiment(plant, h, 2 * F.OE_BLOCKS)
-    sopdt = _fit(rec, h, 2.0, 5.0, 6.0)
-    start = sopdt[F.FIT_THETA], math.exp(sopdt[F.FIT_LNA]), math.exp(sopdt[F.FIT_LNB])
+    rec, _, start = _sopdt_start(plant, h, 2.0)
     lhp = _fit(rec, h, *start, gain_model=True)
     rhp = _fit(rec, h, *start, gain_model=True, zero=F.ZERO_RHP)
     c, _ = F.gain_model_lead_lag(rhp)
@@ -131,9 +136,7 @@ def test_the_lead_start_finds_a_zero_beyond_the_lags():
     the third (a zero beyond the lag, the dead time raised by it) reaches the process."""
     plant = PlantSpec.from_factored(2.0, (4.0, 1.5), (6.0,), 0.5)
     h = 0.02
-    rec = _experiment(plant, h, 2 * F.OE_BLOCKS)
-    sopdt = _fit(rec, h, 1.0, 5.0, 6.0)
-    start = sopdt[F.FIT_THETA], math.exp(sopdt[F.FIT_LNA]), math.exp(sopdt[F.FIT_LNB])
+    rec, _, start = _sopdt_start(plant, h, 1.0)
     lag_lead = _fit(rec, h, *start, gain_model=True)
     lead = _fit(rec, h, *start, gain_model=True, zero=F.ZERO_LEAD)
     c, d = F.gain_model_lead_lag(lead)
@@ -175,9 +178,7 @@ def test_the_further_lag_gives_the_gain_of_a_fourth_order_process():
     the process's form: the gain to 1e-5 and a residual far below the gain model's."""
     plant = PlantSpec.from_factored(2.0, (4.0, 2.0, 2.0, 1.0), (), 0.5)
     h = 0.02
-    rec = _experiment(plant, h, 2 * F.OE_BLOCKS)
-    sopdt = _fit(rec, h, 1.0, 5.0, 6.0)
-    start = sopdt[F.FIT_THETA], math.exp(sopdt[F.FIT_LNA]), math.exp(sopdt[F.FIT_LNB])
+    rec, _, start = _sopdt_start(plant, h, 1.0)
     five = _fit(rec, h, *start, gain_model=True)
     six = five.copy()
     assert F.oe_fit_add_lag(six, *rec, h, False, math.nan) == 1
