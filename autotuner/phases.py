@@ -209,7 +209,7 @@ STAGE_HELD = 0  # the record fit with the pretest's gain
 STAGE_FREE = 1  # ... with its gain fitted (noise)
 STAGE_LAG_LEAD = 2  # the gain model from its first start (oe_fit.ZERO_LAG_LEAD)
 STAGE_RHP = 3  # ... from its second (ZERO_RHP)
-STAGE_LEAD = 4  # ... from its third (ZERO_LEAD; noise-free only)
+STAGE_LEAD = 4  # ... from its third (ZERO_LEAD; with noise its gain held)
 STAGE_FURTHER_LAG = 5  # the best of them with the further lag
 STAGE_STEP = 6  # the SOPDT fit to the gain model's step
 STAGE_FLOORLESS = 7  # ... again without the dead-time floor
@@ -1216,10 +1216,24 @@ def _start_gain_model(st, h, drift, zero, gain):
 
 
 @inline
-def _keep_better_gain_model(st):
-    """The gain model fitted last, or the one kept (gain_fit_kept) when it is no better."""
-    if not st.oe_fit[FIT_SSE] < st.gain_fit_kept[FIT_SSE]:
+def _keep_better_gain_model(st, agreeing_first=False):
+    """The gain model fitted last, or the one kept (gain_fit_kept) when it is no better: the
+    lower residual; with ``agreeing_first`` a gain that could be taken (_gain_agrees) before
+    one that could not."""
+    last = _gain_agrees(st, st.oe_fit[FIT_K])
+    kept = _gain_agrees(st, st.gain_fit_kept[FIT_K])
+    if last == kept or not agreeing_first:
+        last = st.oe_fit[FIT_SSE] < st.gain_fit_kept[FIT_SSE]
+    if not last:
         st.oe_fit[:] = st.gain_fit_kept
+
+
+@inline
+def _gain_agrees(st, K):
+    """Whether a gain model's gain K may replace the record fit's: of the plant's sign and,
+    with noise, within GAIN_AGREEMENT standard errors of the pretest's."""
+    close = abs(K - st.K_pretest) <= GAIN_AGREEMENT * st.K_pretest_se or st.noise_std == 0.0
+    return close and K * st.plant_sign > 0.0
 
 
 @inline
@@ -1253,12 +1267,16 @@ def _take_gain_model(st):
     better (_gain_model_explains_more) and agrees with the pretest's gain (GAIN_AGREEMENT;
     noise-free the fit held it): a process of higher order than the SOPDT, whose shape then
     comes from the gain model's step (_start_step_fit)."""
-    K = st.oe_fit[FIT_K]
-    st.K_gain_model = K
-    agrees = abs(K - st.K_pretest) <= GAIN_AGREEMENT * st.K_pretest_se or st.noise_std == 0.0
-    if _gain_model_explains_more(st) and agrees and K * st.plant_sign > 0.0:
-        st.fK = K
+    st.K_gain_model = st.oe_fit[FIT_K]
+    if _gain_model_taken(st):
+        st.fK = st.K_gain_model
         st.gain_from_model = 1
+
+
+@inline
+def _gain_model_taken(st):
+    """Whether the gain model in oe_fit gives the record fit's gain (_take_gain_model)."""
+    return _gain_model_explains_more(st) and _gain_agrees(st, st.oe_fit[FIT_K])
 
 
 @inline
@@ -1322,9 +1340,10 @@ def phase_fit(st, tp, pv, t, h):
     the freeze and the pretest (where the record shows the static response) better; after a
     settled one, when it is within GAIN_AGREEMENT standard errors of the pretest's: a gain
     fitted to a high-order process trades the static gain for the shape of the cycles. With
-    noise, the gain model follows from two starts (three noise-free), the best kept and
-    refitted with a further lag (STAGE_LAG_LEAD to STAGE_FURTHER_LAG: _start_gain_model,
-    _take_gain_model), and when its gain is taken the SOPDT fit to its step (STAGE_STEP:
+    noise, the gain model follows from three starts, the third's gain held at the one taken
+    without it, the best kept and refitted with a further lag, its gain free (STAGE_LAG_LEAD
+    to STAGE_FURTHER_LAG: _start_gain_model, _take_gain_model), and when its gain is taken
+    the SOPDT fit to its step (STAGE_STEP:
     _start_step_fit, _step_fit_scan) gives the record fit's model. Noise-free the same
     stages follow the first fit (not on a deferred record), the gain held at the pretest's
     exact one, and the gain model's shape is taken when it explains the record beyond the
@@ -1336,14 +1355,15 @@ def phase_fit(st, tp, pv, t, h):
         return _choose_model(st, tp, t, h)
     fit = st.oe_fit
     drift = fit_drift(st)  # (autotuner.conditioning)
-    gain = fit_gain(st, tp) if st.fit_stage == STAGE_HELD or st.noise_std == 0.0 else math.nan
+    gain = fit_gain(st, tp) if st.fit_stage == STAGE_HELD or st.noise_std == 0.0 else (
+        st.gain_model_gain)
     if st.phase_scans == 1:
         st.fitted = 0
         st.fit_stage = STAGE_HELD
         st.gain_from_model = 0
         st.step_approx = 0
         st.floored[:] = math.nan
-        st.K_gain_model = math.nan
+        st.K_gain_model = st.gain_model_gain = math.nan
         gain = fit_gain(st, tp)
         fit[FIT_SST] = oe_sst(st.oe_y, st.oe_info)  # the scores' reference
         theta, a, b = _fit_start(st, h)
@@ -1360,22 +1380,32 @@ def phase_fit(st, tp, pv, t, h):
         if st.fit_stage == STAGE_RHP and _start_gain_model(st, h, drift, ZERO_RHP,
                                                            gain) == 1:
             return Phase.FIT
-    if st.fit_stage == STAGE_RHP:  # the better of the two, then (noise-free, its gain
-        # held) from the third start: with noise its lead trades the free gain for the shape
+    if st.fit_stage == STAGE_RHP:  # the better of the two, then from the third start, its
+        # gain held (with noise at the gain taken without it: a free gain trades the gain
+        # for the lead; not on a deferred record, whose fit takes no gain model's shape)
         _keep_better_gain_model(st)
         st.gain_fit_kept[:] = fit
         st.fit_stage = STAGE_LEAD
-        if st.noise_std == 0.0 and _start_gain_model(st, h, drift, ZERO_LEAD, gain) == 1:
+        if st.noise_std > 0.0:
+            taken = fit[FIT_K] if _gain_model_taken(st) else st.fK
+            full = st.fitted == 1 and st.oe_info[OE_LIMIT] == 0.0
+            st.gain_model_gain = taken if full else math.nan
+            gain = st.gain_model_gain
+        held = st.noise_std == 0.0 or not math.isnan(gain)
+        if held and _start_gain_model(st, h, drift, ZERO_LEAD, gain) == 1:
             return Phase.FIT
-    if st.fit_stage == STAGE_LEAD:  # the best of the three, refitted with the further lag
+    if st.fit_stage == STAGE_LEAD:  # the best of the three, refitted with the further lag,
+        st.gain_model_gain = math.nan  # its gain free again
+        gain = math.nan if st.noise_std > 0.0 else gain
         _keep_better_gain_model(st)
         st.gain_fit_kept[:] = fit
         st.fit_stage = STAGE_FURTHER_LAG
         if fit[FIT_SSE] < math.inf and oe_fit_add_lag(fit, st.oe_u, st.oe_y, st.oe_info, h,
                                                       drift, gain) == 1:
             return Phase.FIT
-    if st.fit_stage == STAGE_FURTHER_LAG:
-        _keep_better_gain_model(st)
+    if st.fit_stage == STAGE_FURTHER_LAG:  # (a further lag that departs from the gain the
+        # lead start held is no better)
+        _keep_better_gain_model(st, True)
         if fit[FIT_SSE] < math.inf:
             _take_gain_model(st)
     elif fit[FIT_DONE] == 1.0 and fit[FIT_SSE] < math.inf:

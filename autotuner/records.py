@@ -224,6 +224,7 @@ TUNER_STATE = np.dtype(
         ("gain_fit_kept", "f8", (FIT_SLOTS,)),  # the best gain model fitted before this one
         ("fit_sse_free", "f8"),  # the record fit's residual with its gain free [pv^2]
         ("K_gain_model", "f8"),  # the gain model's gain (NaN: not fitted)
+        ("gain_model_gain", "f8"),  # the gain the gain model's fit holds (NaN: fitted)
         ("gain_from_model", "i8"),  # 1: the record fit's model has the gain model's gain
         # the gain model's step response and its SOPDT approximation (autotuner.oe_fit)
         ("step_u", "f8", (STEP_BLOCKS,)),
