@@ -1220,11 +1220,12 @@ def _keep_better_gain_model(st, agreeing_first=False):
     """The gain model fitted last, or the one kept (gain_fit_kept) when it is no better: the
     lower residual; with ``agreeing_first`` a gain that could be taken (_gain_agrees) before
     one that could not."""
-    last = _gain_agrees(st, st.oe_fit[FIT_K])
-    kept = _gain_agrees(st, st.gain_fit_kept[FIT_K])
-    if last == kept or not agreeing_first:
-        last = st.oe_fit[FIT_SSE] < st.gain_fit_kept[FIT_SSE]
-    if not last:
+    better = st.oe_fit[FIT_SSE] < st.gain_fit_kept[FIT_SSE]
+    if agreeing_first:
+        last = _gain_agrees(st, st.oe_fit[FIT_K])
+        if last != _gain_agrees(st, st.gain_fit_kept[FIT_K]):
+            better = last
+    if not better:
         st.oe_fit[:] = st.gain_fit_kept
 
 
@@ -1403,8 +1404,8 @@ def phase_fit(st, tp, pv, t, h):
         if fit[FIT_SSE] < math.inf and oe_fit_add_lag(fit, st.oe_u, st.oe_y, st.oe_info, h,
                                                       drift, gain) == 1:
             return Phase.FIT
-    if st.fit_stage == STAGE_FURTHER_LAG:  # (a further lag that departs from the gain the
-        # lead start held is no better)
+    if st.fit_stage == STAGE_FURTHER_LAG:  # (a refit that departs from the gain the lead
+        # start held is no better than the lead's fit)
         _keep_better_gain_model(st, True)
         if fit[FIT_SSE] < math.inf:
             _take_gain_model(st)
