@@ -41,6 +41,7 @@ from autotuner.identify import (
 )
 from autotuner.oe_fit import (
     FIT_DONE,
+    FIT_K,
     FIT_LEAD,
     FIT_LNA,
     FIT_LNB,
@@ -63,6 +64,7 @@ from autotuner.phases import (
     SHORT_PERIOD_TOL,
     _amplitude_dead_time,
     _fit_start,
+    _keep_better_gain_model,
     _step_fit_scan,
     phase_compute,
     phase_dead_time,
@@ -1815,6 +1817,45 @@ def test_noisy_fit_takes_the_gain_models_gain_of_a_higher_order_record(pretest, 
         assert s["fK"] == s["K_gain_model"]
     else:
         assert abs(s["fK"] / 2.0 - 1.0) > 5e-4  # the SOPDT fit's free gain
+
+
+def _gain_fits(last, kept, noise_std=1e-3):
+    """A state holding two gain-model fits, (gain, residual) each, after a pretest of gain
+    2.0 with a standard error of 0.01."""
+    st = state(K_pretest=2.0, K_pretest_se=0.01, plant_sign=1.0, noise_std=noise_std)
+    s = st[0]
+    for fit, (K, sse) in ((s["oe_fit"], last), (s["gain_fit_kept"], kept)):
+        fit[FIT_K] = K
+        fit[FIT_SSE] = sse
+    return st
+
+
+@pytest.mark.parametrize("last, kept, agreeing_first, keeps_last", [
+    ((2.05, 1.0), (2.0, 2.0), False, True),  # the lower residual, whatever the gain
+    ((2.0, 2.0), (2.05, 1.0), False, False),
+    ((2.05, 1.0), (2.0, 2.0), True, False),  # 5 standard errors off: no better
+    ((2.0, 2.0), (2.05, 1.0), True, True),
+    ((2.02, 1.0), (2.0, 2.0), True, True),  # both within 3 standard errors: the residual
+    ((2.05, 1.0), (1.9, 2.0), True, True),  # neither: the residual
+])
+def test_the_better_gain_model_is_the_lower_residual_or_first_one_whose_gain_agrees(
+        last, kept, agreeing_first, keeps_last):
+    st = _gain_fits(last, kept)
+    _keep_better_gain_model(st[0], agreeing_first)
+    fit = st[0]["oe_fit"]
+    assert (fit[FIT_K], fit[FIT_SSE]) == (last if keeps_last else kept)
+
+
+@pytest.mark.parametrize("last, keeps_last", [
+    ((2.5, 1.0), True),  # noise-free any distance from the pretest agrees: the residual
+    ((-2.0, 1.0), False),  # the wrong sign never does
+])
+def test_noise_free_a_gain_model_agrees_by_its_sign_alone(last, keeps_last):
+    kept = (2.0, 2.0)
+    st = _gain_fits(last, kept, noise_std=0.0)
+    _keep_better_gain_model(st[0], True)
+    fit = st[0]["oe_fit"]
+    assert (fit[FIT_K], fit[FIT_SSE]) == (last if keeps_last else kept)
 
 
 def test_noisy_fit_finds_the_gain_behind_a_right_half_plane_zero():
