@@ -76,9 +76,9 @@ GAIN_MODEL_LEAD = 0.7
 that a fit does not cross from a lag-lead to a lead). A second fit starts at
 c = -GAIN_MODEL_LEAD d, a right-half-plane zero, with the dead time lowered by |c| (the
 zero's own delay at low frequency): from the first start a zero the record fit took as dead
-time is not reached. A third (noise-free, autotuner.phases) starts at c = d / GAIN_MODEL_LEAD,
-a lead, with the dead time raised by c (the zero's own advance): a zero beyond the lags,
-whose lead the record fit took as a shorter lag."""
+time is not reached. A third (autotuner.phases; with noise its gain held) starts at
+c = d / GAIN_MODEL_LEAD, a lead, with the dead time raised by c (the zero's own advance): a
+zero beyond the lags, whose lead the record fit took as a shorter lag."""
 ZERO_LAG_LEAD = 0
 ZERO_RHP = 1
 ZERO_LEAD = 2

@@ -1344,11 +1344,10 @@ def phase_fit(st, tp, pv, t, h):
     noise, the gain model follows from three starts, the third's gain held at the one taken
     without it, the best kept and refitted with a further lag, its gain free (STAGE_LAG_LEAD
     to STAGE_FURTHER_LAG: _start_gain_model, _take_gain_model), and when its gain is taken
-    the SOPDT fit to its step (STAGE_STEP:
-    _start_step_fit, _step_fit_scan) gives the record fit's model. Noise-free the same
-    stages follow the first fit (not on a deferred record), the gain held at the pretest's
-    exact one, and the gain model's shape is taken when it explains the record beyond the
-    SOPDT form (_gain_model_explains_more)."""
+    the SOPDT fit to its step (STAGE_STEP: _start_step_fit, _step_fit_scan) gives the record
+    fit's model. Noise-free the same stages follow the first fit (not on a deferred record),
+    the gain held at the pretest's exact one, and the gain model's shape is taken when it
+    explains the record beyond the SOPDT form (_gain_model_explains_more)."""
     st.relay_out = 0.0
     if st.phase_scans > 1 and st.fit_stage >= STAGE_STEP:
         if _step_fit_scan(st, tp) == 0:
@@ -1392,8 +1391,8 @@ def phase_fit(st, tp, pv, t, h):
             full = st.fitted == 1 and st.oe_info[OE_LIMIT] == 0.0
             st.gain_model_gain = taken if full else math.nan
             gain = st.gain_model_gain
-        held = st.noise_std == 0.0 or not math.isnan(gain)
-        if held and _start_gain_model(st, h, drift, ZERO_LEAD, gain) == 1:
+        startable = st.noise_std == 0.0 or not math.isnan(gain)
+        if startable and _start_gain_model(st, h, drift, ZERO_LEAD, gain) == 1:
             return Phase.FIT
     if st.fit_stage == STAGE_LEAD:  # the best of the three, refitted with the further lag,
         st.gain_model_gain = math.nan  # its gain free again
