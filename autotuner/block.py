@@ -143,6 +143,9 @@ def _start_test(st, tp, pp, ps, mode_request, sp):
     st.noise_std = 0.0
     st.filter_scans = 1
     st.filter_delay = 0.0
+    st.relay_delay = 0
+    st.relay2_delay = 0
+    st.second_delay = 0.0
     st.hysteresis = tp.relay_hysteresis
     st.relay_out = 0.0
     st.plant_sign = 1.0

@@ -106,6 +106,7 @@ MA_HEAD = 1
 MA_FILLED = 2
 MA_SLOTS = 3
 MA_MAX = 512  # longest moving average, samples
+DELAY_MAX = 16  # longest delay line, samples
 
 # limit-cycle delay memory slots
 LC_Y_PREV = 0  # output at the previous scan
@@ -476,6 +477,18 @@ def lc_delay_update(m, y, switched, k, h):
 def moving_average_reset(m):
     for i in range(m.shape[0]):
         m[i] = 0.0
+
+
+@inline
+def delayed(ring, x, n, k):
+    """x of n scans before scan k (0 for the first n scans after the ring was zeroed; n = 0:
+    x itself); ``ring`` holds at least n samples."""
+    if n <= 0:
+        return x
+    i = k % n
+    out = ring[i]
+    ring[i] = x
+    return out
 
 
 @inline

@@ -176,6 +176,7 @@ class _WarningBit(NamedTuple):
     SAMPLE_TIME_TOO_COARSE: int = 32
     DETUNED: int = 64
     PRETEST_UNSETTLED: int = 128
+    RELAY_DELAYED: int = 256
 
 
 WarningBit = _WarningBit()
@@ -188,6 +189,7 @@ WARNING_NAMES = {
     32: "sample_time_too_coarse",
     64: "detuned",
     128: "pretest_unsettled",
+    256: "relay_delayed",
 }
 WARNING_MESSAGES = {
     1: "the model refinement did not converge: there is no refined model (see model_used)",
@@ -203,4 +205,7 @@ WARNING_MESSAGES = {
     128: "the gain pretest reached its time limit before its tail settled beyond the noise: the "
     "gain comes from the record fit and may be off by more than K_pretest_se; see "
     "recommended_pretest_timeout",
+    256: "the relay cycled on the sampling (a lead and no dead time: no -180 deg point of the "
+    "process's own) and ran again on its input delayed by a few scans, a delay the model "
+    "and the settings allow for; see relay_delay",
 }

@@ -22,21 +22,21 @@ _SINGULAR_TOL = 1e-12
 
 
 @jit
-def solve_ab(theta, w1, w2, lag1=0.0):
+def solve_ab(theta, w1, w2, lag1=0.0, lag2=0.0):
     """Solve for (a [s^2], b [s]) from the -180 deg frequency w1 and the -90 deg frequency w2.
 
     Equations tan(phi_i)*(a*w_i^2 - 1) = b*w_i with phi1 = (theta + lag1)*w1,
-    phi2 = theta*w2 + pi/2, multiplied by cos(phi_i) so no tangent can overflow. ``lag1`` [s]
-    is a pure delay the first loop adds to the plant's (a linear-phase filter on the relay's
-    input). (nan, nan) if theta, w1, w2 are not finite and positive or the system is
-    singular; a and b are returned unchecked otherwise.
+    phi2 = (theta + lag2)*w2 + pi/2, multiplied by cos(phi_i) so no tangent can overflow.
+    ``lag1`` / ``lag2`` [s] are pure delays the first / second loop adds to the plant's (a
+    linear-phase filter or a delay on the relay's input). (nan, nan) if theta, w1, w2 are not
+    finite and positive or the system is singular; a and b are returned unchecked otherwise.
     """
     if not (math.isfinite(theta) and math.isfinite(w1) and math.isfinite(w2)):
         return math.nan, math.nan
     if theta <= 0.0 or w1 <= 0.0 or w2 <= 0.0:
         return math.nan, math.nan
     phi1 = (theta + lag1) * w1
-    phi2 = theta * w2 + 0.5 * math.pi
+    phi2 = (theta + lag2) * w2 + 0.5 * math.pi
     s1, c1 = math.sin(phi1), math.cos(phi1)
     s2, c2 = math.sin(phi2), math.cos(phi2)
     # [s1 w1^2, -c1 w1] [a]   [s1]

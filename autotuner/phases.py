@@ -43,6 +43,7 @@ from .detectors import (
     SS_SCALE,
     cycle_reset,
     cycle_update,
+    delayed,
     lc_delay_reset,
     lc_delay_update,
     mean_change_floor,
@@ -165,7 +166,12 @@ moves its mean relay output by B/n, half the bias test's DISTURBANCE_BIAS at 20 
 the period at 20 scans (a pattern detectors.QUANTUM allows)."""
 MIN_PERIOD_SCANS = 4.0
 """Fewest scans of a relay-1 period: below, the relay switches on the sampling, and the cycle
-has no -180 deg point to measure (sample_time_too_coarse)."""
+has no -180 deg point to measure (sample_time_too_coarse, unless _delay_the_relay)."""
+RELAY_DELAY_SCANS = 5
+"""Delay [scans] given to relay1's input when it cycles on the sampling (_delay_the_relay): a
+process whose phase stays above -180 deg (a lead and no dead time: -90 deg at high
+frequency) then cycles where the delay adds the other -90 deg or less, a period of about
+four times the loop's delay, about SCANS_PER_PERIOD scans."""
 SAMPLE_TIME_SLACK = 1.01
 """The diagnosis needs h above this many times the largest sample time the measurements
 support: they are measured, and a hair's difference (T2 = 0.999 s at h = 0.1 s) is no
@@ -632,6 +638,31 @@ def _start_cycles(st):
     st.relay_count = 0.0
 
 
+@inline
+def _delay_the_relay(st, h):
+    """1 when relay1, cycling on the sampling, starts again with its input delayed by
+    RELAY_DELAY_SCANS (a known delay of the loop that the closed form, the refinement and
+    the limit-cycle delay take out): the pretest's settling time constant spans at least
+    SCANS_PER_PERIOD scans, so the sample time resolves the process and the missing -180 deg
+    point is the process's own (a lead and no dead time), not a coarse sample time. Else 0
+    (and once delayed, 0)."""
+    resolved = st.edge_rate > 0.0 and 1.0 / (st.edge_rate * h) >= SCANS_PER_PERIOD
+    if st.relay_delay > 0 or not resolved:
+        return 0
+    st.relay_delay = RELAY_DELAY_SCANS
+    st.filter_delay += RELAY_DELAY_SCANS * h
+    st.delay_ring[:] = 0.0
+    st.warnings |= WarningBit.RELAY_DELAYED
+    _start_cycles(st)
+    return 1
+
+
+@inline
+def _relay_input(st, s_f):
+    """relay1's input: the (averaged) error, delayed by relay_delay scans."""
+    return delayed(st.delay_ring, s_f, st.relay_delay, st.phase_scans)
+
+
 @jit
 def phase_relay1(st, tp, pv, t, h):
     """Ideal relay around u0 (on the averaged error when noisy): Ku1 = 4B/(pi A) from the
@@ -639,7 +670,8 @@ def phase_relay1(st, tp, pv, t, h):
     s = _error_signal(st, pv)
     s_f = _filtered(st, s)
     previous = st.relay_out
-    st.relay_out = ideal_relay(s_f, previous, tp.relay_amplitude, st.hysteresis)
+    st.relay_out = ideal_relay(_relay_input(st, s_f), previous, tp.relay_amplitude,
+                               st.hysteresis)
     switched = previous != 0.0 and st.relay_out != previous
     lc_delay_update(st.lc, -st.plant_sign * s_f, switched, st.tune_scans, h)
     limit = tp.cycle_timeout_factor * st.pretest_duration
@@ -652,6 +684,8 @@ def phase_relay1(st, tp, pv, t, h):
         if actuator_limited(tp, 0.5 * st.cycle[CY_PERIOD]):  # (autotuner.conditioning)
             return _fail(st, ErrorId.ACTUATOR_LIMITED)
         if not (st.cycle[CY_AMPLITUDE] > 0.0 and st.cycle[CY_PERIOD] >= MIN_PERIOD_SCANS * h):
+            if _delay_the_relay(st, h) == 1:
+                return Phase.RELAY1
             st.period1_relay = st.cycle[CY_PERIOD]  # a cycle of a few scans: no -180 deg point
             st.recommended_sample_time = _sample_time_limit(st, h, h)
             return _fail(st, ErrorId.SAMPLE_TIME_TOO_COARSE)
@@ -692,7 +726,7 @@ def phase_sat_relay1(st, tp, pv, t, h):
     closed form accounts for): the accurate phase-crossover frequency w1."""
     s = _error_signal(st, pv)
     s_f = _filtered(st, s)
-    st.relay_out = saturation_relay(s_f, st.slope1, tp.relay_amplitude)
+    st.relay_out = saturation_relay(_relay_input(st, s_f), st.slope1, tp.relay_amplitude)
     limit = CYCLE_BUDGET * (tp.max_cycles + 2) * st.period1_relay
     cycles_before = st.cycle[CY_N]
     fault = _cycle(st, tp, s, s, s_f, t, h, st.hysteresis, _filtered_noise(st), limit)
@@ -783,6 +817,29 @@ def _undoes_recentring(st, tp):
     return st.u_bias != 0.0 and left <= DISTURBANCE_BIAS * tp.relay_amplitude
 
 
+@inline
+def _delay_relay2(st, h, cycles_before):
+    """1 when relay2, a cycle of it just ended in fewer than MIN_PERIOD_SCANS scans, starts
+    again with its input delayed by RELAY_DELAY_SCANS: after relay1 needed the delay
+    (_delay_the_relay), the process with the integrator has no -180 deg point either (its
+    phase stays above -90 deg). Else 0 (and once delayed, 0)."""
+    c = st.cycle
+    sampled = c[CY_N] > cycles_before and c[CY_P_LAST] < MIN_PERIOD_SCANS * h
+    if not (sampled and st.relay_delay > 0 and st.relay2_delay == 0):
+        return 0
+    st.relay2_delay = RELAY_DELAY_SCANS
+    st.second_delay = RELAY_DELAY_SCANS * h
+    st.delay_ring[:] = 0.0
+    _start_cycles(st)
+    return 1
+
+
+@inline
+def _relay2_input(st, z):
+    """relay2's input: the integrated error, delayed by relay2_delay scans."""
+    return delayed(st.delay_ring, z, st.relay2_delay, st.phase_scans)
+
+
 @jit
 def phase_relay2(st, tp, pv, t, h):
     """Ideal relay on the integrated error (loop phase -90 deg lower): Ku2 of G/s. With noise
@@ -792,13 +849,15 @@ def phase_relay2(st, tp, pv, t, h):
     noise = _integral_noise(st, h)
     eps = max(3.0 * noise, st.ripple_band)
     previous = st.relay_out
-    st.relay_out = ideal_relay(z, previous, tp.relay_amplitude, eps)
+    st.relay_out = ideal_relay(_relay2_input(st, z), previous, tp.relay_amplitude, eps)
     if st.relay_out != previous:
         st.ripple_band = 0.0
     limit = CYCLE_BUDGET * (tp.max_cycles + 2) * SECOND_PERIOD_RATIO * st.period1_relay
     limit = max(limit, tp.cycle_timeout_factor * st.pretest_duration)
     cycles_before = st.cycle[CY_N]
     fault = _cycle(st, tp, z, _error_signal(st, pv), z, t, h, eps, noise, limit)
+    if _delay_relay2(st, h, cycles_before) == 1:
+        return Phase.RELAY2
     if fault != 0:
         return _fail(st, fault)
     short = _short_settled(st, tp, cycles_before, SHORT_CYCLES_RELAY2_NOISY)
@@ -827,7 +886,7 @@ def phase_relay2(st, tp, pv, t, h):
 def phase_sat_relay2(st, tp, pv, t, h):
     """Saturation relay of slope 1.15*Ku2 on the integrated error: the -90 deg frequency w2."""
     z = _integrated_error(st, pv, h)
-    st.relay_out = saturation_relay(z, st.slope2, tp.relay_amplitude)
+    st.relay_out = saturation_relay(_relay2_input(st, z), st.slope2, tp.relay_amplitude)
     limit = CYCLE_BUDGET * (tp.max_cycles + 2) * st.period2_relay
     noise = _integral_noise(st, h)
     eps = 3.0 * noise
@@ -871,8 +930,8 @@ def _fit_record(st, tp, w1, w2, h):
         return st.record_theta
     theta_max = (st.record_scans - st.edge_scan) * h
     theta, _, gain = refit_pretest(
-        st.record, st.record_info, h, st.step_scan, st.edge_scan, w1, w2, st.filter_delay,
-        theta_max, st.record_theta,
+        st.record, st.record_info, h, st.step_scan, st.edge_scan, w1, w2,
+        (st.filter_delay, st.second_delay), theta_max, st.record_theta,
     )
     st.record_theta = theta
     st.record_w1 = w1
@@ -891,7 +950,7 @@ def _closed_form(st, theta):
     """The closed-form model for dead time theta; 0 if a or b is not positive."""
     st.theta = theta
     st.rtheta = theta
-    st.a, st.b = solve_ab(theta, st.omega1, st.omega2, st.filter_delay)
+    st.a, st.b = solve_ab(theta, st.omega1, st.omega2, st.filter_delay, st.second_delay)
     if not (st.a > 0.0 and st.b > 0.0):
         return 0
     st.form = model_form(st.a, st.b)
@@ -996,7 +1055,7 @@ def _dead_time_rule(st, tp, amplitude_model):
 def _relay_amplitude(st, tp, theta, h):
     """The model's ideal-relay cycle amplitude for dead time theta (a, b from the closed form
     with the effective frequencies)."""
-    a, b = solve_ab(theta, st.omega1_eff, st.omega2_eff, st.filter_delay)
+    a, b = solve_ab(theta, st.omega1_eff, st.omega2_eff, st.filter_delay, st.second_delay)
     if not (a > 0.0 and b > 0.0):
         return math.nan
     _, amplitude = model_cycle(
@@ -1046,7 +1105,7 @@ def phase_refine(st, tp, pv, t, h):
     first iteration also applies the dead-time rule) and shift the effective frequencies by
     the period mismatch."""
     st.relay_out = 0.0
-    a, b = solve_ab(st.rtheta, st.omega1_eff, st.omega2_eff, st.filter_delay)
+    a, b = solve_ab(st.rtheta, st.omega1_eff, st.omega2_eff, st.filter_delay, st.second_delay)
     if not (a > 0.0 and b > 0.0):
         return _after_refine(tp)
     st.refine_iter += 1
@@ -1547,7 +1606,10 @@ def phase_tune(st, tp, pv, t, h):
     until their sensitivity peak on that model is at most ms_max (autotuner.sensitivity.
     robust_tune; the warning detuned when they were), and on the model raised to the gain
     relay 1 measured at w1 where it falls short of it (measured_gain_scale); then the sample
-    time is checked against what the test measured (_sampling_check)."""
+    time is checked against what the test measured (_sampling_check). After relay1 needed a
+    delay (_delay_the_relay) the settings are tuned for a dead time of at least that delay:
+    the test measured the process up to w1 of the loop with it, and the SOPDT form of a
+    process with a lead and no dead time falls off faster than the process above w1."""
     st.relay_out = 0.0
     K, theta, a, b, _ = used_model(st, tp)
     Tu = 2.0 * math.pi / st.omega1
@@ -1557,9 +1619,10 @@ def phase_tune(st, tp, pv, t, h):
     st.alternative[0], st.alternative[1], st.alternative[2] = theta_alt, a_alt, b_alt
     scale = measured_gain_scale(K, a, b, st.Ku1, st.omega1)
     scale_alt = measured_gain_scale(K, a_alt, b_alt, st.Ku1, st.omega1)
+    delay = st.relay_delay * h  # (the settings stay within the bandwidth the test saw)
     st.new_kp, st.new_ti, st.new_td, st.ms_model, st.detune = robust_tune(
-        tp.rule, K, theta, a, b, tp.tau_c, st.Ku1, Tu, st.deriv_filter, h, tp.ms_max,
-        theta_alt, a_alt, b_alt, scale, scale_alt)
+        tp.rule, K, max(theta, delay), a, b, tp.tau_c, st.Ku1, Tu, st.deriv_filter, h,
+        tp.ms_max, max(theta_alt, delay), a_alt, b_alt, scale, scale_alt)
     if not (math.isfinite(st.new_kp) and math.isfinite(st.new_ti) and math.isfinite(st.new_td)):
         return _fail(st, ErrorId.MEASUREMENTS_INCONSISTENT)
     fault = _sampling_check(st, tp, theta, a, b, h)

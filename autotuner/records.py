@@ -7,7 +7,7 @@ Times are in seconds, frequencies in rad/s, gains in output units per pv unit.
 import numpy as np
 
 from .conditioning import ACTUATOR_SLOTS, DRIFT_SLOTS, LSB_SLOTS, OUTLIER_SLOTS
-from .detectors import CYCLE_SLOTS, LC_SLOTS, MA_MAX, MA_SLOTS, STEADY_SLOTS
+from .detectors import CYCLE_SLOTS, DELAY_MAX, LC_SLOTS, MA_MAX, MA_SLOTS, STEADY_SLOTS
 from .enums import N_CANDIDATES, N_PHASES
 from .oe_fit import FIT_SLOTS, OE_BLOCKS, OE_INFO_SLOTS, STEP_BLOCKS
 from .step_fit import REC_SLOTS
@@ -117,9 +117,14 @@ TUNER_STATE = np.dtype(
         ("noise_std", "f8"),  # pv noise estimated in the freeze window [pv units]
         ("hysteresis", "f8"),  # relay hysteresis in use [pv units]
         ("filter_scans", "i8"),  # moving-average length for noisy signals
-        ("filter_delay", "f8"),  # its delay (filter_scans - 1) h / 2 [s]
+        ("filter_delay", "f8"),  # the first loop's delay besides the process's [s]: the
+        # moving average's (filter_scans - 1) h / 2 and relay_delay h
         ("ma", "f8", (MA_SLOTS,)),
         ("ma_ring", "f8", (MA_MAX,)),
+        ("relay_delay", "i8"),  # scans relay1's input is delayed by (0: none)
+        ("relay2_delay", "i8"),  # ... relay2's
+        ("second_delay", "f8"),  # the second loop's delay besides the process's [s]
+        ("delay_ring", "f8", (DELAY_MAX,)),
         ("old_kp", "f8"),
         ("old_ti", "f8"),
         ("old_td", "f8"),
@@ -209,6 +214,7 @@ TUNER_STATE = np.dtype(
         ("model_cycle", "f8", (CYCLE_SLOTS,)),
         ("model_ma", "f8", (MA_SLOTS,)),
         ("model_ma_ring", "f8", (MA_MAX,)),
+        ("model_delay_ring", "f8", (DELAY_MAX,)),
         # the whole test recorded, and the model fitted to it (autotuner.oe_fit)
         ("oe_u", "f8", (OE_BLOCKS,)),  # output relative to u0, block means [cv]
         ("oe_y", "f8", (OE_BLOCKS,)),  # pv, block means

@@ -23,6 +23,7 @@ from .detectors import (
     CY_PERIOD,
     cycle_reset,
     cycle_update,
+    delayed,
     moving_average,
     moving_average_reset,
 )
@@ -79,8 +80,9 @@ def model_cycle(
 
     The loop starts from rest; the saturation loops first run one ideal-relay cycle to reach
     the oscillation. The relays of the first experiment's loops act on the moving average of
-    ``filter_scans`` samples (the ideal one with the given hysteresis), as in the experiment
-    (the integrated error of the second is not averaged); the detectors are the
+    ``filter_scans`` samples (the ideal one with the given hysteresis), delayed by
+    ``work.relay_delay`` scans, as in the experiment (the integrated error of the second is
+    not averaged, and delayed by ``work.relay2_delay``); the detectors are the
     experiment's, with its tolerances. NaN where the loop does not converge within the cycle
     budget. ``work``: the block state record, whose model_* fields hold the detectors' memory
     (record fields carry no reference count, which arrays inlined into the loop would)."""
@@ -111,8 +113,12 @@ def model_cycle(
     sign = 1.0 if K > 0.0 else -1.0
     integral = loop == Loop.SATURATION_INTEGRAL or loop == Loop.RELAY_INTEGRAL
     saturation = loop == Loop.SATURATION or loop == Loop.SATURATION_INTEGRAL
+    delay = work.relay_delay  # the relays' input delays (autotuner.phases._delay_the_relay)
     if integral:
         filter_scans = 1
+        delay = work.relay2_delay
+    delay_ring = work.model_delay_ring
+    delay_ring[:] = 0.0
     z = 0.0
     relay = 0.0
     saturating = False
@@ -126,10 +132,11 @@ def model_cycle(
             z += s * h
             s = z
         s_f = moving_average(ma, ma_ring, s, filter_scans)
+        s_r = delayed(delay_ring, s_f, delay, k)
         if saturating:
-            relay = saturation_relay(s_f, slope, amplitude)
+            relay = saturation_relay(s_r, slope, amplitude)
         else:
-            relay = ideal_relay(s_f, relay, amplitude, hysteresis)
+            relay = ideal_relay(s_r, relay, amplitude, hysteresis)
         ended = cycle_update(
             cyc, s, s_f, k * h, h, hysteresis, tp.min_cycles, tp.period_tol, tp.amplitude_tol,
             0.0, 0.0,

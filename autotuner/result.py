@@ -149,6 +149,8 @@ def read_result(state: np.ndarray, rule: str, tune_from_refined: bool,
             ("K_gain_model", "K_gain_model"),
             ("noise_std", "noise_std"),
             ("filter_scans", "filter_scans"),
+            ("relay_delay", "relay_delay"),  # [scans] (autotuner.phases._delay_the_relay)
+            ("relay2_delay", "relay2_delay"),
             ("load_compensation", "u_bias"),
             ("recommended_relay_amplitude", "recommended_amplitude"),
             ("recommended_sample_time", "recommended_sample_time"),

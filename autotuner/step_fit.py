@@ -109,13 +109,13 @@ def _first_sample(tau0, dt, n):
 
 
 @jit
-def _fit_at(theta, buf, info, h, step_scan, edge_scan, w1, w2, lag1):
+def _fit_at(theta, buf, info, h, step_scan, edge_scan, w1, w2, lags):
     """(residual sum of squares, y0, G) of the linear fit at theta; inf without a model.
 
     The block centres are a uniform grid, so the two step responses are advanced sample to
     sample by the exact 2x2 update (started at each step's first sample from the closed-form
     response), not evaluated in closed form at every sample."""
-    a, b = solve_ab(theta, w1, w2, lag1)
+    a, b = solve_ab(theta, w1, w2, lags[0], lags[1])
     if not (a > 0.0 and b > 0.0):
         return math.inf, math.nan, math.nan
     n = int(info[REC_COUNT])
@@ -165,58 +165,59 @@ def _fit_at(theta, buf, info, h, step_scan, edge_scan, w1, w2, lag1):
 
 
 @inline
-def _golden(lo, hi, steps, buf, info, h, step_scan, edge_scan, w1, w2, lag1):
+def _golden(lo, hi, steps, buf, info, h, step_scan, edge_scan, w1, w2, lags):
     """(lo, hi) bracketing the residual's minimum after ``steps`` golden-section steps."""
     g = 0.5 * (math.sqrt(5.0) - 1.0)
     x1 = hi - g * (hi - lo)
     x2 = lo + g * (hi - lo)
-    f1, _, _ = _fit_at(x1, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
-    f2, _, _ = _fit_at(x2, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
+    f1, _, _ = _fit_at(x1, buf, info, h, step_scan, edge_scan, w1, w2, lags)
+    f2, _, _ = _fit_at(x2, buf, info, h, step_scan, edge_scan, w1, w2, lags)
     for _ in range(steps):
         if f1 < f2:
             hi = x2
             x2 = x1
             f2 = f1
             x1 = hi - g * (hi - lo)
-            f1, _, _ = _fit_at(x1, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
+            f1, _, _ = _fit_at(x1, buf, info, h, step_scan, edge_scan, w1, w2, lags)
         else:
             lo = x1
             x1 = x2
             f1 = f2
             x2 = lo + g * (hi - lo)
-            f2, _, _ = _fit_at(x2, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
+            f2, _, _ = _fit_at(x2, buf, info, h, step_scan, edge_scan, w1, w2, lags)
     return lo, hi
 
 
 @inline
-def _parabola(x0, d, buf, info, h, step_scan, edge_scan, w1, w2, lag1):
+def _parabola(x0, d, buf, info, h, step_scan, edge_scan, w1, w2, lags):
     """Vertex of the parabola through the residual at x0 - d, x0, x0 + d; NaN unless the
     residual at x0 is below both (the minimum bracketed)."""
-    fm, _, _ = _fit_at(x0 - d, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
-    f0, _, _ = _fit_at(x0, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
-    fp, _, _ = _fit_at(x0 + d, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
+    fm, _, _ = _fit_at(x0 - d, buf, info, h, step_scan, edge_scan, w1, w2, lags)
+    f0, _, _ = _fit_at(x0, buf, info, h, step_scan, edge_scan, w1, w2, lags)
+    fp, _, _ = _fit_at(x0 + d, buf, info, h, step_scan, edge_scan, w1, w2, lags)
     if not (f0 < fm and f0 < fp):
         return math.nan
     return x0 + 0.5 * d * (fm - fp) / (fm - 2.0 * f0 + fp)
 
 
 @jit
-def _parabolas(theta, d, lo, hi, buf, info, h, step_scan, edge_scan, w1, w2, lag1):
+def _parabolas(theta, d, lo, hi, buf, info, h, step_scan, edge_scan, w1, w2, lags):
     """Up to REFIT_PARABOLAS parabolic steps from theta, the first d wide, each REFIT_SHRINK
     times narrower; stops once theta leaves (lo, hi) (a step that did not bracket the
     minimum gives NaN, which is outside too)."""
     for _ in range(REFIT_PARABOLAS):
         if not (lo < theta < hi):
             break
-        theta = _parabola(theta, d, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
+        theta = _parabola(theta, d, buf, info, h, step_scan, edge_scan, w1, w2, lags)
         d /= REFIT_SHRINK
     return theta
 
 
 @jit
-def fit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lag1, theta_max):
+def fit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lags, theta_max):
     """(theta [s], y0, G) minimising the residual over theta in (0, theta_max]; NaNs when
-    the record is too short or no theta gives a model. ``lag1``: see identify.solve_ab."""
+    the record is too short or no theta gives a model. ``lags``: (lag1, lag2) of
+    identify.solve_ab [s]."""
     if info[REC_COUNT] < 16 or not theta_max > 0.0:
         return math.nan, math.nan, math.nan
     best = 0.0
@@ -225,7 +226,7 @@ def fit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lag1, theta_max):
     f_last = math.inf
     step = theta_max / GRID
     for k in range(1, GRID + 1):
-        e, _, _ = _fit_at(k * step, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
+        e, _, _ = _fit_at(k * step, buf, info, h, step_scan, edge_scan, w1, w2, lags)
         if e < best_sse:
             best_sse = e
             best = k * step
@@ -244,17 +245,17 @@ def fit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lag1, theta_max):
         theta = best + 0.5 * step * (f_below - f_above) / (f_below - 2.0 * best_sse + f_above)
         # the grid's parabola is coarse: the next one a quarter step wide
         theta = _parabolas(theta, 0.25 * step, lo, hi, buf, info, h, step_scan, edge_scan,
-                           w1, w2, lag1)
+                           w1, w2, lags)
     if not (lo < theta < hi):
         lo, hi = _golden(lo, hi, GOLDEN_STEPS, buf, info, h, step_scan, edge_scan, w1, w2,
-                         lag1)
+                         lags)
         theta = 0.5 * (lo + hi)
-    _, y0, gain = _fit_at(theta, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
+    _, y0, gain = _fit_at(theta, buf, info, h, step_scan, edge_scan, w1, w2, lags)
     return theta, y0, gain
 
 
 @jit
-def refit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lag1, theta_max, theta_last):
+def refit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lags, theta_max, theta_last):
     """fit_pretest again after a small change of w1, w2: the minimum moves little from
     theta_last, where the residual is smooth and nearly quadratic in theta, so a few
     parabolic steps of shrinking width (REFIT_SPAN grid steps of the full search, then
@@ -267,15 +268,15 @@ def refit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lag1, theta_max, t
     lo = theta_last - span
     hi = theta_last + span
     if not (lo > 0.0 and hi < theta_max):
-        return fit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lag1, theta_max)
+        return fit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lags, theta_max)
     theta = _parabolas(theta_last, span, lo, hi, buf, info, h, step_scan, edge_scan, w1, w2,
-                       lag1)
+                       lags)
     if not (lo < theta < hi):
         lo, hi = _golden(lo, hi, REFIT_STEPS, buf, info, h, step_scan, edge_scan, w1, w2,
-                         lag1)
+                         lags)
         width = hi - lo
         if lo - (theta_last - span) < 2.0 * width or (theta_last + span) - hi < 2.0 * width:
-            return fit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lag1, theta_max)
+            return fit_pretest(buf, info, h, step_scan, edge_scan, w1, w2, lags, theta_max)
         theta = 0.5 * (lo + hi)
-    _, y0, gain = _fit_at(theta, buf, info, h, step_scan, edge_scan, w1, w2, lag1)
+    _, y0, gain = _fit_at(theta, buf, info, h, step_scan, edge_scan, w1, w2, lags)
     return theta, y0, gain

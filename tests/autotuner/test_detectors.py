@@ -17,6 +17,7 @@ from autotuner.detectors import (
     CY_PERIOD,
     CY_T_UP,
     CYCLE_SLOTS,
+    DELAY_MAX,
     LC_DELAY,
     LC_PENDING,
     LC_SLOTS,
@@ -28,6 +29,7 @@ from autotuner.detectors import (
     STEADY_SLOTS,
     cycle_reset,
     cycle_update,
+    delayed,
     lc_delay_reset,
     lc_delay_update,
     moving_average,
@@ -228,6 +230,19 @@ def _ma():
     m = np.zeros(MA_SLOTS)
     moving_average_reset(m)
     return m, np.zeros(MA_MAX)
+
+
+@pytest.mark.parametrize("n", [1, 5, DELAY_MAX])
+def test_delayed_gives_the_sample_of_n_scans_before(n):
+    ring = np.zeros(DELAY_MAX)
+    x = np.random.default_rng(n).standard_normal(4 * n + 3)
+    for k, xk in enumerate(x):
+        assert delayed(ring, xk, n, k) == (x[k - n] if k >= n else 0.0)
+
+
+def test_delayed_by_nothing_is_the_sample_itself():
+    ring = np.zeros(DELAY_MAX)
+    assert delayed(ring, 1.5, 0, 7) == 1.5 and not ring.any()
 
 
 @pytest.mark.parametrize("n", [2, 7, 64, MA_MAX])

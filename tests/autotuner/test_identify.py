@@ -100,6 +100,19 @@ def test_exact_frequencies_recover_random_overdamped_plants():
         assert got == pytest.approx((t1, t2), rel=1e-9), (t1, t2, theta)
 
 
+@pytest.mark.parametrize("lag1, lag2", [(0.4, 0.0), (0.0, 0.7), (0.3, 0.9)])
+def test_solve_ab_recovers_the_lags_from_loops_with_delays_of_their_own(lag1, lag2):
+    # the -180 deg point of G e^{-lag1 s} and the -90 deg point of G e^{-lag2 s}: a relay
+    # loop's input delay (a moving average, the delay of a relay cycling on the sampling)
+    t1, t2, theta = 10.0, 2.0, 3.0
+    w1 = phase_crossing((1.0, theta + lag1, (t1, t2), ()), -math.pi)
+    w2 = phase_crossing((1.0, theta + lag2, (t1, t2), ()), -math.pi / 2)
+    got = time_constants(*solve_ab(theta, w1, w2, lag1, lag2))
+    assert got == pytest.approx((t1, t2), rel=1e-9)
+    # the same frequencies read without the loops' delays give other lags
+    assert time_constants(*solve_ab(theta, w1, w2)) != pytest.approx((t1, t2), rel=1e-3)
+
+
 def test_solve_ab_matches_plain_linear_solve():
     theta, w1, w2 = 2.7, 0.41, 0.12
     t1, t2 = math.tan(theta * w1), math.tan(theta * w2 + math.pi / 2)

@@ -58,6 +58,9 @@ from autotuner.phases import (
     AMPLITUDE_STEP,
     FILTER_SHARE,
     FILTER_TARGET,
+    MIN_PERIOD_SCANS,
+    RELAY_DELAY_SCANS,
+    SCANS_PER_PERIOD,
     SHORT_CYCLES_NOISY,
     SHORT_CYCLES_NOISY_MIN,
     SHORT_CYCLES_RELAY2_NOISY,
@@ -1345,7 +1348,7 @@ def _fit_record_of_plant_1(y0, noise=None, h=FIT_H, step=FIT_STEP, edge=FIT_EDGE
 def _fit(s, h=FIT_H):
     theta_max = (s["record_scans"] - s["edge_scan"]) * h
     return fit_pretest(s["record"], s["record_info"], h, s["step_scan"], s["edge_scan"],
-                       P1_W1, P1_W2, 0.0, theta_max)
+                       P1_W1, P1_W2, (0.0, 0.0), theta_max)
 
 
 def test_fit_pretest_recovers_theta_gain_and_y0_of_a_noise_free_record():
@@ -1397,7 +1400,7 @@ def test_refit_pretest_from_the_last_theta_finds_the_full_search_minimum(seed):
     full = _fit(s)
     for guess in (full[0] + 0.01, full[0] - 0.02, full[0] + 1.0, 0.05, math.nan):
         refit = refit_pretest(s["record"], s["record_info"], FIT_H, s["step_scan"],
-                              s["edge_scan"], P1_W1, P1_W2, 0.0, theta_max, guess)
+                              s["edge_scan"], P1_W1, P1_W2, (0.0, 0.0), theta_max, guess)
         assert refit[0] == pytest.approx(full[0], abs=1e-4)
         assert refit[1] == pytest.approx(full[1], abs=1e-6)
         assert refit[2] == pytest.approx(full[2], rel=1e-5)
@@ -2421,15 +2424,82 @@ def test_short_noisy_relay2_ends_after_fewer_settling_cycles_than_relay1():
     assert cycles == 3 and 0.9 * cycles * PERIOD < (j1 - j2) * H < cycles * PERIOD
 
 
+def _on_the_sampling(j):
+    """pv of a loop that cycles on the sampling: the error changes sign every scan."""
+    return Y0 - AMP * (1.0 if j % 2 else -1.0)
+
+
 def test_relay1_cycling_on_the_sampling_is_a_too_coarse_sample_time():
-    # a period of two scans (the relay switches every scan): no -180 deg point to measure
+    # a period of two scans (the relay switches every scan): no -180 deg point to measure;
+    # the pretest's settling was not resolved (no decay rate seen), so no delay is tried
     tp = params(profile="short")
     st = _cycle_state()
-    nxt, _ = drive(phase_relay1, Phase.RELAY1, st, tp,
-                   lambda j: Y0 - AMP * (1.0 if j % 2 else -1.0), 5_000)
+    nxt, _ = drive(phase_relay1, Phase.RELAY1, st, tp, _on_the_sampling, 5_000)
     assert nxt == Phase.IDLE
     assert st[0]["error_id"] == ErrorId.SAMPLE_TIME_TOO_COARSE
     assert st[0]["recommended_sample_time"] < H
+    assert st[0]["relay_delay"] == 0 and not st[0]["warnings"] & WarningBit.RELAY_DELAYED
+
+
+@pytest.mark.parametrize("tau_scans, delayed", [(SCANS_PER_PERIOD, True),
+                                                (0.9 * SCANS_PER_PERIOD, False)])
+def test_relay1_cycling_on_the_sampling_after_a_resolved_pretest_starts_again_delayed(
+        tau_scans, delayed):
+    # a pretest settling with a time constant of SCANS_PER_PERIOD scans resolves the process:
+    # the missing -180 deg point is the process's own, and relay1 starts again, its input
+    # delayed by RELAY_DELAY_SCANS (a delay the closed form takes out with the filter's); a
+    # loop that cycles on the sampling even so is a too coarse sample time
+    tp = params(profile="short", relay_hysteresis=0.0)
+    st = _cycle_state(edge_rate=1.0 / (tau_scans * H))
+    seen = {}
+
+    def each(j, st, pv):
+        s = st[0]
+        seen[j] = (Y0 - pv, s["relay_out"], s["relay_delay"])
+        if s["relay_delay"] > 0:
+            seen.setdefault("since", j)
+
+    nxt, _ = drive(phase_relay1, Phase.RELAY1, st, tp, _on_the_sampling, 5_000, each)
+    s = st[0]
+    assert nxt == Phase.IDLE and s["error_id"] == ErrorId.SAMPLE_TIME_TOO_COARSE
+    if not delayed:
+        assert s["relay_delay"] == 0 and s["filter_delay"] == 0.0
+        return
+    assert s["relay_delay"] == RELAY_DELAY_SCANS
+    assert s["filter_delay"] == pytest.approx(RELAY_DELAY_SCANS * H, rel=1e-12)
+    assert s["warnings"] & WarningBit.RELAY_DELAYED
+    # from then on the relay acts on the error of RELAY_DELAY_SCANS scans before: it holds
+    # its output while the delay line fills, then follows the delayed error until the
+    # cycles of two scans end the test
+    j0 = seen["since"]
+    last = max(k for k in seen if k != "since")
+    assert {seen[j][1] for j in range(j0, j0 + RELAY_DELAY_SCANS + 1)} == {seen[j0][1]}
+    assert last >= j0 + RELAY_DELAY_SCANS + 1
+    for j in range(j0 + RELAY_DELAY_SCANS + 1, last + 1):
+        error = seen[j - RELAY_DELAY_SCANS][0]
+        assert seen[j][1] == (B if error > 0.0 else -B)
+
+
+def _integrated_on_the_sampling(j):
+    """pv whose integrated error changes sign every scan (+-AMP H)."""
+    return Y0 - (AMP if j == 1 else 2.0 * AMP * (1.0 if j % 2 else -1.0))
+
+
+@pytest.mark.parametrize("relay1_delayed", [True, False])
+def test_relay2_cycling_on_the_sampling_is_delayed_only_after_relay1_was(relay1_delayed):
+    tp = params(profile="short")
+    delay = RELAY_DELAY_SCANS if relay1_delayed else 0
+    st = _cycle_state(integrator=0.0, relay_delay=delay, filter_delay=delay * H)
+    seen = []
+    nxt, j = drive(phase_relay2, Phase.RELAY2, st, tp, _integrated_on_the_sampling, 5_000,
+                   lambda j, st, pv: seen.append(st[0]["relay2_delay"]))
+    s = st[0]
+    assert nxt != Phase.RELAY2
+    if relay1_delayed:  # from the end of relay2's first cycle of fewer than 4 scans
+        assert seen.index(delay) <= 2 * MIN_PERIOD_SCANS
+    assert s["relay2_delay"] == delay
+    assert s["second_delay"] == pytest.approx(delay * H, rel=1e-12)
+    assert s["filter_delay"] == pytest.approx(delay * H, rel=1e-12)  # relay1's, unchanged
 
 
 def test_cycles_in_the_noise_need_the_second_experiment():

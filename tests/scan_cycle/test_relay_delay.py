@@ -1,0 +1,81 @@
+"""A process with a lead and no dead time, 2 (T_lead s + 1) / (10 s + 1)^2, sampled at 0.1 s
+(Tar / 110 to 150, as an engineer sets it): its phase stays above -90 deg, so the relay
+loop cycles on the sampling, two scans a period, with no -180 deg point to measure. The block
+gives the relay's input a delay of a few scans (docs/method.md 3) and ends the test done:
+the model within the plant family's index target, the settings stable with Ms at most 2 on
+the sampled loop (the hold's delay h/2 included)."""
+
+import math
+
+import pytest
+
+from autotuner.phases import RELAY_DELAY_SCANS
+from autotuner.sensitivity import measured_gain_scale, robust_tune
+from autotuner.tuning import RULE_SIMC
+from plant_sim.reference import ar_index, ar_reference, best_sopdt
+from plant_sim.robustness import loop_robustness
+from scan_cycle.config import parse_config
+from scan_cycle.experiment import run_experiment
+from scan_cycle.report.result import summary
+
+pytestmark = pytest.mark.slow
+
+H = 0.1
+
+
+def lead_process(lead, noise_std=0.0):
+    return parse_config(f"[scan]\nsample_time = {H}\n[plant]\ngain = 2.0\n"
+                        f"lags = [10.0, 10.0]\nleads = [{lead}]\ndelay = 0.0\n"
+                        f"noise_std = {noise_std}\n[autotune]\nrelay_amplitude = 5.0\n")
+
+
+def warning_names(r):
+    return [w["name"] for w in r.warnings]
+
+
+@pytest.mark.parametrize("lead", [9.0, 5.0])
+def test_a_lead_without_dead_time_is_tuned_through_a_delayed_relay(lead):
+    cfg = lead_process(lead)
+    x = run_experiment(cfg)
+    r = x.result
+    assert r.status == "done", r.error
+    assert "relay_delayed" in warning_names(r)
+    assert r.measurements["relay_delay"] == RELAY_DELAY_SCANS
+    # relay1 now cycles at about four times the loop's delay, not on the sampling
+    assert r.measurements["period1_relay"] >= 3.0 * RELAY_DELAY_SCANS * H
+    plant, m, p = cfg.plant, r.model, r.pid
+    reference = ar_reference(plant)
+    assert ar_index(reference, m.K, m.theta, m.a, m.b) <= (
+        2.0 * best_sopdt(plant, reference)["I"] + 0.005)
+    loop = loop_robustness(plant.num, plant.den, 0.5 * H, p["Kp"], p["Ti"], p["Td"])
+    assert loop["stable"] and loop["Ms"] <= 2.0
+    assert "relay_delayed" in summary(x)
+
+
+def test_without_the_delay_in_the_tuning_the_loop_would_be_far_less_robust():
+    """The settings are tuned for a dead time of at least the relay's delay: the SOPDT model
+    of the process (relative degree 2 against the process's 1) has too little gain above
+    w1. Tuned on the model's own dead time (0), the same settings rule gives Ms 10 and
+    more on the sampled loop."""
+    cfg = lead_process(5.0)
+    r = run_experiment(cfg, trace=False).result
+    m, meas, p = r.model, r.measurements, r.pid
+    assert m.theta < RELAY_DELAY_SCANS * H
+    w1 = meas["omega1"]
+    scale = measured_gain_scale(m.K, m.a, m.b, meas["Ku1"], w1)
+    kp, ti, td, _, _ = robust_tune(RULE_SIMC, m.K, m.theta, m.a, m.b, 0.0, meas["Ku1"],
+                                   2.0 * math.pi / w1, 10.0, H, 1.8, gain_scale=scale)
+    plant = cfg.plant
+    bare = loop_robustness(plant.num, plant.den, 0.5 * H, kp, ti, td)
+    held = loop_robustness(plant.num, plant.den, 0.5 * H, p["Kp"], p["Ti"], p["Td"])
+    assert held["Ms"] <= 1.5 < 5.0 < bare["Ms"]
+
+
+def test_with_noise_the_moving_average_is_delay_enough():
+    """At 1 % noise the moving average on the error delays the relay's input already: the
+    loop cycles at more than 4 scans a period, and no further delay is added."""
+    cfg = lead_process(9.0, noise_std=0.1)
+    r = run_experiment(cfg, trace=False).result
+    assert r.status == "done", r.error
+    assert r.measurements["filter_scans"] > 1 and r.measurements["relay_delay"] == 0
+    assert "relay_delayed" not in warning_names(r)
