@@ -22,6 +22,7 @@ FIT_POINTS = 4001  # samples of the step response in the least-squares fit
 POLISH_POINTS = 20001  # samples of the reference in the direct minimisation of I_ar
 FIT_BOUNDS = ((0.5, 0.0, 1e-4, 0.0), (2.0, 10.0, 10.0, 25.0))  # k, theta, b, r (see _model)
 FREQ_POINTS = 20001  # log grid of the phase-crossover search
+ZOH_MIN_PERIOD_SCANS = 4.0  # the hold as a delay h/2 holds for periods of this many scans on
 
 
 def ar_reference(plant: PlantSpec, points: int = INDEX_POINTS):
@@ -147,15 +148,25 @@ def phase_crossover(plant: PlantSpec, extra_delay: float = 0.0) -> float:
     return float(scipy.optimize.brentq(f, w[i - 1], w[i], xtol=1e-12 * w[i], rtol=1e-12))
 
 
-def ultimate_period(plant: PlantSpec, sample_time: float = 0.0) -> tuple[float, str]:
+def ultimate_period(plant: PlantSpec, sample_time: float = 0.0,
+                    relay_delay: float = 0.0) -> tuple[float, str]:
     """(Tu [s], source): 2 pi / the phase-crossover frequency of the plant ("plant"); for a
     plant whose phase never reaches -180 deg (a second-order lag without dead time), that of
-    the plant with the sample-and-hold's delay h/2 ("zoh"), the loop the relay sees."""
+    the plant with the sample-and-hold's delay h/2 ("zoh"), the loop the relay sees. The
+    hold is that delay only well below the Nyquist frequency: a crossover of a period below
+    ZOH_MIN_PERIOD_SCANS scans is none, the sampled loop cycles on its scans (a lead and no
+    dead time, the phase staying above -90 deg), and a relay tuner adds a delay to cycle at
+    all. With ``relay_delay`` [s] (autotuner.phases.RELAY_DELAY_SCANS scans) it is then that
+    of the loop with that delay too ("relay_delay"), the loop the relay then sees."""
     w = phase_crossover(plant)
     if math.isfinite(w):
         return 2.0 * math.pi / w, "plant"
     if sample_time > 0.0:
-        w = phase_crossover(plant, 0.5 * sample_time)
-        if math.isfinite(w):
-            return 2.0 * math.pi / w, "zoh"
+        for extra, source in ((0.5 * sample_time, "zoh"),
+                              (0.5 * sample_time + relay_delay, "relay_delay")):
+            w = phase_crossover(plant, extra)
+            if 2.0 * math.pi / w >= ZOH_MIN_PERIOD_SCANS * sample_time:  # (NaN: False)
+                return 2.0 * math.pi / w, source
+            if not relay_delay > 0.0:
+                break
     return math.nan, "none"

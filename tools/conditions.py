@@ -100,8 +100,9 @@ def run_case(case: Case) -> dict:
         row["T1_err"] = 100.0 * (r.model.T1 / T1_TRUE - 1.0)
         row["T2_err"] = 100.0 * (r.model.T2 / T2_TRUE - 1.0)
     if r.pid is not None:
-        p = cfg.plant
-        rob = loop_robustness(p.num, p.den, p.delay, r.pid["Kp"], r.pid["Ti"], r.pid["Td"])
+        p = cfg.plant  # the sampled loop: the hold's delay h/2 too
+        rob = loop_robustness(p.num, p.den, p.delay + 0.5 * cfg.scan.sample_time,
+                              r.pid["Kp"], r.pid["Ti"], r.pid["Td"])
         row["Ms"] = rob["Ms"]
     return row
 

@@ -28,7 +28,7 @@ if str(ROOT) not in sys.path:
 
 from plant_sim.family import FAMILIES, plant_family  # noqa: E402
 from plant_sim.quality import sampled_step_response  # noqa: E402
-from plant_sim.reference import ultimate_period  # noqa: E402
+from scan_cycle.sweep.family import plant_ultimate_period  # noqa: E402
 from tools.plant_family import INDEX_SLACK, LENGTH_P90_TU  # noqa: E402
 
 GAIN_ERROR_INDEX = 9.0  # I_ar of a gain error e is 9 e
@@ -50,7 +50,7 @@ def gain_sd(s: np.ndarray, ds: np.ndarray, noise: float) -> np.ndarray:
 def plant_bound(fp, noise: float, sigmas: float) -> tuple[float, float]:
     """(bound [Tu], Tar/Tu) of one family plant."""
     h, p = fp.sample_time, fp.plant
-    tu = ultimate_period(p, h)[0]
+    tu = plant_ultimate_period(fp)[0]
     n = int(MAX_TARS * fp.tar / h)
     t = np.arange(1, n + 1) * h
     unit = sampled_step_response(p, n * h, n + 1)[1:] / (p.num[-1] / p.den[-1])

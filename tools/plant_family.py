@@ -7,8 +7,12 @@ and judged against the targets below.
 
 Per plant and noise level (scan_cycle.sweep.family.plant_rows): done or the error name, the
 warnings, I_ar of the model used for tuning and I_best of the best SOPDT fit of the true step
-response (plant_sim.reference), stability and Ms of the returned PID on the true plant, and
-the test length in ultimate periods Tu of the true plant. Noise is white, a fraction of |K B|.
+response (plant_sim.reference), stability and Ms of the returned PID on the true plant in
+the sampled loop (the hold's delay h/2 included), and the test length in ultimate periods Tu
+of the true plant (plant_sim.reference.ultimate_period: of the plant, else of the loop with
+the hold's delay, else, for a lead without dead time that cycles on the scans, of the loop
+with the delay the block then gives its relay; the CSV's Tu_source says which). Noise is
+white, a fraction of |K B|.
 ``--subset N`` runs N plants of each family spread over it; ``--csv`` writes one row per plant
 and noise level, ``--markdown`` the tables for the docs.
 """

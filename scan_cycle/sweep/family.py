@@ -11,6 +11,7 @@ import time
 
 from threadpoolctl import threadpool_limits
 
+from autotuner.phases import RELAY_DELAY_SCANS
 from autotuner.settings import PidSettings, TunerSettings
 from plant_sim.family import FamilyPlant, in_time_units
 from plant_sim.model import PlantError
@@ -62,6 +63,12 @@ def duration_of_test(result) -> float:
     return max(p["start_s"] + p["duration_s"] for p in result.phases) - start
 
 
+def plant_ultimate_period(fp: FamilyPlant) -> tuple[float, str]:
+    """(Tu [s], source) of fp at its sample time (plant_sim.reference.ultimate_period, with
+    the delay the block gives a relay that cycles on the sampling)."""
+    return ultimate_period(fp.plant, fp.sample_time, RELAY_DELAY_SCANS * fp.sample_time)
+
+
 def plant_rows(fp: FamilyPlant, noise_fractions=NOISE_FRACTIONS,
                profile: str = "short") -> list[dict]:
     """One row per noise level (fractions of |K B|) for plant fp (never raises for a bad
@@ -71,7 +78,7 @@ def plant_rows(fp: FamilyPlant, noise_fractions=NOISE_FRACTIONS,
         best = best_sopdt(fp.plant, reference)
     except (ValueError, FloatingPointError):  # no fit: the rows go on without I_best
         best = dict.fromkeys(("K", "theta", "a", "b", "I"), NAN)
-    tu, tu_source = ultimate_period(fp.plant, fp.sample_time)
+    tu, tu_source = plant_ultimate_period(fp)
     rows = []
     for frac in noise_fractions:
         cfg = family_config(fp, frac, profile)
@@ -105,11 +112,12 @@ def plant_rows(fp: FamilyPlant, noise_fractions=NOISE_FRACTIONS,
         row["I_ar"] = ar_index(reference, m.K, m.theta, m.a, m.b)
         row["I_ratio"] = row["I_ar"] / best["I"] if best["I"] > 0.0 else NAN  # NaN > 0: False
         # in the time t/Tar (the PID's times too): the same loop, with the polynomials of a
-        # high-order plant at a long or short time scale well conditioned
+        # high-order plant at a long or short time scale well conditioned; the sampled loop,
+        # with the hold's delay h/2
         unit, tar = in_time_units(fp.plant, fp.tar), fp.tar
         try:
-            rob = loop_robustness(unit.num, unit.den, unit.delay, row["Kp"], row["Ti"] / tar,
-                                  row["Td"] / tar, DERIV_FILTER)
+            rob = loop_robustness(unit.num, unit.den, unit.delay + 0.5 * fp.sample_time / tar,
+                                  row["Kp"], row["Ti"] / tar, row["Td"] / tar, DERIV_FILTER)
         except RobustnessError as exc:  # no verdict: the row says why, stable stays empty
             row["warnings"] = "+".join(filter(None, (row["warnings"], f"robustness: {exc}")))
             continue

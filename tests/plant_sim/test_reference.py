@@ -100,3 +100,17 @@ def test_ultimate_period_without_phase_crossover_uses_the_hold():
     assert source == "zoh" and 2.0 * math.atan(w) + 0.005 * w == pytest.approx(math.pi)
     lag3 = PlantSpec.from_factored(1.0, [1.0] * 3, [], 0.0)  # w_u = sqrt(3)
     assert ultimate_period(lag3, 0.01) == (pytest.approx(2 * math.pi / math.sqrt(3)), "plant")
+
+
+def test_ultimate_period_of_a_lead_without_dead_time_is_that_of_the_relays_delay():
+    # (0.9 s + 1)/(s + 1)^2 stays above -90 deg: with the hold's h/2 alone it crosses -180 deg
+    # within 4 scans (the sampled loop cycles on its scans), so that is no ultimate period;
+    # with the delay a relay tuner gives its relay, that loop's is
+    lead = PlantSpec.from_factored(1.0, [1.0, 1.0], [0.9], 0.0)
+    h = 0.01
+    assert ultimate_period(lead, h) == (pytest.approx(math.nan, nan_ok=True), "none")
+    tu, source = ultimate_period(lead, h, relay_delay=5 * h)
+    w = 2.0 * math.pi / tu
+    assert source == "relay_delay" and tu > 4 * h
+    assert (math.atan(0.9 * w) - 2.0 * math.atan(w) - 5.5 * h * w
+            == pytest.approx(-math.pi, rel=1e-9))

@@ -4,8 +4,16 @@ import math
 
 import pytest
 
-from plant_sim.family import plant_family
-from scan_cycle.sweep.family import COLUMNS, duration_of_test, family_config, plant_rows
+from plant_sim.family import in_time_units, plant_family
+from plant_sim.robustness import loop_robustness
+from scan_cycle.experiment import run_experiment
+from scan_cycle.sweep.family import (
+    COLUMNS,
+    DERIV_FILTER,
+    duration_of_test,
+    family_config,
+    plant_rows,
+)
 
 
 @pytest.fixture(scope="module")
@@ -53,6 +61,36 @@ def test_rows_of_an_sopdt_plant(plants):
     (again,) = plant_rows(fp, (0.01,))
     assert all(again[k] == rows[1][k] or (again[k] != again[k] and rows[1][k] != rows[1][k])
                for k in COLUMNS)
+
+
+@pytest.mark.slow
+def test_a_lag_without_dead_time_is_judged_in_the_sampled_loop(plants):
+    """lag-08, 1/(T s + 1)^2 without dead time: Ms is that of the loop with the hold's delay
+    h/2 (the block tunes the sampled loop; without that delay the same settings read Ms 1.29),
+    and Tu that of the loop with the hold (the plant alone never reaches -180 deg)."""
+    fp = plants["lag-08"]
+    (row,) = plant_rows(fp, (0.0,))
+    assert row["status"] == "done" and row["Tu_source"] == "zoh"
+    unit, tar = in_time_units(fp.plant, fp.tar), fp.tar
+    bare = loop_robustness(unit.num, unit.den, 0.0, row["Kp"], row["Ti"] / tar,
+                           row["Td"] / tar, DERIV_FILTER)
+    held = loop_robustness(unit.num, unit.den, 0.5 * fp.sample_time / tar, row["Kp"],
+                           row["Ti"] / tar, row["Td"] / tar, DERIV_FILTER)
+    assert row["Ms"] == pytest.approx(held["Ms"], rel=1e-9)
+    assert bare["Ms"] < 1.4 < 1.7 < row["Ms"] <= 2.0
+
+
+@pytest.mark.slow
+def test_a_lead_without_dead_time_has_the_ultimate_period_of_the_delayed_relay_loop(plants):
+    """lhp_zero-04, K (0.398 T s + 1)/(T s + 1)^2: the loop with the hold crosses -180 deg
+    within 4 scans, so Tu is that of the loop with the relay's delay, which the block
+    used (its relay period is within 20 % of it)."""
+    fp = plants["lhp_zero-04"]
+    (row,) = plant_rows(fp, (0.0,))
+    assert row["status"] == "done" and "relay_delayed" in row["warnings"]
+    assert row["Tu_source"] == "relay_delay" and row["Tu"] > 4.0 * fp.sample_time
+    r = run_experiment(family_config(fp), quality=False, trace=False).result
+    assert r.measurements["period1_relay"] == pytest.approx(row["Tu"], rel=0.2)
 
 
 def test_duration_of_test():
