@@ -645,12 +645,16 @@ def _delay_the_relay(st, h):
     the limit-cycle delay take out): the pretest's settling time constant spans at least
     SCANS_PER_PERIOD scans, so the sample time resolves the process and the missing -180 deg
     point is the process's own (a lead and no dead time), not a coarse sample time. Else 0
-    (and once delayed, 0)."""
+    (and once delayed, 0). A re-centring of the relay so far is undone: cycles of a few scans
+    are biased by the sampling (one scan more on one side of a 3-scan cycle is B/3), not by
+    a load."""
     resolved = st.edge_rate > 0.0 and 1.0 / (st.edge_rate * h) >= SCANS_PER_PERIOD
     if st.relay_delay > 0 or not resolved:
         return 0
     st.relay_delay = RELAY_DELAY_SCANS
     st.filter_delay += RELAY_DELAY_SCANS * h
+    st.u_bias = 0.0
+    st.disturbance_retries = 0
     st.delay_ring[:] = 0.0
     st.warnings |= WarningBit.RELAY_DELAYED
     _start_cycles(st)

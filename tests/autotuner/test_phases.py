@@ -2450,7 +2450,8 @@ def test_relay1_cycling_on_the_sampling_after_a_resolved_pretest_starts_again_de
     # delayed by RELAY_DELAY_SCANS (a delay the closed form takes out with the filter's); a
     # loop that cycles on the sampling even so is a too coarse sample time
     tp = params(profile="short", relay_hysteresis=0.0)
-    st = _cycle_state(edge_rate=1.0 / (tau_scans * H))
+    # a re-centring the sampling's biased cycles caused is undone with the delay
+    st = _cycle_state(edge_rate=1.0 / (tau_scans * H), u_bias=0.3 * B, disturbance_retries=1)
     seen = {}
 
     def each(j, st, pv):
@@ -2464,7 +2465,9 @@ def test_relay1_cycling_on_the_sampling_after_a_resolved_pretest_starts_again_de
     assert nxt == Phase.IDLE and s["error_id"] == ErrorId.SAMPLE_TIME_TOO_COARSE
     if not delayed:
         assert s["relay_delay"] == 0 and s["filter_delay"] == 0.0
+        assert s["u_bias"] == 0.3 * B and s["disturbance_retries"] == 1
         return
+    assert s["u_bias"] == 0.0 and s["disturbance_retries"] == 0
     assert s["relay_delay"] == RELAY_DELAY_SCANS
     assert s["filter_delay"] == pytest.approx(RELAY_DELAY_SCANS * H, rel=1e-12)
     assert s["warnings"] & WarningBit.RELAY_DELAYED
