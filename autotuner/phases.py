@@ -860,8 +860,8 @@ def phase_relay2(st, tp, pv, t, h):
     limit = max(limit, tp.cycle_timeout_factor * st.pretest_duration)
     cycles_before = st.cycle[CY_N]
     fault = _cycle(st, tp, z, _error_signal(st, pv), z, t, h, eps, noise, limit)
-    if _delay_relay2(st, h, cycles_before) == 1:
-        return Phase.RELAY2
+    if fault != ErrorId.LOAD_DISTURBANCE and _delay_relay2(st, h, cycles_before) == 1:
+        return Phase.RELAY2  # (an excursion beyond the load band still ends the test)
     if fault != 0:
         return _fail(st, fault)
     short = _short_settled(st, tp, cycles_before, SHORT_CYCLES_RELAY2_NOISY)
@@ -1624,9 +1624,10 @@ def phase_tune(st, tp, pv, t, h):
     scale = measured_gain_scale(K, a, b, st.Ku1, st.omega1)
     scale_alt = measured_gain_scale(K, a_alt, b_alt, st.Ku1, st.omega1)
     delay = st.relay_delay * h  # (the settings stay within the bandwidth the test saw)
+    tuned_alt = theta_alt if math.isnan(theta_alt) else max(theta_alt, delay)  # (NaN: none)
     st.new_kp, st.new_ti, st.new_td, st.ms_model, st.detune = robust_tune(
         tp.rule, K, max(theta, delay), a, b, tp.tau_c, st.Ku1, Tu, st.deriv_filter, h,
-        tp.ms_max, max(theta_alt, delay), a_alt, b_alt, scale, scale_alt)
+        tp.ms_max, tuned_alt, a_alt, b_alt, scale, scale_alt)
     if not (math.isfinite(st.new_kp) and math.isfinite(st.new_ti) and math.isfinite(st.new_td)):
         return _fail(st, ErrorId.MEASUREMENTS_INCONSISTENT)
     fault = _sampling_check(st, tp, theta, a, b, h)
