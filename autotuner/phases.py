@@ -662,6 +662,12 @@ def _delay_the_relay(st, h):
 
 
 @inline
+def _on_the_sampling(c, h):
+    """Whether the last cycle of detector c was shorter than MIN_PERIOD_SCANS scans."""
+    return c[CY_N] >= 1.0 and c[CY_P_LAST] < MIN_PERIOD_SCANS * h
+
+
+@inline
 def _relay_input(st, s_f):
     """relay1's input: the (averaged) error, delayed by relay_delay scans."""
     return delayed(st.delay_ring, s_f, st.relay_delay, st.phase_scans)
@@ -681,6 +687,9 @@ def phase_relay1(st, tp, pv, t, h):
     limit = tp.cycle_timeout_factor * st.pretest_duration
     cycles_before = st.cycle[CY_N]
     fault = _cycle(st, tp, s, s, s_f, t, h, st.hysteresis, _filtered_noise(st), limit)
+    if fault == ErrorId.SAMPLE_TIME_TOO_COARSE and _on_the_sampling(st.cycle, h):
+        if _delay_the_relay(st, h) == 1:  # (cycles the paper profile's tolerance never
+            return Phase.RELAY1  # sees settle)
     if fault != 0:
         return _fail(st, fault)
     short = _short_settled(st, tp, cycles_before, SHORT_CYCLES_NOISY)
@@ -827,8 +836,7 @@ def _delay_relay2(st, h, cycles_before):
     again with its input delayed by RELAY_DELAY_SCANS: after relay1 needed the delay
     (_delay_the_relay), the process with the integrator has no -180 deg point either (its
     phase stays above -90 deg). Else 0 (and once delayed, 0)."""
-    c = st.cycle
-    sampled = c[CY_N] > cycles_before and c[CY_P_LAST] < MIN_PERIOD_SCANS * h
+    sampled = st.cycle[CY_N] > cycles_before and _on_the_sampling(st.cycle, h)
     if not (sampled and st.relay_delay > 0 and st.relay2_delay == 0):
         return 0
     st.relay2_delay = RELAY_DELAY_SCANS
