@@ -342,18 +342,23 @@ def _tail_settled(st, tp, window):
     settled. With noise, the spans of the response's last TAIL_SHARE must agree within the
     noise of their means (3 sigma of a difference) or steady_tol of the step; the newest
     span's mean goes to SS_FINAL when it averages more than the detector's ``window``
-    [scans]. Noise-free: the window."""
+    [scans], else the detector's last window mean: its final value adds the last change of
+    two window means, which a settled tail does not have and which five times the window
+    mean's noise variance would be added to. Noise-free: the window (the detector's
+    extrapolated final value)."""
     if st.noise_std == 0.0:
         return window
     elapsed = st.phase_scans - st.response_scans + 1
     first = st.record_scans - TAIL_SHARE * elapsed
     per, change, last = record_tail_change(st.record, st.record_info, first, TAIL_WINDOWS)
     if per < 1.0:
+        st.steady[SS_FINAL] = st.steady[SS_M2]
         return window
     step = abs(st.steady[SS_FINAL] - st.y0)
     if change > max(tp.steady_tol * step, mean_change_floor(st.noise_std, per)):
         return 0.0
     if per <= window:
+        st.steady[SS_FINAL] = st.steady[SS_M2]
         return window
     st.steady[SS_FINAL] = last
     return per

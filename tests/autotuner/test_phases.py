@@ -488,6 +488,30 @@ def test_noisy_gain_pretest_of_a_lag_far_longer_than_the_window_waits_for_its_ta
     assert j * H > 5.0 * tau
 
 
+def test_noisy_gain_pretest_of_a_dead_time_dominant_process_has_the_noise_it_reports():
+    # theta 5 s, tau 0.2 s (the window is the response delay, 500 scans, longer than the
+    # tail's spans): the final value is the last window's mean. The detector's final value
+    # added the last change of two window means, five times the noise variance of one mean,
+    # and the gain's errors were twice the standard error it reported
+    K, theta, tau, sigma = 2.0, 5.0, 0.2, 0.01 * 2.0 * B
+    tp = params(steady_window=1.0, pretest_timeout=3600.0)
+    freeze = 1000
+    z = []
+    for seed in range(40):
+        st = state(y0=0.0, step_sign=1.0, plant_sign=1.0, relay_out=B, noise_std=sigma,
+                   record_scans=freeze, step_scan=freeze - 1)
+        for e in white(freeze, sigma, seed + 500):
+            record_sample(st[0]["record"], st[0]["record_info"], e)
+        n = int(40.0 * theta / H)
+        pv = _first_order_response(0.0, K, B, theta, tau, white(n + 1, sigma, seed + 600))
+        nxt, _ = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, tp, pv, n)
+        assert nxt == Phase.DEAD_TIME, st[0]["error_id"]
+        z.append((st[0]["K"] - K) / st[0]["K_pretest_se"])
+    # (y0 is given exactly, so the errors are at most the final value's share of the standard
+    # error: 0.82 of it; the detector's extrapolated final value gave 1.33)
+    assert 0.4 < np.std(z) < 1.0 and abs(np.mean(z)) < 0.4
+
+
 @pytest.mark.parametrize("theta, tau, window, timeout, recommended", [
     # the lag of the test above, whose tail is flat at 520 s: pretest_timeout ends it at 250 s
     (0.5, 40.0, 1.0, 250.0, 500.0),
