@@ -172,6 +172,10 @@ RELAY_DELAY_SCANS = 5
 process whose phase stays above -180 deg (a lead and no dead time: -90 deg at high
 frequency) then cycles where the delay adds the other -90 deg or less, a period of about
 four times the loop's delay, about SCANS_PER_PERIOD scans."""
+RESOLVED_PRETEST_SCANS = 5.0 * SCANS_PER_PERIOD
+"""With noise, a pretest of at least this many scans resolves the process for
+_delay_the_relay: it ends only once the last half of its response is flat, several
+settling time constants."""
 SAMPLE_TIME_SLACK = 1.01
 """The diagnosis needs h above this many times the largest sample time the measurements
 support: they are measured, and a hair's difference (T2 = 0.999 s at h = 0.1 s) is no
@@ -648,12 +652,15 @@ def _delay_the_relay(st, h):
     """1 when relay1, cycling on the sampling, starts again with its input delayed by
     RELAY_DELAY_SCANS (a known delay of the loop that the closed form, the refinement and
     the limit-cycle delay take out): the pretest's settling time constant spans at least
-    SCANS_PER_PERIOD scans, so the sample time resolves the process and the missing -180 deg
-    point is the process's own (a lead and no dead time), not a coarse sample time. Else 0
-    (and once delayed, 0). A re-centring of the relay so far is undone: cycles of a few scans
-    are biased by the sampling (one scan more on one side of a 3-scan cycle is B/3), not by
-    a load."""
+    SCANS_PER_PERIOD scans (with noise, whose settled tail shows no decay rate, the pretest
+    at least RESOLVED_PRETEST_SCANS), so the sample time resolves the process and the
+    missing -180 deg point is the process's own (a lead and no dead time), not a coarse
+    sample time. Else 0 (and once delayed, 0). A re-centring of the relay so far is undone:
+    cycles of a few scans are biased by the sampling (one scan more on one side of a 3-scan
+    cycle is B/3), not by a load."""
     resolved = st.edge_rate > 0.0 and 1.0 / (st.edge_rate * h) >= SCANS_PER_PERIOD
+    if st.noise_std > 0.0:
+        resolved = st.pretest_duration >= RESOLVED_PRETEST_SCANS * h
     if st.relay_delay > 0 or not resolved:
         return 0
     st.relay_delay = RELAY_DELAY_SCANS
@@ -692,9 +699,10 @@ def phase_relay1(st, tp, pv, t, h):
     limit = tp.cycle_timeout_factor * st.pretest_duration
     cycles_before = st.cycle[CY_N]
     fault = _cycle(st, tp, s, s, s_f, t, h, st.hysteresis, _filtered_noise(st), limit)
-    if fault == ErrorId.SAMPLE_TIME_TOO_COARSE and _on_the_sampling(st.cycle, h):
-        if _delay_the_relay(st, h) == 1:  # (cycles the paper profile's tolerance never
-            return Phase.RELAY1  # sees settle)
+    few = st.cycle[CY_N] >= 1.0 and st.cycle[CY_P_LAST] < SCANS_PER_PERIOD * h
+    if fault == ErrorId.SAMPLE_TIME_TOO_COARSE and few and _delay_the_relay(st, h) == 1:
+        return Phase.RELAY1  # (cycles of fewer scans than the bias test and the paper
+        # profile's period_tol need, of a process the pretest resolved)
     if fault != 0:
         return _fail(st, fault)
     short = _short_settled(st, tp, cycles_before, SHORT_CYCLES_NOISY)

@@ -60,6 +60,7 @@ from autotuner.phases import (
     FILTER_TARGET,
     MIN_PERIOD_SCANS,
     RELAY_DELAY_SCANS,
+    RESOLVED_PRETEST_SCANS,
     SCANS_PER_PERIOD,
     SHORT_CYCLES_NOISY,
     SHORT_CYCLES_NOISY_MIN,
@@ -2505,6 +2506,17 @@ def test_relay1_cycling_on_the_sampling_after_a_resolved_pretest_starts_again_de
     for j in range(j0 + RELAY_DELAY_SCANS + 1, last + 1):
         error = seen[j - RELAY_DELAY_SCANS][0]
         assert seen[j][1] == (B if error > 0.0 else -B)
+
+
+@pytest.mark.parametrize("pretest_scans, delayed", [(RESOLVED_PRETEST_SCANS, True),
+                                                    (0.9 * RESOLVED_PRETEST_SCANS, False)])
+def test_with_noise_a_long_pretest_resolves_the_process_for_the_relays_delay(
+        pretest_scans, delayed):
+    # a noisy pretest's settled tail shows no decay rate: its length tells instead
+    tp = params(profile="short", relay_hysteresis=0.0)
+    st = _cycle_state(noise_std=1e-6, pretest_duration=pretest_scans * H)
+    drive(phase_relay1, Phase.RELAY1, st, tp, _on_the_sampling, 5_000)
+    assert st[0]["relay_delay"] == (RELAY_DELAY_SCANS if delayed else 0)
 
 
 def _integrated_on_the_sampling(j):
