@@ -23,10 +23,11 @@ pytestmark = pytest.mark.slow
 H = 0.1
 
 
-def lead_process(lead, noise_std=0.0):
+def lead_process(lead, noise_std=0.0, profile="short"):
     return parse_config(f"[scan]\nsample_time = {H}\n[plant]\ngain = 2.0\n"
                         f"lags = [10.0, 10.0]\nleads = [{lead}]\ndelay = 0.0\n"
-                        f"noise_std = {noise_std}\n[autotune]\nrelay_amplitude = 5.0\n")
+                        f"noise_std = {noise_std}\n[autotune]\nrelay_amplitude = 5.0\n"
+                        f'profile = "{profile}"\n')
 
 
 def warning_names(r):
@@ -79,3 +80,17 @@ def test_with_noise_the_moving_average_is_delay_enough():
     assert r.status == "done", r.error
     assert r.measurements["filter_scans"] > 1 and r.measurements["relay_delay"] == 0
     assert "relay_delayed" not in warning_names(r)
+
+
+def test_the_paper_profile_delays_the_relay_too():
+    """The paper profile's relay1 waits for cycles that agree to period_tol, which cycles on
+    the sampling never do: they end the phase as sample_time_too_coarse, and relay1 starts
+    again delayed all the same; the saturation relays then run on the delayed input."""
+    cfg = lead_process(5.0, profile="paper")
+    r = run_experiment(cfg, trace=False).result
+    assert r.status == "done", r.error
+    assert r.measurements["relay_delay"] == RELAY_DELAY_SCANS
+    assert {"sat_relay1", "sat_relay2"} <= {p["phase"] for p in r.phases}
+    plant, p = cfg.plant, r.pid
+    loop = loop_robustness(plant.num, plant.den, 0.5 * H, p["Kp"], p["Ti"], p["Td"])
+    assert loop["stable"] and loop["Ms"] <= 2.0
