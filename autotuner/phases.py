@@ -658,9 +658,10 @@ def _delay_the_relay(st, h):
     sample time. Else 0 (and once delayed, 0). A re-centring of the relay so far is undone:
     cycles of a few scans are biased by the sampling (one scan more on one side of a 3-scan
     cycle is B/3), not by a load."""
-    resolved = st.edge_rate > 0.0 and 1.0 / (st.edge_rate * h) >= SCANS_PER_PERIOD
     if st.noise_std > 0.0:
         resolved = st.pretest_duration >= RESOLVED_PRETEST_SCANS * h
+    else:
+        resolved = st.edge_rate > 0.0 and 1.0 / (st.edge_rate * h) >= SCANS_PER_PERIOD
     if st.relay_delay > 0 or not resolved:
         return 0
     st.relay_delay = RELAY_DELAY_SCANS

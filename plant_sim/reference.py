@@ -22,7 +22,7 @@ FIT_POINTS = 4001  # samples of the step response in the least-squares fit
 POLISH_POINTS = 20001  # samples of the reference in the direct minimisation of I_ar
 FIT_BOUNDS = ((0.5, 0.0, 1e-4, 0.0), (2.0, 10.0, 10.0, 25.0))  # k, theta, b, r (see _model)
 FREQ_POINTS = 20001  # log grid of the phase-crossover search
-ZOH_MIN_PERIOD_SCANS = 4.0  # the hold as a delay h/2 holds for periods of this many scans on
+ZOH_MIN_PERIOD_SCANS = 4.0  # shortest period [scans] for which the hold is a delay h/2
 
 
 def ar_reference(plant: PlantSpec, points: int = INDEX_POINTS):
@@ -162,11 +162,11 @@ def ultimate_period(plant: PlantSpec, sample_time: float = 0.0,
     if math.isfinite(w):
         return 2.0 * math.pi / w, "plant"
     if sample_time > 0.0:
-        for extra, source in ((0.5 * sample_time, "zoh"),
-                              (0.5 * sample_time + relay_delay, "relay_delay")):
+        loops = [(0.5 * sample_time, "zoh")]
+        if relay_delay > 0.0:
+            loops.append((0.5 * sample_time + relay_delay, "relay_delay"))
+        for extra, source in loops:
             w = phase_crossover(plant, extra)
             if 2.0 * math.pi / w >= ZOH_MIN_PERIOD_SCANS * sample_time:  # (NaN: False)
                 return 2.0 * math.pi / w, source
-            if not relay_delay > 0.0:
-                break
     return math.nan, "none"
