@@ -26,7 +26,7 @@ SS_M2 = 5
 SS_FINAL = 6  # extrapolated final value
 SS_REMAINING = 7  # extrapolated change still to come
 SS_RATIO = 8  # ratio of successive window changes (geometric decay per window)
-SS_RAMP = 9  # successive windows whose change did not shrink (ramp or growth)
+SS_RAMP = 9  # successive windows whose change neither shrank nor grew (a ramp)
 SS_SCALE = 10  # window length in use / the window asked for (doubles while no slowing shows)
 SS_R_LAST = 11  # ratio of window changes at the last doubling (0: none yet)
 SS_FLAT = 12  # successive doublings whose slowing did not grow (no time constant in sight)
@@ -242,8 +242,11 @@ def steady_update(m, y, window, y_start, tol, noise, max_window=0.0, predict=0.0
     d1 = m[SS_M1] - m[SS_M0]
     d2 = m[SS_M2] - m[SS_M1]
     noise_floor = mean_change_floor(noise, n_window)
-    growing = d1 * d2 > 0.0 and abs(d2) >= 0.99 * abs(d1) and abs(d2) > noise_floor
-    m[SS_RAMP] = m[SS_RAMP] + 1.0 if growing else 0.0
+    # a ramp's changes stay the same; an S-shaped onset's grow (by more than GROWTH, or the
+    # noise of a change) until its inflection, and it is no ramp however long that takes
+    ramp = d1 * d2 > 0.0 and abs(d2) >= 0.99 * abs(d1) and abs(d2) > noise_floor
+    ramp = ramp and abs(d2) <= GROWTH * abs(d1) + noise_floor
+    m[SS_RAMP] = m[SS_RAMP] + 1.0 if ramp else 0.0
     remaining = d2
     m[SS_RATIO] = 0.0
     final_last = m[SS_FINAL_LAST]

@@ -438,6 +438,26 @@ def test_gain_pretest_of_an_underdamped_process_is_neither_unstable_nor_integrat
     assert st[0]["K"] == pytest.approx(1.0, rel=1e-3)
 
 
+@pytest.mark.parametrize("lag", [10.0, 30.0])
+def test_gain_pretest_of_a_double_lag_without_dead_time_is_no_ramp(lag):
+    # 1/(T s + 1)^2 with the default window of 1 s, short profile (whose window does not
+    # double while the extrapolations may still follow): the response accelerates for T (10
+    # and 30 windows) before its inflection; an accelerating onset is no ramp, however long
+    # (it was taken for an integrating process once it had grown for 10 windows)
+    dp = discretize(PlantSpec((1.0,), (lag * lag, 2.0 * lag, 1.0), 0.0), H)
+    ps = dp.new_state(0.0)
+    ys = []
+    for _ in range(int(40.0 * lag / H)):
+        ys.append(output(dp, ps))
+        advance(dp, ps, B)
+    tp = params(steady_window=1.0, pretest_timeout=3600.0, profile="short")
+    st = state(y0=0.0, step_sign=1.0, plant_sign=1.0, relay_out=B)
+    nxt, _ = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, tp, lambda j: ys[j],
+                   len(ys) - 1)
+    assert nxt == Phase.DEAD_TIME, st[0]["error_id"]
+    assert st[0]["K"] == pytest.approx(1.0, rel=1e-3)
+
+
 def test_gain_pretest_exponential_growth_is_an_unstable_plant():
     tp = params(steady_window=1.0, pretest_timeout=3600.0)
     st = state(y0=0.0, step_sign=1.0, plant_sign=1.0, relay_out=B)
