@@ -1,0 +1,41 @@
+"""The whole autotune at the tuner's default settings ([autotune] gives the relay amplitude
+only) on processes without dead time at time scales from 10 s to 1000 s: the plant family
+scales freeze_time, steady_window and pretest_timeout with each plant's residence time, as a
+user who knows the process would; these runs keep the defaults, as a user who does not."""
+
+import pytest
+
+from plant_sim.reference import ar_index, ar_reference, best_sopdt
+from plant_sim.robustness import loop_robustness
+from scan_cycle.config import parse_config
+from scan_cycle.experiment import run_experiment
+
+
+@pytest.mark.parametrize("lags, h", [([10.0, 10.0], 0.1), ([100.0, 100.0], 4.0 / 3.0),
+                                     ([100.0, 100.0, 100.0], 2.0), ([1000.0, 200.0], 8.0)])
+def test_a_lag_process_at_the_default_settings_is_done_within_the_index_target(lags, h):
+    # each an S-shaped step without dead time, whose onset accelerates for more than the
+    # 10 windows of the default 1 s (or one-scan) window: it was taken for a ramp
+    # (plant_integrating) before the ramp count required changes that stay the same
+    cfg = parse_config(f"""
+[scan]
+sample_time = {h!r}
+max_duration = {400.0 * sum(lags)!r}
+[plant]
+gain = 2.0
+lags = {lags}
+delay = 0.0
+operating_point = 50.0
+[autotune]
+relay_amplitude = 5.0
+""")
+    r = run_experiment(cfg, trace=False).result
+    assert r.status == "done", r.error
+    reference = ar_reference(cfg.plant)
+    best = best_sopdt(cfg.plant, reference)
+    m = r.model
+    assert ar_index(reference, m.K, m.theta, m.a, m.b) <= 2.0 * best["I"] + 0.005
+    p = cfg.plant
+    rob = loop_robustness(p.num, p.den, p.delay + 0.5 * h, r.pid["Kp"], r.pid["Ti"],
+                          r.pid["Td"])
+    assert rob["stable"] and rob["Ms"] <= 2.0
