@@ -282,6 +282,9 @@ LSB_EVIDENCE = 20
 """Changes on the grid that show the pv is quantized."""
 LSB_RESPONSE = 1.5
 """The pretest's response must exceed this many LSB: a one-LSB step is a dither."""
+GAIN_AGREEMENT_LSB = 3.0
+"""Standard errors of the noisy pretest's gain a quantized record's fitted gain may depart
+by beyond its LSB band (lsb_gain_agrees)."""
 
 
 @inline
@@ -341,10 +344,22 @@ def response_floor(st, floor):
 def fit_gain(st, tp):
     """The gain the record fit holds: NaN (fitted too) for a quantized pv, whose pretest
     levels are known to half an LSB only while the whole record's crossings of the LSB
-    grid tell the gain finer, and behind a backlash (the pretest step moved the plant's
-    input by less than B); else the pretest's K."""
-    free = pv_lsb(st, LSB_EVIDENCE) > 0.0 or tp.actuator_backlash > 0.0
+    grid tell the gain finer (unless that fit's gain left the band those levels allow:
+    st.lsb_gain_held, lsb_gain_agrees), and behind a backlash (the pretest step moved the
+    plant's input by less than B); else the pretest's K."""
+    quantized = pv_lsb(st, LSB_EVIDENCE) > 0.0 and st.lsb_gain_held == 0
+    free = quantized or tp.actuator_backlash > 0.0
     return math.nan if free else st.K_pretest
+
+
+@inline
+def lsb_gain_agrees(st, tp, K):
+    """Whether a gain K fitted to a quantized record is one the pretest allows: its two
+    levels are each known to half an LSB, so its gain to LSB / |B| (and, with noise, to
+    GAIN_AGREEMENT_LSB of its standard errors more). A fit that departs further trades the
+    static gain for the shape of a process the SOPDT form does not hold."""
+    band = pv_lsb(st, LSB_EVIDENCE) / abs(tp.relay_amplitude)
+    return abs(K - st.K_pretest) <= band + GAIN_AGREEMENT_LSB * st.K_pretest_se
 
 
 @inline

@@ -200,11 +200,16 @@ def mean_change_floor(noise, n):
 
 
 @inline
-def steady_update(m, y, window, y_start, tol, noise, max_window=0.0, predict=0.0):
+def steady_update(m, y, window, y_start, tol, noise, max_window=0.0, predict=0.0, lsb=0.0):
     """Feed one sample; returns 1 when y is steady. ``window`` in samples (>= 1); ``noise`` is
     the standard deviation of y's noise (0 when noise-free): changes between window means
     that it explains count as steady, only changes well above it are extrapolated, and with
-    noise two successive window changes must be small.
+    noise two successive window changes must be small. ``lsb`` > 0 is y's quantization step:
+    the mean of a slowly moving quantized y is off by up to half a step, the same for every
+    sample of a window, so two window means can differ by a step of rounding; their ratio
+    tells no acceleration (ramp, growth) or absence of slowing (a doubling of the window)
+    unless the changes exceed that step (ten of them for a ratio). Steady still takes the
+    changes themselves: a slow tail that moves less than a step per window is still moving.
 
     A response much slower than the window (successive changes shrink by less than
     SLOW_RATIO, or grow) doubles the window, up to ``max_window`` samples (0: never), so a lag
@@ -242,10 +247,11 @@ def steady_update(m, y, window, y_start, tol, noise, max_window=0.0, predict=0.0
     d1 = m[SS_M1] - m[SS_M0]
     d2 = m[SS_M2] - m[SS_M1]
     noise_floor = mean_change_floor(noise, n_window)
+    shape_floor = max(noise_floor, lsb)  # (the changes whose ratio tells a shape)
     # a ramp's changes stay the same; an S-shaped onset's grow (by more than GROWTH, or the
     # noise of a change) until its inflection, and it is no ramp however long that takes
-    ramp = d1 * d2 > 0.0 and abs(d2) >= 0.99 * abs(d1) and abs(d2) > noise_floor
-    ramp = ramp and abs(d2) <= GROWTH * abs(d1) + noise_floor
+    ramp = d1 * d2 > 0.0 and abs(d2) >= 0.99 * abs(d1) and abs(d2) > shape_floor
+    ramp = ramp and abs(d2) <= GROWTH * abs(d1) + shape_floor
     m[SS_RAMP] = m[SS_RAMP] + 1.0 if ramp else 0.0
     remaining = d2
     m[SS_RATIO] = 0.0
@@ -276,7 +282,7 @@ def steady_update(m, y, window, y_start, tol, noise, max_window=0.0, predict=0.0
     settled = abs(d2) + abs(remaining) <= max(tol * step, noise_floor)
     if step > 0.0 and settled and abs(d1) <= max(tol * step, 2.0 * noise_floor) + abs(remaining):
         return 1
-    if abs(d1) > 10.0 * noise_floor and d1 * d2 > 0.0:
+    if abs(d1) > 10.0 * shape_floor and d1 * d2 > 0.0:
         r = d2 / d1
         # predicting, the window doubles only when neither extrapolation follows the
         # response: five windows with no pair of decaying modes in them, and no geometric

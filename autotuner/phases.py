@@ -18,6 +18,7 @@ from .conditioning import (
     freeze_noise,
     freeze_pending,
     freeze_y0,
+    lsb_gain_agrees,
     pv_lsb,
     response_floor,
 )
@@ -386,7 +387,8 @@ def phase_gain_pretest(st, tp, pv, t, h):
     smooth = st.noise_std == 0.0 and pv_lsb(st, LSB_EVIDENCE) == 0.0
     predict = PREDICT_SHARE if tp.profile == Profile.SHORT and smooth else 0.0
     steady = steady_update(st.steady, pv, window, st.y0, tp.steady_tol, st.noise_std,
-                           MAX_WINDOW_SHARE * tp.pretest_timeout / h, predict)
+                           MAX_WINDOW_SHARE * tp.pretest_timeout / h, predict,
+                           pv_lsb(st, LSB_EVIDENCE))
     window *= st.steady[SS_SCALE]  # the window in use
     if st.steady[SS_GROW] >= SIGNATURE_DOUBLINGS:
         return _fail(st, ErrorId.PLANT_NOT_STABLE)
@@ -652,13 +654,13 @@ def _delay_the_relay(st, h):
     """1 when relay1, cycling on the sampling, starts again with its input delayed by
     RELAY_DELAY_SCANS (a known delay of the loop that the closed form, the refinement and
     the limit-cycle delay take out): the pretest's settling time constant spans at least
-    SCANS_PER_PERIOD scans (with noise, whose settled tail shows no decay rate, the pretest
-    at least RESOLVED_PRETEST_SCANS), so the sample time resolves the process and the
-    missing -180 deg point is the process's own (a lead and no dead time), not a coarse
-    sample time. Else 0 (and once delayed, 0). A re-centring of the relay so far is undone:
-    cycles of a few scans are biased by the sampling (one scan more on one side of a 3-scan
-    cycle is B/3), not by a load."""
-    if st.noise_std > 0.0:
+    SCANS_PER_PERIOD scans (with noise or a quantized pv, whose settled tail shows no decay
+    rate, the pretest at least RESOLVED_PRETEST_SCANS), so the sample time resolves the
+    process and the missing -180 deg point is the process's own (a lead and no dead time),
+    not a coarse sample time. Else 0 (and once delayed, 0). A re-centring of the relay so
+    far is undone: cycles of a few scans are biased by the sampling (one scan more on one
+    side of a 3-scan cycle is B/3), not by a load."""
+    if st.noise_std > 0.0 or pv_lsb(st, LSB_EVIDENCE) > 0.0:
         resolved = st.pretest_duration >= RESOLVED_PRETEST_SCANS * h
     else:
         resolved = st.edge_rate > 0.0 and 1.0 / (st.edge_rate * h) >= SCANS_PER_PERIOD
@@ -1449,6 +1451,7 @@ def phase_fit(st, tp, pv, t, h):
         st.step_approx = 0
         st.floored[:] = math.nan
         st.K_gain_model = st.gain_model_gain = math.nan
+        st.lsb_gain_held = 0
         gain = fit_gain(st, tp)
         fit[FIT_SST] = oe_sst(st.oe_y, st.oe_info)  # the scores' reference
         theta, a, b = _fit_start(st, h)
@@ -1497,6 +1500,12 @@ def phase_fit(st, tp, pv, t, h):
         K = fit[FIT_K]
         a, b = math.exp(fit[FIT_LNA]), math.exp(fit[FIT_LNB])
         held = st.fit_stage == STAGE_HELD
+        quantized_free = held and math.isnan(gain) and pv_lsb(st, LSB_EVIDENCE) > 0.0
+        if quantized_free and tp.actuator_backlash == 0.0 and not lsb_gain_agrees(st, tp, K):
+            st.lsb_gain_held = 1  # fitted again from there, the pretest's gain held
+            if oe_fit_start(fit, fit[FIT_THETA], a, b, st.oe_u, st.oe_y, st.oe_info, h,
+                            drift, fit_gain(st, tp), _theta_floor(st)) == 1:
+                return Phase.FIT
         # the gain is static: judged on the freeze and the pretest, before the falling edge
         pretest_sse = oe_segment_sse(K, fit[FIT_Y0], fit[FIT_THETA], a, b, st.oe_u, st.oe_y,
                                      st.oe_info, h, st.edge_scan)

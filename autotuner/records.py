@@ -232,6 +232,7 @@ TUNER_STATE = np.dtype(
         ("K_gain_model", "f8"),  # the gain model's gain (NaN: not fitted)
         ("gain_model_gain", "f8"),  # the gain the gain model's fit holds (NaN: fitted)
         ("gain_from_model", "i8"),  # 1: the record fit's model has the gain model's gain
+        ("lsb_gain_held", "i8"),  # 1: a quantized record's free gain left the pretest's LSB band
         # the gain model's step response and its SOPDT approximation (autotuner.oe_fit)
         ("step_u", "f8", (STEP_BLOCKS,)),
         ("step_y", "f8", (STEP_BLOCKS,)),

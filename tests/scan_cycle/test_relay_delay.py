@@ -23,10 +23,11 @@ pytestmark = pytest.mark.slow
 H = 0.1
 
 
-def lead_process(lead, noise_std=0.0, profile="short"):
+def lead_process(lead, noise_std=0.0, profile="short", quantization=0.0):
     return parse_config(f"[scan]\nsample_time = {H}\n[plant]\ngain = 2.0\n"
                         f"lags = [10.0, 10.0]\nleads = [{lead}]\ndelay = 0.0\n"
-                        f"noise_std = {noise_std}\n[autotune]\nrelay_amplitude = 5.0\n"
+                        f"noise_std = {noise_std}\nquantization = {quantization!r}\n"
+                        f"[autotune]\nrelay_amplitude = 5.0\n"
                         f'profile = "{profile}"\n')
 
 
@@ -51,6 +52,26 @@ def test_a_lead_without_dead_time_is_tuned_through_a_delayed_relay(lead):
     loop = loop_robustness(plant.num, plant.den, 0.5 * H, p["Kp"], p["Ti"], p["Td"])
     assert loop["stable"] and loop["Ms"] <= 2.0
     assert "relay_delayed" in summary(x)
+
+
+@pytest.mark.parametrize("lead", [9.0, 4.0])
+def test_a_quantized_lead_without_dead_time_is_tuned_through_a_delayed_relay(lead):
+    # a 12-bit pv (LSB 100/4096): its settled tail shows no decay rate, so the pretest's
+    # length says the process is resolved; the slow tail's window means differ by rounding,
+    # which is no growth (it was plant_not_stable for the lead of 9 s, sample_time_too_coarse
+    # for 4 s); the gain is known to its LSB band, the model's shape as noise-free
+    lsb = 100.0 / 4096.0
+    cfg = lead_process(lead, quantization=lsb)
+    r = run_experiment(cfg, trace=False).result
+    assert r.status == "done", r.error
+    assert "relay_delayed" in warning_names(r)
+    plant, m, p = cfg.plant, r.model, r.pid
+    assert abs(m.K - 2.0) <= lsb / 5.0  # the pretest's two levels, each to half an LSB
+    reference = ar_reference(plant)
+    assert ar_index(reference, 2.0, m.theta, m.a, m.b) <= (
+        2.0 * best_sopdt(plant, reference)["I"] + 0.005)
+    loop = loop_robustness(plant.num, plant.den, 0.5 * H, p["Kp"], p["Ti"], p["Td"])
+    assert loop["stable"] and loop["Ms"] <= 2.0
 
 
 def test_without_the_delay_in_the_tuning_the_loop_would_be_far_less_robust():
