@@ -121,6 +121,11 @@ SLOPE_STEP = 1.15
 """Factor on a saturation relay's slope whose loop stays linear (see _keep_saturating) ..."""
 MAX_SLOPE_STEPS = 8
 """... at most this many times in a phase."""
+FREEZE_NOISE_SCANS = 50
+"""A pv with noise is held for at least this many scans of the freeze: the noise estimate
+from its differences is then good to about a tenth (one standard error). From the 6 scans of
+the default 10 s freeze at a 1.7 s scan it came out at half the noise, and the pretest took
+the noise for the process's response before the dead time had passed."""
 RAMP_WINDOWS = 10
 """Successive steady-state windows (at the longest window) without any slowing down that
 mean an integrating process."""
@@ -193,7 +198,8 @@ when it timed out so): the record fit may replace its gain by one that fits bett
 UNSETTLED_TIMEOUT_FACTOR = 2.0
 """A pretest that pretest_timeout ended unsettled recommends this many times that timeout:
 the tail test needs the response's last half flat, and twice the time puts the whole span
-that was seen, still settling, in the first half."""
+that was seen, still settling, in the first half. So does one that it ended not steady
+(no_steady_state)."""
 GAIN_AGREEMENT = 3.0
 """After a settled noisy pretest, the record fit's free gain replaces the pretest's when
 within this many of its standard errors (the pretest's own noise then rarely keeps it, while
@@ -289,9 +295,10 @@ def _record(st, pv):
 
 @jit
 def phase_freeze(st, tp, pv, t, h):
-    """Hold u0 for freeze_time: y0 is the mean of pv, its noise the standard deviation of the
-    sample-to-sample differences over sqrt 2 (blind to slow drift; a removed drift's own
-    step taken out, autotuner.conditioning.freeze_noise). Then step the relay."""
+    """Hold u0 for freeze_time (with noise at least FREEZE_NOISE_SCANS scans): y0 is the mean
+    of pv, its noise the standard deviation of the sample-to-sample differences over sqrt 2
+    (blind to slow drift; a removed drift's own step taken out, autotuner.conditioning.
+    freeze_noise). Then step the relay."""
     if st.phase_scans == 1:
         record_reset(st.record_info)
         st.record_scans = 0
@@ -310,6 +317,8 @@ def phase_freeze(st, tp, pv, t, h):
     st.noise_std = freeze_noise(st, st.phase_scans - 1, h)
     if st.noise_std <= RESPONSE_EPS * abs(st.y0):
         st.noise_std = 0.0  # rounding, not noise
+    elif st.phase_scans < FREEZE_NOISE_SCANS:  # a noise estimate from too few differences
+        return Phase.FREEZE
     st.relay_out = st.step_sign * tp.relay_amplitude
     st.step_scan = st.record_scans - 1
     steady_reset(st.steady)
@@ -400,6 +409,8 @@ def phase_gain_pretest(st, tp, pv, t, h):
     if steady == 0 and timed_out and not waited:
         if st.steady[SS_RAMP] >= 3.0:
             return _fail(st, drift_named(st, ErrorId.PLANT_INTEGRATING))
+        if limit >= tp.pretest_timeout:  # the user's limit, not the response's own
+            st.recommended_pretest_timeout = UNSETTLED_TIMEOUT_FACTOR * tp.pretest_timeout
         return _fail(st, drift_named(st, ErrorId.NO_STEADY_STATE))
     if steady == 0 and not timed_out:
         return Phase.GAIN_PRETEST

@@ -81,7 +81,7 @@ class TunerSettings:
         0.0, "pv", "least relay hysteresis (with noise: at least 3 times the filtered noise)",
         minval=0.0)
     freeze_time: float = setting(10.0, "s", "output held at u0 before the pretest (noise "
-                                 "estimate; at least 3 scans)", minval=0.0)
+                                 "estimate; at least 3 scans, with noise 50)", minval=0.0)
     steady_window: float = setting(1.0, "s", "least window of the pretest's steady-state test",
                                    minval=0.0)
     steady_tol: float = setting(1e-4, "of the step", "steady state: remaining change below "

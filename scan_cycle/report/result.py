@@ -147,6 +147,9 @@ def summary(x: ExperimentResult, d: dict | None = None) -> str:
         e = d["error"]
         note = _sample_time_note(d) if e["name"] == "sample_time_too_coarse" else ""
         lines.append(f"Status: ERROR {e['code']} {e['name']}: {e['message']}{note}")
+        rec = m["recommended_pretest_timeout"]
+        if e["name"] in ("no_steady_state", "drift") and rec is not None:
+            lines.append(f"  recommended pretest_timeout: {_f(rec)} s")
     for w in d["warnings"]:
         note = _sample_time_note(d) if w["name"] == "sample_time_too_coarse" else ""
         lines.append(f"Warning {w['code']} {w['name']}: {w['message']}{note}")

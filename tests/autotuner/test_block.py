@@ -114,7 +114,7 @@ def test_auto_with_nan_pv_holds_the_output():
 
 
 def test_start_enters_freeze_and_holds_the_output_before_start():
-    blk = Block(tuner=TunerSettings(sample_time=H, relay_amplitude=B, freeze_time=0.2))
+    blk = Block(tuner=TunerSettings(sample_time=H, relay_amplitude=B, freeze_time=0.5))
     # automatic with an error, so the PID output moves every scan before the start
     blk.scan(2.0, 2.0, Mode.MANUAL, manual=4.0)
     for _ in range(10):
@@ -134,8 +134,9 @@ def test_start_enters_freeze_and_holds_the_output_before_start():
     assert (s["old_kp"], s["old_ti"], s["old_td"]) == blk.pid()
     # freeze: the output is held whatever pv does (a pv that wanders without drifting: a
     # steady drift extends the freeze, autotuner.conditioning)
-    freeze_pv = [1.9 + 0.01 * (k % 3) for k in range(19)] + [1.91]
-    for k in range(19):
+    # (50 scans: a pv that moves is held at least FREEZE_NOISE_SCANS for its noise estimate)
+    freeze_pv = [1.9 + 0.01 * (k % 3) for k in range(49)] + [1.91]
+    for k in range(49):
         assert blk.scan(freeze_pv[k], 2.0, start=True) == u0
         assert blk.s["phase"] == Phase.FREEZE
     # then the relay steps up by B

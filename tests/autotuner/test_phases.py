@@ -58,6 +58,7 @@ from autotuner.phases import (
     AMPLITUDE_STEP,
     FILTER_SHARE,
     FILTER_TARGET,
+    FREEZE_NOISE_SCANS,
     MIN_PERIOD_SCANS,
     RELAY_DELAY_SCANS,
     RESOLVED_PRETEST_SCANS,
@@ -66,6 +67,7 @@ from autotuner.phases import (
     SHORT_CYCLES_NOISY_MIN,
     SHORT_CYCLES_RELAY2_NOISY,
     SHORT_PERIOD_TOL,
+    UNSETTLED_TIMEOUT_FACTOR,
     _amplitude_dead_time,
     _fit_start,
     _keep_better_gain_model,
@@ -217,29 +219,43 @@ def test_freeze_holds_then_steps_the_relay_with_y0_the_mean(step_sign):
 
 
 def test_freeze_restarts_the_record():
-    tp = params(freeze_time=0.05)
+    tp = params(freeze_time=0.5)
     st = state(step_sign=1.0, record_scans=1234)
     st[0]["record_info"][REC_COUNT] = 99.0
     st[0]["record_info"][REC_DECIM] = 8.0
     nxt, j = drive(phase_freeze, Phase.FREEZE, st, tp, lambda j: 2.0 + j, 100)
-    assert (nxt, j) == (Phase.GAIN_PRETEST, 5)
-    assert st[0]["record_scans"] == 5
+    assert (nxt, j) == (Phase.GAIN_PRETEST, 50)
+    assert st[0]["record_scans"] == 50
     assert st[0]["record_info"][REC_DECIM] == 1.0
     assert np.array_equal(st[0]["record"][:5], [3.0, 4.0, 5.0, 6.0, 7.0])
 
 
-def test_freeze_time_zero_leaves_after_three_scans():
+def test_freeze_time_zero_leaves_after_three_scans_of_a_still_pv():
     # the noise estimate needs sample differences: at least three scans, whatever freeze_time
     tp = params(freeze_time=0.0)
     st = state(step_sign=1.0)
-    pvs = [3.5, 3.7, 3.4]
-    assert scan(phase_freeze, st, tp, pvs[0]) == Phase.FREEZE
-    assert scan(phase_freeze, st, tp, pvs[1]) == Phase.FREEZE
+    assert scan(phase_freeze, st, tp, 3.5) == Phase.FREEZE
+    assert scan(phase_freeze, st, tp, 3.5) == Phase.FREEZE
     assert st[0]["relay_out"] == 0.0
-    assert scan(phase_freeze, st, tp, pvs[2]) == Phase.GAIN_PRETEST
-    assert st[0]["y0"] == pytest.approx(np.mean(pvs), rel=1e-15)
-    assert st[0]["noise_std"] == pytest.approx(math.sqrt((0.2**2 + 0.3**2) / 4.0), rel=1e-12)
+    assert scan(phase_freeze, st, tp, 3.5) == Phase.GAIN_PRETEST
+    assert st[0]["y0"] == 3.5 and st[0]["noise_std"] == 0.0
     assert st[0]["relay_out"] == B
+
+
+@pytest.mark.parametrize("freeze_time", [0.0, 0.2])
+def test_a_noisy_freeze_lasts_until_its_noise_estimate_rests_on_enough_scans(freeze_time):
+    # with noise, a freeze shorter than FREEZE_NOISE_SCANS scans goes on to that many: the
+    # estimate from a few differences can be half the noise, and the pretest's response
+    # threshold (5 sigma) would then be crossed by the noise itself
+    tp = params(freeze_time=freeze_time)
+    st = state(step_sign=1.0)
+    pvs = 3.5 + white(200, 0.1, 3)
+    nxt, j = drive(phase_freeze, Phase.FREEZE, st, tp, lambda j: pvs[j - 1], 200)
+    assert (nxt, j) == (Phase.GAIN_PRETEST, FREEZE_NOISE_SCANS)
+    d = np.diff(pvs[:FREEZE_NOISE_SCANS])
+    assert st[0]["noise_std"] == pytest.approx(math.sqrt(np.sum(d * d) / (2.0 * d.size)),
+                                               rel=1e-12)
+    assert st[0]["y0"] == pytest.approx(np.mean(pvs[:FREEZE_NOISE_SCANS]), rel=1e-14)
 
 
 def test_default_freeze_time_is_ten_seconds():
@@ -402,6 +418,8 @@ def test_gain_pretest_that_never_settles_gives_no_steady_state():
     assert nxt == Phase.IDLE
     assert st[0]["error_id"] == ErrorId.NO_STEADY_STATE
     assert 30.0 <= j * H <= 30.0 + 2.0 * st[0]["response_scans"] * H  # next window after 30 s
+    # the user's timeout ended it: the block recommends a longer one
+    assert st[0]["recommended_pretest_timeout"] == UNSETTLED_TIMEOUT_FACTOR * 30.0
 
 
 def test_gain_pretest_ramp_is_an_integrating_plant():

@@ -39,3 +39,32 @@ relay_amplitude = 5.0
     rob = loop_robustness(p.num, p.den, p.delay + 0.5 * h, r.pid["Kp"], r.pid["Ti"],
                           r.pid["Td"])
     assert rob["stable"] and rob["Ms"] <= 2.0
+
+
+def test_a_noisy_process_at_a_coarse_scan_holds_the_freeze_for_its_noise_estimate():
+    # 2 e^-100s/(100 s + 1) at 1 % noise, scanned at Tar / 120 = 1.67 s: the default 10 s
+    # freeze is 6 scans, whose noise estimate came out at half the noise; the pretest then
+    # took the noise for the response before the dead time had passed (load_disturbance)
+    h = 200.0 / 120.0
+    cfg = parse_config(f"""
+[scan]
+sample_time = {h!r}
+max_duration = 120000.0
+[plant]
+gain = 2.0
+lags = [100.0]
+delay = 100.0
+operating_point = 50.0
+noise_std = 0.1
+[autotune]
+relay_amplitude = 5.0
+""")
+    r = run_experiment(cfg, trace=False).result
+    assert r.status == "done", r.error
+    freeze = next(p for p in r.phases if p["phase"] == "freeze")
+    assert freeze["duration_s"] == pytest.approx(50 * h)
+    assert r.measurements["dead_time"] >= 90.0  # the response came after the dead time
+    reference = ar_reference(cfg.plant)
+    m = r.model
+    assert ar_index(reference, m.K, m.theta, m.a, m.b) <= (
+        2.0 * best_sopdt(cfg.plant, reference)["I"] + 0.01)
