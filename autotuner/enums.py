@@ -134,7 +134,8 @@ ERROR_MESSAGES = (
     "the process is integrating (pv ramps after the relay step, no time constant in sight); "
     "the method needs a self-regulating process",
     "pv drifts more than the block can remove (the linear drift measured in the freeze did "
-    "not leave a steady response, or pv left the band with it)",
+    "not leave a steady response, or pv left the band with it; a process still settling "
+    "from an upset when the test started drifts so too: start it at rest)",
     "the relay cannot swing the actuator in time (its slew across 2 B takes more than half "
     "of the relay's half period, or its backlash is as wide as 2 B)",
 )
