@@ -11,30 +11,41 @@ from scan_cycle.config import parse_config
 from scan_cycle.experiment import run_experiment
 
 
+def default_config(lags, delay, h, noise_std=0.0):
+    """2 e^-delay s / prod(lag s + 1) at the scan h [s], the tuner at its defaults."""
+    return parse_config(f"""
+[scan]
+sample_time = {h!r}
+max_duration = {600.0 * (sum(lags) + delay)!r}
+[plant]
+gain = 2.0
+lags = {lags}
+delay = {delay!r}
+operating_point = 50.0
+noise_std = {noise_std!r}
+[autotune]
+relay_amplitude = 5.0
+""")
+
+
+def index_within(cfg, model, slack):
+    """Whether I_ar of the model is at most 2 I_best + slack on the configured plant."""
+    reference = ar_reference(cfg.plant)
+    best = best_sopdt(cfg.plant, reference)
+    return ar_index(reference, model.K, model.theta, model.a, model.b) <= (
+        2.0 * best["I"] + slack)
+
+
 @pytest.mark.parametrize("lags, h", [([10.0, 10.0], 0.1), ([100.0, 100.0], 4.0 / 3.0),
                                      ([100.0, 100.0, 100.0], 2.0), ([1000.0, 200.0], 8.0)])
 def test_a_lag_process_at_the_default_settings_is_done_within_the_index_target(lags, h):
     # each an S-shaped step without dead time, whose onset accelerates for more than the
     # 10 windows of the default 1 s (or one-scan) window: it was taken for a ramp
     # (plant_integrating) before the ramp count required changes that stay the same
-    cfg = parse_config(f"""
-[scan]
-sample_time = {h!r}
-max_duration = {400.0 * sum(lags)!r}
-[plant]
-gain = 2.0
-lags = {lags}
-delay = 0.0
-operating_point = 50.0
-[autotune]
-relay_amplitude = 5.0
-""")
+    cfg = default_config(lags, 0.0, h)
     r = run_experiment(cfg, trace=False).result
     assert r.status == "done", r.error
-    reference = ar_reference(cfg.plant)
-    best = best_sopdt(cfg.plant, reference)
-    m = r.model
-    assert ar_index(reference, m.K, m.theta, m.a, m.b) <= 2.0 * best["I"] + 0.005
+    assert index_within(cfg, r.model, 0.005)
     p = cfg.plant
     rob = loop_robustness(p.num, p.den, p.delay + 0.5 * h, r.pid["Kp"], r.pid["Ti"],
                           r.pid["Td"])
@@ -46,25 +57,10 @@ def test_a_noisy_process_at_a_coarse_scan_holds_the_freeze_for_its_noise_estimat
     # freeze is 6 scans, whose noise estimate came out at half the noise; the pretest then
     # took the noise for the response before the dead time had passed (load_disturbance)
     h = 200.0 / 120.0
-    cfg = parse_config(f"""
-[scan]
-sample_time = {h!r}
-max_duration = 120000.0
-[plant]
-gain = 2.0
-lags = [100.0]
-delay = 100.0
-operating_point = 50.0
-noise_std = 0.1
-[autotune]
-relay_amplitude = 5.0
-""")
+    cfg = default_config([100.0], 100.0, h, noise_std=0.1)
     r = run_experiment(cfg, trace=False).result
     assert r.status == "done", r.error
     freeze = next(p for p in r.phases if p["phase"] == "freeze")
     assert freeze["duration_s"] == pytest.approx(50 * h)
     assert r.measurements["dead_time"] >= 90.0  # the response came after the dead time
-    reference = ar_reference(cfg.plant)
-    m = r.model
-    assert ar_index(reference, m.K, m.theta, m.a, m.b) <= (
-        2.0 * best_sopdt(cfg.plant, reference)["I"] + 0.01)
+    assert index_within(cfg, r.model, 0.01)
