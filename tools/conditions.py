@@ -7,7 +7,8 @@ issue 16's targets, and two plants of their own (non-minimum-phase, integrating)
 Per run: status, the error name, the index I of the tuning model (docs/method.md; S = 12
 for plant 1), and for the coarse scan the errors of T1 and T2, for the non-minimum-phase
 plant Ms of the new PID on it (plant_sim.robustness). Prints a Markdown table, one row per
-run, and whether each condition's target holds.
+run, and whether each condition's target holds (UNTARGETED rows are shown for what the block
+does).
 """
 
 import argparse
@@ -79,6 +80,9 @@ CASES = (
          "actuator_backlash = 0.5"),
     Case("actuator unknown to the block", "rate limit 5 cv/s", "rate_limit = 5.0"),
     Case("actuator unknown to the block", "backlash 0.5 cv", "backlash = 0.5"),
+    Case("drift with noise", "drift 0.002 pv/s, noise 0.1 pv", "drift = 0.002\nnoise_std = 0.1"),
+    Case("drift with quantization", "drift 0.002 pv/s, LSB 100/4096",
+         f"drift = 0.002\nquantization = {100 / 4096!r}"),
     Case("actuator too slow", "rate limit 1 cv/s, actuator_rate = 1", "rate_limit = 1.0",
          "actuator_rate = 1.0"),
     Case("sample time 0.5 s", "h = 0.5 s", h=0.5),
@@ -86,6 +90,10 @@ CASES = (
     Case("integrating", "e^-2s/(s(5s+1))", plant=INTEGRATING),
 )
 CONDITIONS = tuple(dict.fromkeys(c.condition for c in CASES))
+UNTARGETED = ("actuator unknown to the block", "drift with noise", "drift with quantization")
+"""Conditions shown for what the block does, without a target of issue 16: an actuator not
+declared, and the slow drift of the target with 1 % noise or a 12-bit pv (whose 10 s freeze
+cannot measure it: 0.02 pv is a fifth of the noise, or one LSB)."""
 
 
 def run_case(case: Case) -> dict:
@@ -114,7 +122,7 @@ def _done_within(rows, index_max) -> list[bool]:
 def target_met(condition: str, rows: list[dict]) -> bool | None:
     """Whether the rows of ``condition`` meet its target (issue 16); None for a condition
     without one (shown for what the block does)."""
-    if condition == "actuator unknown to the block":
+    if condition in UNTARGETED:
         return None
     if condition == "actuator too slow":
         return all(r["error"] == "actuator_limited" for r in rows)

@@ -81,3 +81,12 @@ def test_the_table_prints_every_run_and_its_verdict(capsys):
     assert len(out) == 3 and "plant_integrating" in out[2] and out[2].endswith("| met |")
     with pytest.raises(SystemExit):
         cd.main(["--only", "no such condition"])
+
+
+def test_a_slow_drift_the_freeze_cannot_measure_ends_named_or_within_the_drift_target():
+    # with 1 % noise or a 12-bit pv the 10 s freeze cannot measure 0.002 pv/s (0.02 pv is a
+    # fifth of the noise, or one LSB): no target, but a done run must still be good
+    rows = _rows("drift with noise") + _rows("drift with quantization")
+    assert len(rows) == 2
+    assert cd.target_met("drift with noise", rows[:1]) is None
+    assert all(r["I"] <= 0.02 if r["status"] == "done" else r["error"] for r in rows)
