@@ -127,8 +127,8 @@ from its differences is then good to about a tenth (one standard error). From th
 the default 10 s freeze at a 1.7 s scan it came out at half the noise, and the pretest took
 the noise for the process's response before the dead time had passed."""
 RAMP_WINDOWS = 10
-"""Successive steady-state windows (at the longest window) without any slowing down that
-mean an integrating process."""
+"""Successive steady-state windows whose change stays the same (a ramp, autotuner.detectors.
+steady_update) that mean an integrating process."""
 SIGNATURE_DOUBLINGS = 2
 """Successive window doublings with an integrating (or unstable) signature that decide."""
 MAX_WINDOW_SHARE = 1.0 / 6.0
