@@ -67,6 +67,13 @@ def sample_time(lags: list[float], delay: float) -> float:
     return min(h, delay / 5.0) if delay > 0.0 else h
 
 
+def config(lags: list[float], delay: float, h: float, noise_std: float = 0.0):
+    """The config of 2 e^-delay s / prod(lag s + 1) [s] at the scan h [s] with white noise of
+    noise_std [pv], the tuner at its defaults but the relay amplitude."""
+    return parse_config(TEMPLATE.format(h=h, duration=600.0 * (sum(lags) + delay), lags=lags,
+                                        delay=delay, noise_std=noise_std))
+
+
 def run_case(case: tuple) -> dict:
     """The row of one run: the case, status, error, the recommended pretest_timeout, I_ar,
     whether it meets the index target, and Ms (None when not done)."""
@@ -74,8 +81,7 @@ def run_case(case: tuple) -> dict:
     units, dead = SHAPES[shape]
     lags, delay = [T * u for u in units], T * dead
     h = sample_time(lags, delay)
-    cfg = parse_config(TEMPLATE.format(h=h, duration=600.0 * (sum(lags) + delay), lags=lags,
-                                       delay=delay, noise_std=10.0 * noise))
+    cfg = config(lags, delay, h, 10.0 * noise)
     r = run_experiment(cfg, quality=False, trace=False).result
     row = {"shape": shape, "T": T, "noise": noise, "h": h, "status": r.status,
            "error": r.error["name"] if r.error else "",

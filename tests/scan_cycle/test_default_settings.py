@@ -3,29 +3,21 @@ only) on processes without dead time at time scales from 10 s to 1000 s: the pla
 scales freeze_time, steady_window and pretest_timeout with each plant's residence time, as a
 user who knows the process would; these runs keep the defaults, as a user who does not."""
 
+import importlib.util
+from pathlib import Path
+
 import pytest
 
 from plant_sim.reference import ar_index, ar_reference, best_sopdt
 from plant_sim.robustness import loop_robustness
-from scan_cycle.config import parse_config
 from scan_cycle.experiment import run_experiment
 
-
-def default_config(lags, delay, h, noise_std=0.0):
-    """2 e^-delay s / prod(lag s + 1) at the scan h [s], the tuner at its defaults."""
-    return parse_config(f"""
-[scan]
-sample_time = {h!r}
-max_duration = {600.0 * (sum(lags) + delay)!r}
-[plant]
-gain = 2.0
-lags = {lags}
-delay = {delay!r}
-operating_point = 50.0
-noise_std = {noise_std!r}
-[autotune]
-relay_amplitude = 5.0
-""")
+ROOT = Path(__file__).resolve().parents[2]
+_spec = importlib.util.spec_from_file_location("default_settings",
+                                               ROOT / "tools" / "default_settings.py")
+_tool = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_tool)
+default_config = _tool.config  # the tool's grid and these runs: one config
 
 
 def index_within(cfg, model, slack):
