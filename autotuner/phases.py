@@ -393,11 +393,11 @@ def phase_gain_pretest(st, tp, pv, t, h):
     window = max(tp.steady_window / h, float(st.response_scans))
     # noise-free and unquantized only: the extrapolation amplifies the noise, and the
     # rounding, of the window changes
-    smooth = st.noise_std == 0.0 and pv_lsb(st, LSB_EVIDENCE) == 0.0
+    lsb = pv_lsb(st, LSB_EVIDENCE)
+    smooth = st.noise_std == 0.0 and lsb == 0.0
     predict = PREDICT_SHARE if tp.profile == Profile.SHORT and smooth else 0.0
     steady = steady_update(st.steady, pv, window, st.y0, tp.steady_tol, st.noise_std,
-                           MAX_WINDOW_SHARE * tp.pretest_timeout / h, predict,
-                           pv_lsb(st, LSB_EVIDENCE))
+                           MAX_WINDOW_SHARE * tp.pretest_timeout / h, predict, lsb)
     window *= st.steady[SS_SCALE]  # the window in use
     if st.steady[SS_GROW] >= SIGNATURE_DOUBLINGS:
         return _fail(st, ErrorId.PLANT_NOT_STABLE)
