@@ -1655,7 +1655,11 @@ def phase_tune(st, tp, pv, t, h):
     time is checked against what the test measured (_sampling_check). After relay1 needed a
     delay (_delay_the_relay) the settings are tuned for a dead time of at least that delay:
     the test measured the process up to w1 of the loop with it, and the SOPDT form of a
-    process with a lead and no dead time falls off faster than the process above w1."""
+    process with a lead and no dead time falls off faster than the process above w1. In any
+    case the settings are detuned until they cross over nowhere above w1 on a process that
+    falls off from the gain relay 1 measured there at least as 1/w (sensitivity.band_gain):
+    a model fitted to a record whose -180 deg point an actuator the block was not told of
+    gave (a slew before a lead) falls off as 1/w^2 there, the process as 1/w."""
     st.relay_out = 0.0
     K, theta, a, b, _ = used_model(st, tp)
     Tu = 2.0 * math.pi / st.omega1
@@ -1669,7 +1673,7 @@ def phase_tune(st, tp, pv, t, h):
     tuned_alt = theta_alt if math.isnan(theta_alt) else max(theta_alt, delay)  # (NaN: none)
     st.new_kp, st.new_ti, st.new_td, st.ms_model, st.detune = robust_tune(
         tp.rule, K, max(theta, delay), a, b, tp.tau_c, st.Ku1, Tu, st.deriv_filter, h,
-        tp.ms_max, tuned_alt, a_alt, b_alt, scale, scale_alt)
+        tp.ms_max, tuned_alt, a_alt, b_alt, scale, scale_alt, True)
     if not (math.isfinite(st.new_kp) and math.isfinite(st.new_ti) and math.isfinite(st.new_td)):
         return _fail(st, ErrorId.MEASUREMENTS_INCONSISTENT)
     fault = _sampling_check(st, tp, theta, a, b, h)

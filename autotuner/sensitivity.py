@@ -28,6 +28,11 @@ GOLDEN_STEPS = 40  # golden-section steps refining the peak between grid points
 DETUNE_STEP = 1.25  # factor of one detuning step
 DETUNE_STEPS = 80  # most detuning steps (a factor 1.25^80 = 5.6e7)
 TRIANGLE_HARMONIC = 8.0 / math.pi ** 2  # a triangle wave's first harmonic over its peak
+PEAK_HARMONIC_MAX = 1.0 / (2.0 - math.pi ** 2 / 8.0)
+"""The largest first harmonic over the peak of a wave whose odd harmonics k are at most 1/k^2
+of the first (the peak is at least the first less all the others: 2 - pi^2/8 of it)."""
+BAND_POINTS = 200  # log grid of band_gain from the relay's frequency to the scan's Nyquist
+BAND_GAIN_MAX = 1.0  # band_gain below this: the loop crosses over nowhere above w1
 
 
 @inline
@@ -146,6 +151,36 @@ def measured_gain_scale(K, a, b, Ku, w):
     return 1.0
 
 
+@jit
+def band_gain(kp, ti, td, n_filter, Ku, w1, h):
+    """The largest loop gain |L| the settings (kp, ti [s], td [s], filter Td/n_filter) can
+    reach above the relay's frequency w1 [rad/s], up to the scan's Nyquist frequency pi/h,
+    on a process whose gain falls off at least as 1/w above w1 from the most the relay's
+    Ku = 4B/(pi A) allows there: the pv's harmonics are then at most 1/k^2 of its first,
+    whose amplitude is at most PEAK_HARMONIC_MAX times the peak A, so |G(j w1)| <=
+    PEAK_HARMONIC_MAX / Ku. Below 1 the loop crosses over nowhere above w1, whatever the
+    process's phase there: the test measured the process up to w1 only, and a model's faster
+    fall above it (a second lag where the process has a lead) is no measurement. 0 when Ku or
+    w1 is not a number."""
+    if not (math.isfinite(Ku) and Ku != 0.0 and w1 > 0.0 and math.isfinite(w1)):
+        return 0.0
+    nf = max(n_filter, 1.0)
+    w_hi = max(math.pi / h, w1)
+    ratio = (w_hi / w1) ** (1.0 / (BAND_POINTS - 1))
+    peak = 0.0
+    w = w1
+    for _ in range(BAND_POINTS):
+        s = 1j * w
+        c = 1.0 + 0.0j
+        if ti > 0.0:
+            c += 1.0 / (ti * s)
+        if td > 0.0:
+            c += td * s / (td / nf * s + 1.0)
+        peak = max(peak, abs(kp * c) * PEAK_HARMONIC_MAX / abs(Ku) * w1 / w)
+        w *= ratio
+    return peak
+
+
 @inline
 def _held_ms(K, theta, a, b, gain_scale, kp, ti, td, n_filter, h):
     """model_ms of the settings on the model, and when gain_scale > 1 the larger of it and
@@ -158,7 +193,8 @@ def _held_ms(K, theta, a, b, gain_scale, kp, ti, td, n_filter, h):
 
 @jit
 def robust_tune(rule, K, theta, a, b, tau_c, Ku, Tu, n_filter, h, ms_max, theta_alt=math.nan,
-                a_alt=math.nan, b_alt=math.nan, gain_scale=1.0, gain_scale_alt=1.0):
+                a_alt=math.nan, b_alt=math.nan, gain_scale=1.0, gain_scale_alt=1.0,
+                band=False):
     """(Kp, Ti [s], Td [s], Ms, detune): the rule's settings (autotuner.tuning.tune), detuned
     until model_ms <= ms_max, on the model, when theta_alt is finite also on the alternative
     (K, theta_alt, a_alt, b_alt) the record does not tell apart from it, and when gain_scale
@@ -168,8 +204,10 @@ def robust_tune(rule, K, theta, a, b, tau_c, Ku, Tu, n_filter, h, ms_max, theta_
     loop cannot close faster than it samples, and a dead time rounded to 1e-17 s would start
     it at no speed), zn and amigo divide Kp and multiply Ti by the same factor; detune is
     that factor (1.0: the rule's own settings), in steps of DETUNE_STEP. After DETUNE_STEPS
-    steps without meeting ms_max: the last (most detuned) settings and their Ms. Non-finite
-    settings from the rule: nan."""
+    steps without meeting ms_max: the last (most detuned) settings and their Ms. With
+    ``band``, the settings are detuned further until band_gain at the relay's point (Ku, Tu
+    [s]) is below BAND_GAIN_MAX: they cross over nowhere above the frequency the test
+    measured. Non-finite settings from the rule: nan."""
     lam = rule == RULE_SIMC or rule == RULE_IMC
     tc0 = tau_c if tau_c > 0.0 else max(theta, h)
     kp0, ti0, td0 = tune(rule, K, theta, a, b, tau_c, Ku, Tu)
@@ -187,6 +225,7 @@ def robust_tune(rule, K, theta, a, b, tau_c, Ku, Tu, n_filter, h, ms_max, theta_
         if math.isfinite(theta_alt):
             ms = max(ms, _held_ms(K, theta_alt, a_alt, b_alt, gain_scale_alt, kp, ti, td,
                                   n_filter, h))
-        if ms <= ms_max:
+        if ms <= ms_max and (not band or band_gain(kp, ti, td, n_filter, Ku,
+                                                   2.0 * math.pi / Tu, h) < BAND_GAIN_MAX):
             break
     return kp, ti, td, ms, factor

@@ -5,11 +5,15 @@ import dataclasses
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from autotuner.sensitivity import (
+    BAND_GAIN_MAX,
     DETUNE_STEP,
+    PEAK_HARMONIC_MAX,
     TRIANGLE_HARMONIC,
+    band_gain,
     measured_gain_scale,
     model_ms,
     robust_tune,
@@ -109,6 +113,57 @@ def test_detuning_meets_ms_max(rule, model):
     # the loop on the model (with the hold's h/2) as python-control sees it
     ref = reference_ms(K, theta, a, b, kp, ti, td, H)
     assert ref["stable"] and ref["Ms"] == pytest.approx(ms, rel=1e-5)
+
+
+def _band_reference(kp, ti, td, ku, w1, h):
+    """max |C(jw)| PEAK_HARMONIC_MAX / Ku w1 / w over a dense grid from w1 to pi/h."""
+    w = np.geomspace(w1, math.pi / h, 200_000)
+    s = 1j * w
+    c = 1.0 + 1.0 / (ti * s) + td * s / (td / N * s + 1.0)
+    return float(np.max(np.abs(kp * c) * PEAK_HARMONIC_MAX / ku * w1 / w))
+
+
+def test_band_gain_of_a_pi_peaks_at_the_relay_frequency():
+    # |C| of a PI falls with w, and so does the 1/w bound of the process: the peak is at w1
+    kp, ti, ku, w1 = 3.0, 2.0, 10.0, 0.5
+    at_w1 = kp * math.sqrt(1.0 + 1.0 / (w1 * ti) ** 2) * PEAK_HARMONIC_MAX / ku
+    assert band_gain(kp, ti, 0.0, N, ku, w1, H) == pytest.approx(at_w1, rel=1e-12)
+    # the relay's peak bounds the first harmonic by 1 / (2 - pi^2 / 8) of it
+    assert PEAK_HARMONIC_MAX == pytest.approx(1.3049, abs=1e-4)
+
+
+def test_band_gain_of_a_pid_peaks_where_its_derivative_rises():
+    # a lead process tuned on a model with a second lag (the undeclared slew of
+    # tools/actuator_grid.py, 2(4s+1)/(10s+1)^2 with 0.2 s of dead time): Kp 13.6, Td 1.43 s
+    # against relay 1's Ku 18.7 at 1.22 rad/s, at a 0.1 s scan
+    kp, ti, td, ku, w1, h = 13.62, 6.134, 1.433, 18.74, 1.2236, 0.1
+    g = band_gain(kp, ti, td, N, ku, w1, h)
+    assert g == pytest.approx(_band_reference(kp, ti, td, ku, w1, h), rel=1e-3)
+    at_w1 = abs(kp * (1.0 + 1.0 / (ti * 1j * w1) + td * 1j * w1 / (td / N * 1j * w1 + 1.0)))
+    assert g > at_w1 * PEAK_HARMONIC_MAX / ku > BAND_GAIN_MAX  # the peak lies above w1
+
+
+def test_band_gain_without_a_relay_point_is_zero():
+    assert band_gain(1.0, 2.0, 0.5, N, math.nan, 1.0, H) == 0.0
+    assert band_gain(1.0, 2.0, 0.5, N, 5.0, math.nan, H) == 0.0
+
+
+def test_band_detunes_until_the_loop_crosses_over_nowhere_above_w1():
+    # the model the record fit gave that process (K 2, theta 0.2 s, T1 16.5 s, T2 2.28 s):
+    # on it the rule's settings meet ms_max after a few steps, and cross over far above w1
+    K, theta, a, b, ku, w1, h = 2.0, 0.2, 37.593, 18.753, 18.738, 1.2236, 0.1
+    tu = 2.0 * math.pi / w1
+    kp0, ti0, td0, ms0, detune0 = robust_tune(RULE_SIMC, K, theta, a, b, 0.0, ku, tu, N, h,
+                                              1.8)
+    assert ms0 <= 1.8 and band_gain(kp0, ti0, td0, N, ku, w1, h) > 2.0
+    kp, ti, td, ms, detune = robust_tune(RULE_SIMC, K, theta, a, b, 0.0, ku, tu, N, h, 1.8,
+                                         band=True)
+    assert detune > detune0 and ms <= 1.8 and kp < kp0
+    assert band_gain(kp, ti, td, N, ku, w1, h) < BAND_GAIN_MAX
+    # the step before still crossed over above w1: the search stops at the first that does not
+    prev = tune(RULE_SIMC, K, theta, a, b, theta * detune / DETUNE_STEP, ku, tu)
+    assert band_gain(*prev, N, ku, w1, h) >= BAND_GAIN_MAX
+    assert (kp, ti, td) == tune(RULE_SIMC, K, theta, a, b, theta * detune, ku, tu)
 
 
 @pytest.mark.parametrize("rule", [RULE_SIMC, RULE_IMC])

@@ -66,18 +66,21 @@ def test_rows_of_an_sopdt_plant(plants):
 @pytest.mark.slow
 def test_a_lag_without_dead_time_is_judged_in_the_sampled_loop(plants):
     """lag-08, 1/(T s + 1)^2 without dead time: Ms is that of the loop with the hold's delay
-    h/2 (the block tunes the sampled loop; without that delay the same settings read Ms 1.29),
-    and Tu that of the loop with the hold (the plant alone never reaches -180 deg)."""
+    h/2 (the block tunes the sampled loop; without that delay the same settings read a lower
+    Ms), and Tu that of the loop with the hold (the plant alone never reaches -180 deg). The
+    settings are detuned to cross over below relay 1's frequency, the hold's -180 deg point
+    (sensitivity.band_gain): Ms 1.21, 1.17 without the hold (the rule's own, 1.80 and 1.29)."""
     fp = plants["lag-08"]
     (row,) = plant_rows(fp, (0.0,))
     assert row["status"] == "done" and row["Tu_source"] == "zoh"
+    assert "detuned" in row["warnings"]
     unit, tar = in_time_units(fp.plant, fp.tar), fp.tar
     bare = loop_robustness(unit.num, unit.den, 0.0, row["Kp"], row["Ti"] / tar,
                            row["Td"] / tar, DERIV_FILTER)
     held = loop_robustness(unit.num, unit.den, 0.5 * fp.sample_time / tar, row["Kp"],
                            row["Ti"] / tar, row["Td"] / tar, DERIV_FILTER)
     assert row["Ms"] == pytest.approx(held["Ms"], rel=1e-9)
-    assert bare["Ms"] < 1.4 < 1.7 < row["Ms"] <= 2.0
+    assert bare["Ms"] < row["Ms"] <= 2.0
 
 
 @pytest.mark.slow

@@ -5,6 +5,8 @@ import importlib.util
 import math
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 _spec = importlib.util.spec_from_file_location("actuator_grid",
                                                ROOT / "tools" / "actuator_grid.py")
@@ -28,6 +30,16 @@ def test_a_done_run_reports_the_ms_of_its_pid_on_the_process():
     row = ag.run_case(("2/(10s+1)", 2.0, "rate_limit", 20.0, False))
     assert row["status"] == "done"
     assert 1.0 < row["Ms"] <= ag.MS_MAX
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.2])
+def test_an_undeclared_slew_before_a_lead_leaves_a_stable_loop(delay):
+    # the slew gives relay 1 its -180 deg point and the SOPDT model of that record falls off
+    # as 1/w^2 above it, the lead process as 1/w: settings that cross over above w1 were
+    # unstable on the process at both dead times (sensitivity.band_gain)
+    row = ag.run_case(("2(4s+1)/(10s+1)^2", delay, "rate_limit", 5.0, False))
+    assert row["status"] == "done"
+    assert row["Ms"] <= ag.MS_MAX
 
 
 def test_the_summary_counts_errors_high_ms_and_unstable_runs():
