@@ -95,7 +95,7 @@ from .oe_fit import (
 )
 from .refine import Loop, model_cycle
 from .relay import ideal_relay, saturation_relay
-from .sensitivity import measured_gain_scale, robust_tune
+from .sensitivity import band_gain, measured_gain_scale, robust_tune
 from .step_fit import record_reset, record_sample, record_tail_change, refit_pretest
 
 DISTURBANCE_EXCURSION = 3.0
@@ -1676,6 +1676,8 @@ def phase_tune(st, tp, pv, t, h):
         tp.ms_max, tuned_alt, a_alt, b_alt, scale, scale_alt, True)
     if not (math.isfinite(st.new_kp) and math.isfinite(st.new_ti) and math.isfinite(st.new_td)):
         return _fail(st, ErrorId.MEASUREMENTS_INCONSISTENT)
+    st.band_gain = band_gain(st.new_kp, st.new_ti, st.new_td, st.deriv_filter, st.Ku1,
+                             st.omega1, h)
     fault = _sampling_check(st, tp, theta, a, b, h)
     if fault != 0:
         return _fail(st, fault)

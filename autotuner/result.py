@@ -189,6 +189,7 @@ def read_result(state: np.ndarray, rule: str, tune_from_refined: bool,
             "Ti": _num(st["new_ti"]),
             "Td": _num(st["new_td"]),
             "ms_model": _num(st["ms_model"]),
+            "band_gain": _num(st["band_gain"]),
             "detune": _num(st["detune"]),
             "alternative": _alternative(st),
         }

@@ -227,6 +227,11 @@ def test_block_detunes_and_reports():
     assert d["pid"]["detune"] == p["detune"] and d["pid"]["ms_max"] == cfg.tuner.ms_max
     assert "detuned by" in summary(x, d)
     assert f"detuned by {p['detune']:.4g} (ms_max 1.8)" in pid_line(d["pid"])  # the report's
+    # the settings' largest loop gain above w1, recomputed from what relay 1 measured
+    meas = r.measurements
+    band = band_gain(p["Kp"], p["Ti"], p["Td"], N, meas["Ku1"], meas["omega1"], H)
+    assert d["pid"]["band_gain"] == pytest.approx(band, rel=1e-12) and band < BAND_GAIN_MAX
+    assert f"loop gain above w1 at most {band:.3g}" in summary(x, d)
 
 
 def test_detuning_also_holds_on_the_alternative_with_the_lag_as_dead_time():
