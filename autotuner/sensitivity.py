@@ -36,12 +36,21 @@ BAND_GAIN_MAX = 1.0  # band_gain below this: the loop crosses over nowhere above
 
 
 @inline
+def _pid_shape(ti, td, nf, s):
+    """C(s) / Kp of the block's PID at s = jw (ti <= 0: no integral); nf = max(N, 1)."""
+    c = 1.0 + 0.0j
+    if ti > 0.0:
+        c += 1.0 / (ti * s)
+    if td > 0.0:
+        c += td * s / (td / nf * s + 1.0)
+    return c
+
+
+@inline
 def loop_at(K, delay, a, b, kp, ti, td, nf, w):
     """L(jw) (complex) of the model and the PID at w [rad/s]; nf = max(N, 1)."""
     s = 1j * w
-    c = 1.0 + 1.0 / (ti * s)
-    if td > 0.0:
-        c += td * s / (td / nf * s + 1.0)
+    c = _pid_shape(ti, td, nf, s)
     return kp * c * K * cmath.exp(-s * delay) / (a * s * s + b * s + 1.0)
 
 
@@ -170,12 +179,7 @@ def band_gain(kp, ti, td, n_filter, Ku, w1, h):
     peak = 0.0
     w = w1
     for _ in range(BAND_POINTS):
-        s = 1j * w
-        c = 1.0 + 0.0j
-        if ti > 0.0:
-            c += 1.0 / (ti * s)
-        if td > 0.0:
-            c += td * s / (td / nf * s + 1.0)
+        c = _pid_shape(ti, td, nf, 1j * w)
         peak = max(peak, abs(kp * c) * PEAK_HARMONIC_MAX / abs(Ku) * w1 / w)
         w *= ratio
     return peak
