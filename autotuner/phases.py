@@ -96,7 +96,13 @@ from .oe_fit import (
 from .refine import Loop, model_cycle
 from .relay import ideal_relay, saturation_relay
 from .sensitivity import band_gain, measured_gain_scale, robust_tune
-from .step_fit import record_reset, record_sample, record_tail_change, refit_pretest
+from .step_fit import (
+    record_reset,
+    record_sample,
+    record_tail_change,
+    record_tail_noise,
+    refit_pretest,
+)
 
 DISTURBANCE_EXCURSION = 3.0
 """|error| beyond this many |K B| during the cycles means a load disturbance."""
@@ -351,6 +357,24 @@ def _pretest_timeout(st, tp, window_s):
 
 
 @inline
+def _tail_first(st):
+    """The record scan where the pretest response's last TAIL_SHARE starts."""
+    return st.record_scans - TAIL_SHARE * (st.phase_scans - st.response_scans + 1)
+
+
+@inline
+def _pooled_noise(st, freeze_scans):
+    """The pv noise [pv units] of the freeze pooled with that of the settled tail of the
+    pretest (record_tail_noise), each weighted by its differences: the freeze's few scans
+    tell it to about a tenth, the tail's many to a few per cent."""
+    tail, m = record_tail_noise(st.record, st.record_info, _tail_first(st))
+    if not math.isfinite(tail):
+        return st.noise_std
+    n = freeze_scans - 1.0
+    return math.sqrt((st.noise_std * st.noise_std * n + tail * m) / (n + m))
+
+
+@inline
 def _tail_settled(st, tp, window):
     """Scans averaged in the final value of a steady pretest, 0 while its tail is not
     settled. With noise, the spans of the response's last TAIL_SHARE must agree within the
@@ -362,9 +386,8 @@ def _tail_settled(st, tp, window):
     extrapolated final value)."""
     if st.noise_std == 0.0:
         return window
-    elapsed = st.phase_scans - st.response_scans + 1
-    first = st.record_scans - TAIL_SHARE * elapsed
-    per, change, last = record_tail_change(st.record, st.record_info, first, TAIL_WINDOWS)
+    per, change, last = record_tail_change(st.record, st.record_info, _tail_first(st),
+                                           TAIL_WINDOWS)
     if per < 1.0:
         st.steady[SS_FINAL] = st.steady[SS_M2]
         return window
@@ -427,10 +450,14 @@ def phase_gain_pretest(st, tp, pv, t, h):
     dy = st.steady[SS_FINAL] - st.y0
     st.K = dy / (st.step_sign * tp.relay_amplitude)
     st.K_pretest = st.K
-    # its standard error from the noise of the final value and of y0 (the freeze's mean)
+    # its standard error from the noise of the final value and of y0 (the freeze's mean),
+    # the noise pooled with the settled tail's (_pooled_noise)
     freeze_scans = st.step_scan + 1.0
     final_scans = averaged if averaged > 0.0 else window
-    st.K_pretest_se = st.noise_std * math.sqrt(1.0 / final_scans + 1.0 / freeze_scans) / abs(
+    sigma = st.noise_std
+    if averaged > 0.0 and st.noise_std > 0.0:
+        sigma = _pooled_noise(st, freeze_scans)
+    st.K_pretest_se = sigma * math.sqrt(1.0 / final_scans + 1.0 / freeze_scans) / abs(
         tp.relay_amplitude)
     st.edge_scan = st.record_scans - 1
     if not math.isfinite(st.K) or st.K == 0.0:

@@ -39,6 +39,7 @@ REC_DECIM = 1  # scans per block
 REC_SUM = 2  # sum and count of the running block
 REC_N = 3
 REC_SLOTS = 4
+TAIL_NOISE_MIN = 16  # block differences the tail's noise estimate needs
 
 
 @inline
@@ -93,6 +94,27 @@ def record_tail_change(buf, info, first_scan, windows):
             change = max(change, abs(mean - last))
         last = mean
     return per * decim, change, last
+
+
+@inline
+def record_tail_noise(buf, info, first_scan):
+    """(pv noise variance per scan [pv^2], differences used) from the record's blocks from
+    scan first_scan to its newest: the variance of neighbouring block means' differences
+    about their mean (a slow linear change drops out) times the scans per block over 2;
+    (NaN, 0) with fewer than TAIL_NOISE_MIN differences."""
+    n = int(info[REC_COUNT])
+    decim = info[REC_DECIM]
+    first = min(n, int(math.ceil(first_scan / decim)))
+    m = n - first - 1
+    if m < TAIL_NOISE_MIN:
+        return math.nan, 0.0
+    s = s2 = 0.0
+    for i in range(first + 1, n):
+        d = buf[i] - buf[i - 1]
+        s += d
+        s2 += d * d
+    mean = s / m
+    return decim * max(s2 - m * mean * mean, 0.0) / (m - 1) / 2.0, float(m)
 
 
 @inline

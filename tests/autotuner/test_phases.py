@@ -93,9 +93,11 @@ from autotuner.step_fit import (
     REC_COUNT,
     REC_DECIM,
     REC_SLOTS,
+    TAIL_NOISE_MIN,
     fit_pretest,
     record_reset,
     record_sample,
+    record_tail_noise,
     refit_pretest,
 )
 from autotuner.tuning import RULE_SIMC, RULE_ZN, tune
@@ -549,6 +551,45 @@ def test_noisy_gain_pretest_of_a_dead_time_dominant_process_has_the_noise_it_rep
     # (y0 is given exactly, so the errors are at most the final value's share of the standard
     # error: 0.82 of it; the detector's extrapolated final value gave 1.33)
     assert 0.4 < np.std(z) < 1.0 and abs(np.mean(z)) < 0.4
+
+
+def test_noisy_pretest_reports_the_gains_error_with_the_noise_of_its_settled_tail():
+    # a freeze of 60 scans told the noise 30 % low (its estimate is good to about a tenth):
+    # the standard error comes from the noise pooled with the settled tail's many scans, so
+    # it is the one of the true noise, not 30 % low
+    K, theta, tau, sigma = 2.0, 5.0, 0.2, 0.01 * 2.0 * B
+    tp = params(steady_window=1.0, pretest_timeout=3600.0)
+    freeze = 60
+    se = {}
+    for told in (sigma, 0.7 * sigma):
+        st = state(y0=0.0, step_sign=1.0, plant_sign=1.0, relay_out=B, noise_std=told,
+                   record_scans=freeze, step_scan=freeze - 1)
+        for e in white(freeze, sigma, 500):
+            record_sample(st[0]["record"], st[0]["record_info"], e)
+        n = int(40.0 * theta / H)
+        pv = _first_order_response(0.0, K, B, theta, tau, white(n + 1, sigma, 600))
+        nxt, _ = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, tp, pv, n)
+        assert nxt == Phase.DEAD_TIME, st[0]["error_id"]
+        se[told] = st[0]["K_pretest_se"]
+        assert st[0]["noise_std"] == told  # the thresholds keep the freeze's estimate
+    assert se[0.7 * sigma] == pytest.approx(se[sigma], rel=0.05)
+
+
+@pytest.mark.parametrize("blocks", [RECORD_BLOCKS // 2, 3 * RECORD_BLOCKS + 5])
+def test_record_tail_noise_is_the_noise_of_the_tail_whatever_the_block_length(blocks):
+    buf, info = np.zeros(RECORD_BLOCKS), np.zeros(REC_SLOTS)
+    record_reset(info)
+    rng = np.random.default_rng(4)
+    half = blocks // 2
+    sigma = np.where(np.arange(blocks) < half, 1.0, 0.1)  # the tail is the quieter half
+    for k, e in enumerate(sigma * rng.standard_normal(blocks)):
+        record_sample(buf, info, 5.0 + 1e-4 * k + e)  # on a slow ramp
+    var, m = record_tail_noise(buf, info, half)
+    assert var == pytest.approx(0.01, rel=0.1)
+    assert m >= TAIL_NOISE_MIN
+    few = blocks - TAIL_NOISE_MIN * info[REC_DECIM]  # fewer differences than TAIL_NOISE_MIN
+    var, m = record_tail_noise(buf, info, few)
+    assert math.isnan(var) and m == 0.0
 
 
 @pytest.mark.parametrize("theta, tau, window, timeout, recommended", [
