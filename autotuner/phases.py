@@ -206,10 +206,11 @@ UNSETTLED_TIMEOUT_FACTOR = 2.0
 the tail test needs the response's last half flat, and twice the time puts the whole span
 that was seen, still settling, in the first half. So does one that it ended not steady
 (no_steady_state)."""
-GAIN_AGREEMENT = 3.0
+GAIN_AGREEMENT = 4.0
 """After a settled noisy pretest, the record fit's free gain replaces the pretest's when
-within this many of its standard errors (the pretest's own noise then rarely keeps it, while
-a higher-order process's fitted gain departs by more)."""
+within this many of its standard errors (the pretest's own noise then keeps it from about 6
+runs in 100,000, while a higher-order process's fitted gain departs by more; at 3, about 3
+in 1,000, a pretest off by 3 of its standard errors kept its error)."""
 GAIN_MODEL_EVIDENCE = 20.0
 """With noise, the gain model's gain replaces the SOPDT fit's when the model lowers the
 record's residual by more than this many block noise variances (fitted from its first start,

@@ -1882,7 +1882,11 @@ def test_fit_recovers_the_plant_from_the_record_and_is_chosen():
 
 @pytest.mark.parametrize("se, predicted, freed", [
     (0.002, 0, False),  # a settled pretest 1 % off by 10 standard errors: its gain is kept
-    (0.02, 0, True),  # within 3 standard errors: the whole record's gain is the finer one
+    (0.02, 0, True),  # within 1 standard error: the whole record's gain is the finer one
+    # 3.5 standard errors off: the pretest's own noise does that 5 times in 10,000, and its
+    # error is not kept (GAIN_AGREEMENT); at 4.5 it is
+    (0.02 / 3.5, 0, True),
+    (0.02 / 4.5, 0, False),
     (0.002, 2, True),  # unsettled (PRETEST_UNSETTLED): the gain that fits the step better
 ])
 def test_noisy_fit_frees_the_gain_only_as_far_as_the_pretest_allows(se, predicted, freed):
