@@ -502,6 +502,21 @@ def test_gain_pretest_of_a_lag_far_longer_than_the_window_settles(tau, h):
     assert j * h < 15.0 * tau
 
 
+def _noisy_pretest(tp, K, theta, tau, sigma, n, freeze, seeds, told=None, **fields):
+    """The gain pretest of K e^(-theta s) / (tau s + 1) under white noise sigma, for n scans,
+    after a freeze of ``freeze`` scans recorded as the block records them (noise seeds: the
+    freeze's, the response's), the block told the noise ``told`` (sigma unless given).
+    Returns (next phase, scans run, state)."""
+    st = state(y0=0.0, step_sign=1.0, plant_sign=1.0, relay_out=B,
+               noise_std=sigma if told is None else told, record_scans=freeze,
+               step_scan=freeze - 1, **fields)
+    for e in white(freeze, sigma, seeds[0]):
+        record_sample(st[0]["record"], st[0]["record_info"], e)
+    pv = _first_order_response(0.0, K, B, theta, tau, white(n + 1, sigma, seeds[1]))
+    nxt, j = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, tp, pv, n)
+    return nxt, j, st
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_noisy_gain_pretest_of_a_lag_far_longer_than_the_window_waits_for_its_tail(seed):
     # tau 40 s behind 0.5 s, windows of 1 s, noise 1 % of K B: each window moves by less
@@ -512,14 +527,8 @@ def test_noisy_gain_pretest_of_a_lag_far_longer_than_the_window_waits_for_its_ta
 
     K, theta, tau, sigma = 2.0, 0.5, 40.0, 0.01 * 2.0 * B
     tp = params(steady_window=1.0, pretest_timeout=3600.0)
-    freeze = 1000  # scans of the freeze before the step, recorded as the block records them
-    st = state(y0=0.0, step_sign=1.0, plant_sign=1.0, relay_out=B, noise_std=sigma,
-               record_scans=freeze, step_scan=freeze - 1)
-    for e in white(freeze, sigma, seed + 100):
-        record_sample(st[0]["record"], st[0]["record_info"], e)
-    n = int(20.0 * tau / H)
-    pv = _first_order_response(0.0, K, B, theta, tau, white(n + 1, sigma, seed))
-    nxt, j = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, tp, pv, n)
+    nxt, j, st = _noisy_pretest(tp, K, theta, tau, sigma, int(20.0 * tau / H), 1000,
+                                (seed + 100, seed))
     assert nxt == Phase.DEAD_TIME, st[0]["error_id"]
     s = st[0]
     assert s["pretest_predicted"] != PRETEST_UNSETTLED
@@ -536,16 +545,10 @@ def test_noisy_gain_pretest_of_a_dead_time_dominant_process_has_the_noise_it_rep
     # and the gain's errors were twice the standard error it reported
     K, theta, tau, sigma = 2.0, 5.0, 0.2, 0.01 * 2.0 * B
     tp = params(steady_window=1.0, pretest_timeout=3600.0)
-    freeze = 1000
     z = []
     for seed in range(40):
-        st = state(y0=0.0, step_sign=1.0, plant_sign=1.0, relay_out=B, noise_std=sigma,
-                   record_scans=freeze, step_scan=freeze - 1)
-        for e in white(freeze, sigma, seed + 500):
-            record_sample(st[0]["record"], st[0]["record_info"], e)
-        n = int(40.0 * theta / H)
-        pv = _first_order_response(0.0, K, B, theta, tau, white(n + 1, sigma, seed + 600))
-        nxt, _ = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, tp, pv, n)
+        nxt, _, st = _noisy_pretest(tp, K, theta, tau, sigma, int(40.0 * theta / H), 1000,
+                                    (seed + 500, seed + 600))
         assert nxt == Phase.DEAD_TIME, st[0]["error_id"]
         z.append((st[0]["K"] - K) / st[0]["K_pretest_se"])
     # (y0 is given exactly, so the errors are at most the final value's share of the standard
@@ -559,16 +562,10 @@ def test_noisy_pretest_reports_the_gains_error_with_the_noise_of_its_settled_tai
     # it is the one of the true noise, not 30 % low
     K, theta, tau, sigma = 2.0, 5.0, 0.2, 0.01 * 2.0 * B
     tp = params(steady_window=1.0, pretest_timeout=3600.0)
-    freeze = 60
     se = {}
     for told in (sigma, 0.7 * sigma):
-        st = state(y0=0.0, step_sign=1.0, plant_sign=1.0, relay_out=B, noise_std=told,
-                   record_scans=freeze, step_scan=freeze - 1)
-        for e in white(freeze, sigma, 500):
-            record_sample(st[0]["record"], st[0]["record_info"], e)
-        n = int(40.0 * theta / H)
-        pv = _first_order_response(0.0, K, B, theta, tau, white(n + 1, sigma, 600))
-        nxt, _ = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, tp, pv, n)
+        nxt, _, st = _noisy_pretest(tp, K, theta, tau, sigma, int(40.0 * theta / H), 60,
+                                    (500, 600), told)
         assert nxt == Phase.DEAD_TIME, st[0]["error_id"]
         se[told] = st[0]["K_pretest_se"]
         assert st[0]["noise_std"] == told  # the thresholds keep the freeze's estimate
@@ -607,14 +604,8 @@ def test_noisy_pretest_that_times_out_before_its_tail_settles_goes_on_and_warns(
 
     K, sigma = 2.0, 0.01 * 2.0 * B
     tp = params(steady_window=window, pretest_timeout=timeout)
-    freeze = 1000
-    st = state(y0=0.0, step_sign=1.0, plant_sign=1.0, relay_out=B, noise_std=sigma,
-               record_scans=freeze, step_scan=freeze - 1, recommended_pretest_timeout=math.nan)
-    for e in white(freeze, sigma, 100):
-        record_sample(st[0]["record"], st[0]["record_info"], e)
-    n = int(20.0 * tau / H)
-    pv = _first_order_response(0.0, K, B, theta, tau, white(n + 1, sigma, 0))
-    nxt, j = drive(phase_gain_pretest, Phase.GAIN_PRETEST, st, tp, pv, n)
+    nxt, j, st = _noisy_pretest(tp, K, theta, tau, sigma, int(20.0 * tau / H), 1000, (100, 0),
+                                recommended_pretest_timeout=math.nan)
     assert nxt == Phase.DEAD_TIME, st[0]["error_id"]
     s = st[0]
     assert s["pretest_predicted"] == PRETEST_UNSETTLED
