@@ -9,6 +9,8 @@ It writes its own fields, sets ``st.relay_out`` (the relay's contribution to the
 
 import math
 
+import numpy as np
+
 from .conditioning import (
     LSB_EVIDENCE,
     actuator_limited,
@@ -95,7 +97,7 @@ from .oe_fit import (
 )
 from .refine import Loop, model_cycle
 from .relay import ideal_relay, saturation_relay
-from .sensitivity import band_gain, measured_gain_scale, robust_tune
+from .sensitivity import band_gain, measured_gain_scale, relay_point, robust_tune
 from .step_fit import (
     record_reset,
     record_sample,
@@ -1701,7 +1703,7 @@ def phase_tune(st, tp, pv, t, h):
     tuned_alt = theta_alt if math.isnan(theta_alt) else max(theta_alt, delay)  # (NaN: none)
     st.new_kp, st.new_ti, st.new_td, st.ms_model, st.detune = robust_tune(
         tp.rule, K, max(theta, delay), a, b, tp.tau_c, st.Ku1, Tu, st.deriv_filter, h,
-        tp.ms_max, tuned_alt, a_alt, b_alt, scale, scale_alt, True)
+        tp.ms_max, tuned_alt, a_alt, b_alt, scale, scale_alt, True, _measured_points(st, h))
     if not (math.isfinite(st.new_kp) and math.isfinite(st.new_ti) and math.isfinite(st.new_td)):
         return _fail(st, ErrorId.MEASUREMENTS_INCONSISTENT)
     st.band_gain = band_gain(st.new_kp, st.new_ti, st.new_td, st.deriv_filter, st.Ku1,
@@ -1712,6 +1714,21 @@ def phase_tune(st, tp, pv, t, h):
     if st.detune > 1.0:
         st.warnings |= WarningBit.DETUNED
     return Phase.IDLE
+
+
+@inline
+def _measured_points(st, h):
+    """The process's response at the two relays' oscillations (sensitivity.relay_point):
+    relay 1's on the filtered error, relay 2's on the integrated error (NaN rows for a relay
+    that did not run)."""
+    points = np.empty((2, 3))
+    points[0, 0], points[0, 1], points[0, 2] = relay_point(
+        st.Ku1, 2.0 * math.pi / st.period1_relay, st.filter_delay, st.hysteresis,
+        st.amplitude1, st.plant_sign, False)
+    points[1, 0], points[1, 1], points[1, 2] = relay_point(
+        st.Ku2, 2.0 * math.pi / st.period2_relay, st.second_delay,
+        3.0 * _integral_noise(st, h), st.amplitude2, st.plant_sign, True)
+    return points
 
 
 @inline

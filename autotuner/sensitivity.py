@@ -185,6 +185,38 @@ def band_gain(kp, ti, td, n_filter, Ku, w1, h):
     return peak
 
 
+@jit
+def relay_point(Ku, w, delay, eps, A, plant_sign, integrated):
+    """(w, Re G, Im G): the process's frequency response at a relay's oscillation w
+    [rad/s], as the relay measured it: Ku = 4B/(pi A) of its input's first harmonic A, its
+    hysteresis eps (a lag of asin(eps/A)) and a known delay [s] in its loop (a filter, a
+    delayed input) taken out. The relay's input is the error (G at -180 deg) or, with
+    ``integrated``, its integral (G at -90 deg, |G| = w/Ku). w NaN when not measured."""
+    if not (math.isfinite(Ku) and Ku != 0.0 and w > 0.0 and math.isfinite(w) and A > 0.0):
+        return math.nan, 0.0, 0.0
+    g = -plant_sign / abs(Ku) * cmath.exp(1j * (math.asin(min(eps / A, 1.0)) + w * delay))
+    if integrated:
+        g *= 1j * w
+    return w, g.real, g.imag
+
+
+@jit
+def measured_ms(kp, ti, td, n_filter, points):
+    """The largest |S| = 1 / |1 + C(jw) G| of the settings (kp, ti [s], td [s], filter
+    Td/n_filter) at the measured points, rows (w [rad/s], Re G, Im G) of relay_point; rows
+    with w not a number are skipped, 0 without one. No model enters: the peak on the process
+    is at least this (to the describing function's accuracy)."""
+    nf = max(n_filter, 1.0)
+    worst = 0.0
+    for i in range(points.shape[0]):
+        w = points[i, 0]
+        if not (w > 0.0 and math.isfinite(w)):
+            continue
+        z = abs(1.0 + kp * _pid_shape(ti, td, nf, 1j * w) * complex(points[i, 1], points[i, 2]))
+        worst = max(worst, 1.0 / z if z > 0.0 else math.inf)
+    return worst
+
+
 @inline
 def _held_ms(K, theta, a, b, gain_scale, kp, ti, td, n_filter, h):
     """model_ms of the settings on the model, and when gain_scale > 1 the larger of it and
@@ -198,7 +230,7 @@ def _held_ms(K, theta, a, b, gain_scale, kp, ti, td, n_filter, h):
 @jit
 def robust_tune(rule, K, theta, a, b, tau_c, Ku, Tu, n_filter, h, ms_max, theta_alt=math.nan,
                 a_alt=math.nan, b_alt=math.nan, gain_scale=1.0, gain_scale_alt=1.0,
-                band=False):
+                band=False, points=None):
     """(Kp, Ti [s], Td [s], Ms, detune): the rule's settings (autotuner.tuning.tune), detuned
     until model_ms <= ms_max, on the model, when theta_alt is finite also on the alternative
     (K, theta_alt, a_alt, b_alt) the record does not tell apart from it, and when gain_scale
@@ -229,7 +261,11 @@ def robust_tune(rule, K, theta, a, b, tau_c, Ku, Tu, n_filter, h, ms_max, theta_
         if math.isfinite(theta_alt):
             ms = max(ms, _held_ms(K, theta_alt, a_alt, b_alt, gain_scale_alt, kp, ti, td,
                                   n_filter, h))
-        if ms <= ms_max and (not band or band_gain(kp, ti, td, n_filter, Ku,
-                                                   2.0 * math.pi / Tu, h) < BAND_GAIN_MAX):
+        measured = 0.0
+        if points is not None:
+            measured = measured_ms(kp, ti, td, n_filter, points)
+        if ms <= ms_max and measured <= ms_max and (
+                not band or band_gain(kp, ti, td, n_filter, Ku, 2.0 * math.pi / Tu,
+                                      h) < BAND_GAIN_MAX):
             break
     return kp, ti, td, ms, factor

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.optimize import brentq
 
 from autotuner.sensitivity import (
     BAND_GAIN_MAX,
@@ -15,7 +16,9 @@ from autotuner.sensitivity import (
     TRIANGLE_HARMONIC,
     band_gain,
     measured_gain_scale,
+    measured_ms,
     model_ms,
+    relay_point,
     robust_tune,
 )
 from autotuner.settings import SettingsError, TunerSettings
@@ -312,3 +315,63 @@ def test_detuning_holds_on_the_alternative_raised_to_the_gain_relay_1_measured()
     assert model_ms(K * scale_alt, *alt, *both[:3], N, h) <= both[3] <= 1.8
     true = loop_robustness(plant.num, plant.den, plant.delay + 0.5 * h, *both[:3], N)
     assert true["stable"] and true["Ms"] <= 2.0
+
+
+def _fopdt(K, theta, tau, w):
+    return K * np.exp(-1j * w * theta) / (1j * w * tau + 1.0)
+
+
+@pytest.mark.parametrize("K", [2.0, -2.0])
+@pytest.mark.parametrize("delay, eps", [(0.0, 0.0), (0.4, 0.0), (0.4, 0.05)])
+def test_relay_point_is_the_process_response_the_relay_measured(K, delay, eps):
+    # 2 e^(-3 s) / (10 s + 1) in a relay loop with a further delay and a hysteresis eps:
+    # it oscillates where G e^(-j w delay) = -(pi A / 4 B) e^(j asin(eps / A)), the relay's
+    # describing function; relay_point takes both out again and returns G there
+    A = 0.2
+    phase = math.pi - math.asin(eps / A)  # the lag G e^(-j w delay) has at the oscillation
+    w = brentq(lambda x: 3.0 * x + math.atan(10.0 * x) + delay * x - phase, 1e-6, 10.0)
+    Ku = 1.0 / abs(_fopdt(K, 3.0, 10.0, w))
+    point = relay_point(math.copysign(Ku, K), w, delay, eps, A, math.copysign(1.0, K), False)
+    assert point[0] == w
+    assert complex(point[1], point[2]) == pytest.approx(_fopdt(K, 3.0, 10.0, w), rel=1e-9)
+    # the relay on the integrated error: G / (j w) at -180 deg, |G| = w / Ku
+    w2 = brentq(lambda x: 3.0 * x + math.atan(10.0 * x) + delay * x + 0.5 * math.pi - phase,
+                1e-6, 10.0)
+    Ku2 = w2 / abs(_fopdt(K, 3.0, 10.0, w2))
+    point = relay_point(Ku2, w2, delay, eps, A, math.copysign(1.0, K), True)
+    assert complex(point[1], point[2]) == pytest.approx(_fopdt(K, 3.0, 10.0, w2), rel=1e-9)
+    assert math.isnan(relay_point(math.nan, w, delay, eps, A, 1.0, False)[0])
+
+
+def test_measured_ms_is_the_sensitivity_at_the_measured_points():
+    kp, ti, td = 1.0, 12.0, 5.0 / 3.0
+    w = np.array([0.3, 0.12])
+    g = 2.0 * np.exp(-3j * w) / ((10j * w + 1) * (2j * w + 1))
+    c = kp * (1.0 + 1.0 / (1j * w * ti) + 1j * w * td / (1j * w * td / N + 1.0))
+    points = np.array([[w[0], g[0].real, g[0].imag], [w[1], g[1].real, g[1].imag],
+                       [math.nan, 0.0, 0.0]])  # a relay that did not run
+    assert measured_ms(kp, ti, td, N, points) == pytest.approx(
+        max(1.0 / np.abs(1.0 + c * g)), rel=1e-12)
+    assert measured_ms(kp, ti, td, N, points[2:]) == 0.0
+
+
+def test_detuning_also_holds_at_the_points_the_relays_measured():
+    # the model (plant 1) has the rule's settings within ms_max; the process the relay
+    # measured had twice the model's gain at w1, phase -180 deg: |S| there is above
+    # ms_max, and the settings are detuned until it is not
+    K, theta, a, b = 2.0, 3.0, 20.0, 12.0
+    w1 = 0.3
+    g1 = 2.0 * abs(K / (a * (1j * w1) ** 2 + b * 1j * w1 + 1.0))
+    points = np.array([[w1, -g1, 0.0]])
+    kp0, ti0, td0, ms0, detune0 = robust_tune(RULE_SIMC, K, theta, a, b, 0.0, 1.0 / g1,
+                                              2.0 * math.pi / w1, N, H, 1.8)
+    assert detune0 == 1.0 and measured_ms(kp0, ti0, td0, N, points) > 1.8
+    kp, ti, td, ms, detune = robust_tune(RULE_SIMC, K, theta, a, b, 0.0, 1.0 / g1,
+                                         2.0 * math.pi / w1, N, H, 1.8, math.nan, math.nan,
+                                         math.nan, 1.0, 1.0, False, points)
+    assert detune > 1.0 and kp < kp0
+    assert measured_ms(kp, ti, td, N, points) <= 1.8
+    # the first detuning step that meets it: the step before does not
+    before = tune(RULE_SIMC, K, theta, a, b, theta * detune / DETUNE_STEP, 1.0 / g1,
+                  2.0 * math.pi / w1)
+    assert measured_ms(*before, N, points) > 1.8

@@ -104,3 +104,15 @@ def test_duration_of_test():
     assert duration_of_test(R()) == 9.5
     R.phases = []
     assert math.isnan(duration_of_test(R()))
+
+
+def test_a_zero_fitted_as_an_underdamped_lag_is_held_at_the_point_relay_1_measured():
+    """rhp_zero-04 of seed 8, K (1 - 0.66 T s) e^(-L s) / (T s + 1)^2, at 1 % noise: the
+    record fit takes the zero for an underdamped lag and a shorter dead time, on which the
+    rule's settings meet ms_max, not at the points the relays measured, and had Ms 2.27 on
+    the process. Held there too (sensitivity.measured_ms), they are detuned to Ms <= 2."""
+    fp = next(p for p in plant_family(8) if p.name == "rhp_zero-04")
+    (row,) = plant_rows(fp, (0.01,))
+    assert row["status"] == "done" and row["form"] == "underdamped"
+    assert "detuned" in row["warnings"]
+    assert row["stable"] and row["Ms"] <= 2.0
