@@ -76,7 +76,8 @@ def _clear_results(st):
     st.slope1 = st.slope2 = nan
     st.theta = st.theta_c = st.Tm = st.a = st.b = st.T1 = st.T2 = nan
     st.ra = st.rb = st.rT1 = st.rT2 = st.omega1_eff = st.omega2_eff = nan
-    st.new_kp = st.new_ti = st.new_td = st.ms_model = st.band_gain = st.detune = nan
+    st.new_kp = st.new_ti = st.new_td = st.ms_model = st.band_gain = st.ms_measured = nan
+    st.detune = nan
     st.alternative[:] = nan
     st.fK = st.ftheta = st.fa = st.fb = nan
     st.theta_source = st.form = st.rform = st.refined = st.refine_iter = 0
@@ -177,7 +178,8 @@ def _clear_model(st):
     st.theta = st.theta_c = st.Tm = st.a = st.b = st.T1 = st.T2 = nan
     st.rtheta = st.ra = st.rb = st.rT1 = st.rT2 = nan
     st.fK = st.ftheta = st.fa = st.fb = nan
-    st.new_kp = st.new_ti = st.new_td = st.ms_model = st.band_gain = st.detune = nan
+    st.new_kp = st.new_ti = st.new_td = st.ms_model = st.band_gain = st.ms_measured = nan
+    st.detune = nan
     st.alternative[:] = nan
     st.form = st.rform = st.refined = st.fform = st.fitted = st.gain_from_model = 0
     st.step_approx = 0

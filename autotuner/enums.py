@@ -203,8 +203,8 @@ WARNING_MESSAGES = {
     "relay period); see recommended_sample_time",
     64: "the rule's settings gave a sensitivity peak Ms above ms_max on the model or at the "
     "points the relays measured, or crossed over above the relay's frequency w1 (the highest "
-    "the test measured), and were detuned until they did not; see pid.detune, pid.ms_model "
-    "and pid.band_gain",
+    "the test measured), and were detuned until they did not; see pid.detune, pid.ms_model, "
+    "pid.ms_measured and pid.band_gain",
     128: "the gain pretest reached its time limit before its tail settled beyond the noise: the "
     "gain comes from the record fit and may be off by more than K_pretest_se; see "
     "recommended_pretest_timeout",

@@ -97,7 +97,13 @@ from .oe_fit import (
 )
 from .refine import Loop, model_cycle
 from .relay import ideal_relay, saturation_relay
-from .sensitivity import band_gain, measured_gain_scale, relay_point, robust_tune
+from .sensitivity import (
+    band_gain,
+    measured_gain_scale,
+    measured_ms,
+    relay_point,
+    robust_tune,
+)
 from .step_fit import (
     record_reset,
     record_sample,
@@ -1701,13 +1707,15 @@ def phase_tune(st, tp, pv, t, h):
     scale_alt = measured_gain_scale(K, a_alt, b_alt, st.Ku1, st.omega1)
     delay = st.relay_delay * h  # (the settings stay within the bandwidth the test saw)
     tuned_alt = theta_alt if math.isnan(theta_alt) else max(theta_alt, delay)  # (NaN: none)
+    points = _measured_points(st, h)
     st.new_kp, st.new_ti, st.new_td, st.ms_model, st.detune = robust_tune(
         tp.rule, K, max(theta, delay), a, b, tp.tau_c, st.Ku1, Tu, st.deriv_filter, h,
-        tp.ms_max, tuned_alt, a_alt, b_alt, scale, scale_alt, True, _measured_points(st, h))
+        tp.ms_max, tuned_alt, a_alt, b_alt, scale, scale_alt, True, points)
     if not (math.isfinite(st.new_kp) and math.isfinite(st.new_ti) and math.isfinite(st.new_td)):
         return _fail(st, ErrorId.MEASUREMENTS_INCONSISTENT)
     st.band_gain = band_gain(st.new_kp, st.new_ti, st.new_td, st.deriv_filter, st.Ku1,
                              st.omega1, h)
+    st.ms_measured = measured_ms(st.new_kp, st.new_ti, st.new_td, st.deriv_filter, points)
     fault = _sampling_check(st, tp, theta, a, b, h)
     if fault != 0:
         return _fail(st, fault)

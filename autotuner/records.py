@@ -208,6 +208,8 @@ TUNER_STATE = np.dtype(
         ("deriv_filter", "f8"),  # the PID's derivative filter N, copied at the test start
         ("ms_model", "f8"),  # Ms of the new PID on the model tuned from
         ("band_gain", "f8"),  # its largest loop gain above w1 (autotuner.sensitivity.band_gain)
+        ("ms_measured", "f8"),  # its largest |S| at the points the relays measured
+        # (autotuner.sensitivity.measured_ms)
         ("alternative", "f8", (3,)),  # (theta, a, b) of the alternative model the settings
         # were also held on (autotuner.sensitivity.robust_tune), NaN without one
         ("detune", "f8"),  # factor the rule's settings were detuned by (1: none)

@@ -190,6 +190,7 @@ def read_result(state: np.ndarray, rule: str, tune_from_refined: bool,
             "Td": _num(st["new_td"]),
             "ms_model": _num(st["ms_model"]),
             "band_gain": _num(st["band_gain"]),
+            "ms_measured": _num(st["ms_measured"]),
             "detune": _num(st["detune"]),
             "alternative": _alternative(st),
         }

@@ -132,7 +132,8 @@ def _pid_lines(p: dict | None) -> list[str]:
         met = p["ms_model"] is not None and p["ms_model"] <= p["ms_max"]
         lines.append(f"  detuned by {p['detune']:.4g} from the {p['rule']} settings: Ms on the "
                      f"model {'within' if met else 'still above, at the most detuning,'} "
-                     f"ms_max {p['ms_max']:g}; loop gain above w1 at most "
+                     f"ms_max {p['ms_max']:g}; |S| at the measured points at most "
+                     f"{_f(p.get('ms_measured'), '.3g')}; loop gain above w1 at most "
                      f"{_f(p.get('band_gain'), '.3g')} (below 1: no crossover above it)")
     return lines
 

@@ -235,6 +235,19 @@ def test_block_detunes_and_reports():
     band = band_gain(p["Kp"], p["Ti"], p["Td"], N, meas["Ku1"], meas["omega1"], H)
     assert d["pid"]["band_gain"] == pytest.approx(band, rel=1e-12) and band < BAND_GAIN_MAX
     assert f"loop gain above w1 at most {band:.3g}" in summary(x, d)
+    # and their |S| at the points the relays measured, from the reported Ku and periods
+    # (noise-free: no filter, no delayed input, the relays' own hysteresis; relay 2 only when
+    # the second experiment ran)
+    points = [relay_point(meas["Ku1"], 2.0 * math.pi / meas["period1_relay"], 0.0,
+                          cfg.tuner.relay_hysteresis, meas["amplitude1"], 1.0, False)]
+    if meas["period2_relay"] is not None:
+        points.append(relay_point(meas["Ku2"], 2.0 * math.pi / meas["period2_relay"], 0.0, 0.0,
+                                  meas["amplitude2"], 1.0, True))
+    points = np.array(points)
+    at_points = measured_ms(p["Kp"], p["Ti"], p["Td"], N, points)
+    assert d["pid"]["ms_measured"] == pytest.approx(at_points, rel=1e-9)
+    assert 1.0 < at_points <= cfg.tuner.ms_max
+    assert f"|S| at the measured points at most {at_points:.3g}" in summary(x, d)
 
 
 def test_detuning_also_holds_on_the_alternative_with_the_lag_as_dead_time():
