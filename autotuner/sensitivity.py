@@ -1,5 +1,6 @@
-"""The block's check of its own loop: the sensitivity peak Ms on the identified model, and
-the rule's settings detuned until it is small enough.
+"""The block's check of its own loop: the sensitivity peak Ms on the identified model (and
+|S| at the points the relays measured), and the rule's settings detuned until it is small
+enough.
 
 The loop is L = G C with the model and the block's PID (autotuner/pid.py)
 
@@ -243,7 +244,8 @@ def robust_tune(rule, K, theta, a, b, tau_c, Ku, Tu, n_filter, h, ms_max, theta_
     steps without meeting ms_max: the last (most detuned) settings and their Ms. With
     ``band``, the settings are detuned further until band_gain at the relay's point (Ku, Tu
     [s]) is below BAND_GAIN_MAX: they cross over nowhere above the frequency the test
-    measured. Non-finite settings from the rule: nan."""
+    measured; with ``points`` (rows of relay_point), until measured_ms <= ms_max there too.
+    Non-finite settings from the rule: nan."""
     lam = rule == RULE_SIMC or rule == RULE_IMC
     tc0 = tau_c if tau_c > 0.0 else max(theta, h)
     kp0, ti0, td0 = tune(rule, K, theta, a, b, tau_c, Ku, Tu)
