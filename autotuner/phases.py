@@ -883,6 +883,12 @@ def _integral_noise(st, h):
 
 
 @inline
+def _relay2_hysteresis(st, h):
+    """The second experiment's relay hysteresis: 3 times the integrated error's noise."""
+    return 3.0 * _integral_noise(st, h)
+
+
+@inline
 def _undoes_recentring(st, tp):
     """Whether relay2's settled biased cycles show that relay1's re-centring (u_bias) took a
     transient's bias for a load: the integrator holds the mean error at 0, so their mean
@@ -922,7 +928,7 @@ def phase_relay2(st, tp, pv, t, h):
     first switch, also the ripple band (_start_second_experiment)."""
     z = _integrated_error(st, pv, h)
     noise = _integral_noise(st, h)
-    eps = max(3.0 * noise, st.ripple_band)
+    eps = max(_relay2_hysteresis(st, h), st.ripple_band)
     previous = st.relay_out
     st.relay_out = ideal_relay(_relay2_input(st, z), previous, tp.relay_amplitude, eps)
     if st.relay_out != previous:
@@ -964,7 +970,7 @@ def phase_sat_relay2(st, tp, pv, t, h):
     st.relay_out = saturation_relay(_relay2_input(st, z), st.slope2, tp.relay_amplitude)
     limit = CYCLE_BUDGET * (tp.max_cycles + 2) * st.period2_relay
     noise = _integral_noise(st, h)
-    eps = 3.0 * noise
+    eps = _relay2_hysteresis(st, h)
     cycles_before = st.cycle[CY_N]
     fault = _cycle(st, tp, z, _error_signal(st, pv), z, t, h, eps, noise, limit)
     if fault != 0:
@@ -1220,7 +1226,7 @@ def phase_refine(st, tp, pv, t, h):
             st.period1, tp, st,
         )
         p2, _ = model_cycle(
-            st.K, st.rtheta, a, b, h, Loop.RELAY_INTEGRAL, 0.0, B, 3.0 * _integral_noise(st, h),
+            st.K, st.rtheta, a, b, h, Loop.RELAY_INTEGRAL, 0.0, B, _relay2_hysteresis(st, h),
             st.filter_scans, st.period2, tp, st,
         )
     else:
@@ -1735,7 +1741,7 @@ def _measured_points(st, h):
         st.amplitude1, st.plant_sign, False)
     points[1, 0], points[1, 1], points[1, 2] = relay_point(
         st.Ku2, 2.0 * math.pi / st.period2_relay, st.second_delay,
-        3.0 * _integral_noise(st, h), st.amplitude2, st.plant_sign, True)
+        _relay2_hysteresis(st, h), st.amplitude2, st.plant_sign, True)
     return points
 
 
