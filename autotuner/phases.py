@@ -785,8 +785,8 @@ def _keep_saturating(st, tp, cycles_before, slope):
     """The slope for the next scan: raised by SLOPE_STEP (and the cycles counted anew) when a
     cycle just ended with its amplitude inside the linear zone B / slope. The relay then
     never saturates: the loop is linear and below its critical gain, so the oscillation
-    decays. The ideal relay's Ku1 = 4B/(pi A) is low on a lag-dominant process (its pv is
-    nearly a triangle wave: down to 8/pi^2 of Ku), so 1.15 Ku1 can fall below Ku."""
+    decays. The ideal relay's Ku1 = 4B/(pi A) is low on a lag-dominant process (its hysteresis
+    and the scan hold its cycles short of -180 deg), so 1.15 Ku1 can fall below Ku."""
     c = st.cycle
     if c[CY_N] > cycles_before and c[CY_N] >= 2.0 and st.slope_steps < MAX_SLOPE_STEPS:
         if c[CY_A_LAST] < tp.relay_amplitude / slope:
@@ -1709,8 +1709,9 @@ def phase_tune(st, tp, pv, t, h):
     if st.model_used == Candidate.RECORD_FIT and st.floored[0] > theta:
         theta_alt, a_alt, b_alt = st.floored[0], st.floored[1], st.floored[2]
     st.alternative[0], st.alternative[1], st.alternative[2] = theta_alt, a_alt, b_alt
-    scale = measured_gain_scale(K, a, b, st.Ku1, st.omega1)
-    scale_alt = measured_gain_scale(K, a_alt, b_alt, st.Ku1, st.omega1)
+    w_relay = 2.0 * math.pi / st.period1_relay  # (where Ku1 was measured)
+    scale = measured_gain_scale(K, a, b, st.Ku1, w_relay)
+    scale_alt = measured_gain_scale(K, a_alt, b_alt, st.Ku1, w_relay)
     delay = st.relay_delay * h  # (the settings stay within the bandwidth the test saw)
     tuned_alt = theta_alt if math.isnan(theta_alt) else max(theta_alt, delay)  # (NaN: none)
     points = _measured_points(st, h)

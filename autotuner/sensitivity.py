@@ -28,7 +28,6 @@ MAX_POINTS = 400000  # more points than this: the loop is not judged (Ms inf)
 GOLDEN_STEPS = 40  # golden-section steps refining the peak between grid points
 DETUNE_STEP = 1.25  # factor of one detuning step
 DETUNE_STEPS = 80  # most detuning steps (a factor 1.25^80 = 5.6e7)
-TRIANGLE_HARMONIC = 8.0 / math.pi ** 2  # a triangle wave's first harmonic over its peak
 PEAK_HARMONIC_MAX = 1.0 / (2.0 - math.pi ** 2 / 8.0)
 """The largest first harmonic over the peak of a wave whose odd harmonics k are at most 1/k^2
 of the first (the peak is at least the first less all the others: 2 - pi^2/8 of it)."""
@@ -108,8 +107,13 @@ def model_ms(K, theta, a, b, kp, ti, td, n_filter, h):
         return math.nan
     if K * kp < 0.0:  # positive feedback with an integrator: a real unstable pole
         return math.inf
-    nf = max(n_filter, 1.0)
-    delay = theta + 0.5 * h
+    # Python floats: in the plain-Python loop the state's numpy scalars would run numpy's
+    # complex arithmetic, which rounds differently from numba's (and the jitted loop's
+    # result must be the plain one's bit for bit)
+    K, theta, a, b = float(K), float(theta), float(a), float(b)
+    kp, ti, td = float(kp), float(ti), float(td)
+    nf = max(float(n_filter), 1.0)
+    delay = theta + 0.5 * float(h)
     gain = K * kp / ti  # L ~ gain / s at low frequency
     lo, hi = min(1.0 / ti, gain), 1.0 / ti
     lo, hi = _corner(lo, hi, b)
@@ -149,13 +153,12 @@ def model_ms(K, theta, a, b, kp, ti, td, n_filter, h):
 @jit
 def measured_gain_scale(K, a, b, Ku, w):
     """Factor >= 1 that raises the model's gain |K / (a (jw)^2 + b jw + 1)| at the relay's
-    frequency w [rad/s] to the least the relay measured there, TRIANGLE_HARMONIC / Ku: the
-    relay's Ku = 4B/(pi A) takes the pv's peak A for its first harmonic, which on a process
-    rolling off at least as 1/w above w (odd harmonics at most 1/k^2 of the first) is at
-    least 8/pi^2 of A. 1 when the model reaches it (or Ku is not a number)."""
+    oscillation w [rad/s] to the gain the relay measured there, 1 / Ku = |G(j w)|: Ku =
+    4B/(pi A) is the relay output's first harmonic 4B/pi over the error's, A (docs/method.md
+    3.3). 1 when the model reaches it (or Ku is not a number)."""
     s = 1j * w
     gain = abs(K / (a * s * s + b * s + 1.0))
-    least = TRIANGLE_HARMONIC / abs(Ku)
+    least = 1.0 / abs(Ku)
     if gain > 0.0 and least > gain:
         return least / gain
     return 1.0

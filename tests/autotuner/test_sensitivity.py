@@ -13,7 +13,6 @@ from autotuner.sensitivity import (
     BAND_GAIN_MAX,
     DETUNE_STEP,
     PEAK_HARMONIC_MAX,
-    TRIANGLE_HARMONIC,
     band_gain,
     measured_gain_scale,
     measured_ms,
@@ -220,8 +219,14 @@ def test_block_detunes_and_reports():
     assert "detuned" in [w["name"] for w in r.warnings]
     rule = tune(RULE_SIMC, m.K, m.theta, m.a, m.b, 0.0, 1.0, 1.0)
     assert model_ms(m.K, m.theta, m.a, m.b, *rule, N, H) > cfg.tuner.ms_max
-    assert p["ms_model"] == pytest.approx(model_ms(m.K, m.theta, m.a, m.b, p["Kp"], p["Ti"],
-                                                   p["Td"], N, H), rel=1e-9)
+    # Ms on the model, and on the model raised to the gain relay 1 measured where it falls
+    # short of it (here by a few per cent)
+    meas = r.measurements
+    scale = measured_gain_scale(m.K, m.a, m.b, meas["Ku1"], 2.0 * math.pi / meas["period1_relay"])
+    assert p["alternative"] is None and 1.0 <= scale < 1.05
+    assert p["ms_model"] == pytest.approx(max(
+        model_ms(gain, m.theta, m.a, m.b, p["Kp"], p["Ti"], p["Td"], N, H)
+        for gain in (m.K, m.K * scale)), rel=1e-9)
     assert p["ms_model"] <= cfg.tuner.ms_max
     true = loop_robustness(plant.num, plant.den, plant.delay + 0.5 * H, p["Kp"], p["Ti"],
                            p["Td"], N)
@@ -231,7 +236,6 @@ def test_block_detunes_and_reports():
     assert "detuned by" in summary(x, d)
     assert f"detuned by {p['detune']:.4g} (ms_max 1.8)" in pid_line(d["pid"])  # the report's
     # the settings' largest loop gain above w1, recomputed from what relay 1 measured
-    meas = r.measurements
     band = band_gain(p["Kp"], p["Ti"], p["Td"], N, meas["Ku1"], meas["omega1"], H)
     assert d["pid"]["band_gain"] == pytest.approx(band, rel=1e-12) and band < BAND_GAIN_MAX
     assert f"loop gain above w1 at most {band:.3g}" in summary(x, d)
@@ -267,18 +271,17 @@ def test_detuning_also_holds_on_the_alternative_with_the_lag_as_dead_time():
     assert model_ms(K, theta, a, b, *both[:3], N, h) <= both[3] <= 1.8
 
 
-def test_the_gain_scale_raises_a_model_to_the_least_gain_the_relay_measured():
+def test_the_gain_scale_raises_a_model_to_the_gain_the_relay_measured():
     K, a, b, w = 2.0, 20.0, 12.0, 0.4
     gain = abs(K / (a * (1j * w) ** 2 + b * 1j * w + 1.0))
     # a model with the relay's own gain at w, or more, is left as it is
     assert measured_gain_scale(K, a, b, 1.0 / gain, w) == 1.0
-    assert measured_gain_scale(-K, a, b, -TRIANGLE_HARMONIC / gain, w) == 1.0
+    assert measured_gain_scale(-K, a, b, -1.0 / gain, w) == 1.0
     assert measured_gain_scale(K, a, b, 2.0 / gain, w) == 1.0
-    # one with a fifth of what the relay measured is raised to 8/pi^2 of it
-    assert measured_gain_scale(K, a, b, 0.2 / gain, w) == pytest.approx(5.0 * TRIANGLE_HARMONIC)
+    # one with a fifth of what the relay measured is raised to it
+    assert measured_gain_scale(K, a, b, 0.2 / gain, w) == pytest.approx(5.0, rel=1e-12)
+    assert measured_gain_scale(K, a, b, 0.9 / gain, w) == pytest.approx(1.0 / 0.9, rel=1e-12)
     assert measured_gain_scale(K, a, b, math.nan, w) == 1.0
-    assert TRIANGLE_HARMONIC == pytest.approx(sum(1.0 / k ** 2 for k in range(1, 20001, 2))
-                                              ** -1, rel=1e-4)
 
 
 def test_detuning_also_holds_on_the_model_raised_to_the_gain_relay_1_measured():
@@ -292,7 +295,7 @@ def test_detuning_also_holds_on_the_model_raised_to_the_gain_relay_1_measured():
     K, theta, a, b, h = -0.11022053712, 0.12188957, 11.144873, 9.399605, 0.024377914
     ku, w1 = 2470.07, 10.8631
     scale = measured_gain_scale(K, a, b, ku, w1)
-    assert scale == pytest.approx(3.9, abs=0.1)
+    assert scale == pytest.approx(4.8, abs=0.1)
     tu = 2.0 * math.pi / w1
     alone = robust_tune(RULE_SIMC, K, theta, a, b, 0.0, ku, tu, N, h, 1.8)
     assert alone[3] <= 1.8
@@ -309,8 +312,9 @@ def test_detuning_also_holds_on_the_model_raised_to_the_gain_relay_1_measured():
 def test_detuning_holds_on_the_alternative_raised_to_the_gain_relay_1_measured():
     # the same lead, its step approximation fitted without the dead-time floor (theta 0) and
     # the floored fit as the alternative (theta 0.122 s): the model without dead time allows
-    # any gain, the alternative at its own fitted gain lets the process's loop reach Ms 40;
-    # met also on the alternative raised to the gain relay 1 measured, it stays below 2
+    # any gain, the alternative at its own fitted gain lets the process's loop reach Ms 40
+    # (2.3 with the model alone raised to the gain relay 1 measured); met also on the
+    # alternative raised to it, it stays below 2
     plant = PlantSpec(num=(-0.1315186457777801, -0.11022053712416305),
                       den=(23.236051174468916, 9.640757475316743, 1.0), delay=0.12188957)
     K, h = -0.11022053712, 0.024377914
@@ -319,10 +323,10 @@ def test_detuning_holds_on_the_alternative_raised_to_the_gain_relay_1_measured()
     model, alt = (0.0, 13.4441, 8.79262), (0.12188957, 12.3182, 8.70059)
     scale = measured_gain_scale(K, *model[1:], ku, w1)
     scale_alt = measured_gain_scale(K, *alt[1:], ku, w1)
-    assert scale_alt == pytest.approx(4.3, abs=0.1)
+    assert scale_alt == pytest.approx(5.3, abs=0.1)
     plain = robust_tune(RULE_SIMC, K, *model, 0.0, ku, tu, N, h, 1.8, *alt, scale)
     true = loop_robustness(plant.num, plant.den, plant.delay + 0.5 * h, *plain[:3], N)
-    assert plain[3] <= 1.8 and true["Ms"] > 10.0
+    assert plain[3] <= 1.8 and true["Ms"] > 2.0
     both = robust_tune(RULE_SIMC, K, *model, 0.0, ku, tu, N, h, 1.8, *alt, scale, scale_alt)
     assert both[4] > plain[4]
     assert model_ms(K * scale_alt, *alt, *both[:3], N, h) <= both[3] <= 1.8

@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 
 from plant_sim.family import in_time_units, plant_family
@@ -106,13 +107,30 @@ def test_duration_of_test():
     assert math.isnan(duration_of_test(R()))
 
 
-def test_a_zero_fitted_as_an_underdamped_lag_is_held_at_the_point_relay_1_measured():
-    """rhp_zero-04 of seed 8, K (1 - 0.66 T s) e^(-L s) / (T s + 1)^2, at 1 % noise: the
-    record fit takes the zero for an underdamped lag and a shorter dead time, on which the
-    rule's settings meet ms_max, not at the points the relays measured, and had Ms 2.27 on
-    the process. Held there too (sensitivity.measured_ms), they are detuned to Ms <= 2."""
-    fp = next(p for p in plant_family(8) if p.name == "rhp_zero-04")
+@pytest.mark.parametrize("name", ["rhp_zero-04", "rhp_zero-13"])
+def test_a_zero_fitted_as_an_underdamped_lag_is_held_at_what_relay_1_measured(name):
+    """rhp_zero-04 and -13 of seed 8, K (1 - alpha T s) e^(-L s) / (T s + 1)^2 with alpha
+    0.66 and 0.70, at 1 % noise: the record fit takes the zero for an underdamped lag and a
+    shorter dead time, on which the rule's settings meet ms_max, not at the point relay 1
+    measured, and had Ms 2.27 and 2.71 on the process. Held there too
+    (sensitivity.measured_ms) and on the model raised to the gain relay 1 measured (a
+    quarter more than the model's on rhp_zero-13; sensitivity.measured_gain_scale), they are
+    detuned to Ms <= 2."""
+    fp = next(p for p in plant_family(8) if p.name == name)
     (row,) = plant_rows(fp, (0.01,))
     assert row["status"] == "done" and row["form"] == "underdamped"
     assert "detuned" in row["warnings"]
     assert row["stable"] and row["Ms"] <= 2.0
+
+
+@pytest.mark.parametrize("name", ["lag-08", "fopdt-58"])
+def test_relay_1_measures_the_process_gain_at_its_oscillation(plants, name):
+    """Ku1 = 4B/(pi A), A the first harmonic of the error (not its peak), is the process's
+    |G| at relay 1's oscillation whatever the shape of its pv: nearly a triangle on a double
+    lag (lag-08, its first harmonic 8/pi^2 of its peak) or nearly a square wave on a dead
+    time of 0.99 Tar (fopdt-58, 4/pi of it)."""
+    fp = plants[name]
+    m = run_experiment(family_config(fp, 0.0), quality=False, trace=False).result.measurements
+    jw = 2j * math.pi / m["period1_relay"]
+    gain = abs(np.polyval(fp.plant.num, jw) / np.polyval(fp.plant.den, jw))
+    assert 1.0 / abs(m["Ku1"]) == pytest.approx(gain, rel=0.02)

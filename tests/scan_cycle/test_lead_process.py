@@ -6,7 +6,7 @@ a loop with Ms below 2."""
 
 import pytest
 
-from autotuner.sensitivity import TRIANGLE_HARMONIC, model_ms
+from autotuner.sensitivity import model_ms
 from plant_sim.family import FamilyPlant
 from plant_sim.model import PlantSpec
 from plant_sim.reference import ar_index, ar_reference, best_sopdt
@@ -37,7 +37,7 @@ def test_a_strong_lead_is_tuned_for_the_gain_relay_1_measured():
     m, meas = d["model"], d["measurements"]
     w1 = meas["omega1"]
     model_gain = abs(m["K"] / (m["a"] * (1j * w1) ** 2 + m["b"] * 1j * w1 + 1.0))
-    assert model_gain < 0.5 * TRIANGLE_HARMONIC / meas["Ku1"]  # the model falls short at w1
+    assert model_gain < 0.5 / abs(meas["Ku1"])  # the model falls short at w1
     p = r.pid
     assert p["detune"] > 1.0 and p["ms_model"] <= 1.8
     plant = LEAD_PROCESS.plant

@@ -77,8 +77,8 @@ def test_a_quantized_lead_without_dead_time_is_tuned_through_a_delayed_relay(lea
 def test_without_the_delay_in_the_tuning_the_loop_would_be_far_less_robust():
     """The settings are tuned for a dead time of at least the relay's delay: the SOPDT model
     of the process (relative degree 2 against the process's 1) has too little gain above
-    w1. Tuned on the model's own dead time (0), the same settings rule gives Ms 10 and
-    more on the sampled loop."""
+    w1. Tuned on the model's own dead time (0), the same settings rule gives Ms 3.2 on the
+    sampled loop (with the model raised to the gain relay 1 measured)."""
     cfg = lead_process(5.0)
     r = run_experiment(cfg, trace=False).result
     m, meas, p = r.model, r.measurements, r.pid
@@ -90,7 +90,7 @@ def test_without_the_delay_in_the_tuning_the_loop_would_be_far_less_robust():
     plant = cfg.plant
     bare = loop_robustness(plant.num, plant.den, 0.5 * H, kp, ti, td)
     held = loop_robustness(plant.num, plant.den, 0.5 * H, p["Kp"], p["Ti"], p["Td"])
-    assert held["Ms"] <= 1.5 < 5.0 < bare["Ms"]
+    assert held["Ms"] <= 1.5 < 2.0 < bare["Ms"]
 
 
 def test_with_noise_the_moving_average_is_delay_enough():
