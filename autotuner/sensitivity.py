@@ -28,9 +28,13 @@ MAX_POINTS = 400000  # more points than this: the loop is not judged (Ms inf)
 GOLDEN_STEPS = 40  # golden-section steps refining the peak between grid points
 DETUNE_STEP = 1.25  # factor of one detuning step
 DETUNE_STEPS = 80  # most detuning steps (a factor 1.25^80 = 5.6e7)
-PEAK_HARMONIC_MAX = 1.0 / (2.0 - math.pi ** 2 / 8.0)
-"""The largest first harmonic over the peak of a wave whose odd harmonics k are at most 1/k^2
-of the first (the peak is at least the first less all the others: 2 - pi^2/8 of it)."""
+BAND_MARGIN = 1.0 / (2.0 - math.pi ** 2 / 8.0)
+"""band_gain takes the process's gain at w1 as this many (1.305) times the 1/Ku the relay
+measured there: a margin. (It is the most a wave's first harmonic, its odd harmonics k at
+most 1/k^2 of it, exceeds its peak, first taken for a Ku from the peak; the block's Ku is
+the first harmonic's, measured_gain_scale. Without it an undeclared 5 cv/s slew before
+2(4s+1)/(10s+1)^2 with 0.2 s of dead time, tools/actuator_grid.py, has Ms 2.32 on the
+process.)"""
 BAND_POINTS = 200  # log grid of band_gain from the relay's frequency to the scan's Nyquist
 BAND_GAIN_MAX = 1.0  # band_gain below this: the loop crosses over nowhere above w1
 
@@ -168,13 +172,11 @@ def measured_gain_scale(K, a, b, Ku, w):
 def band_gain(kp, ti, td, n_filter, Ku, w1, h):
     """The largest loop gain |L| the settings (kp, ti [s], td [s], filter Td/n_filter) can
     reach above the relay's frequency w1 [rad/s], up to the scan's Nyquist frequency pi/h,
-    on a process whose gain falls off at least as 1/w above w1 from the most the relay's
-    Ku = 4B/(pi A) allows there: the pv's harmonics are then at most 1/k^2 of its first,
-    whose amplitude is at most PEAK_HARMONIC_MAX times the peak A, so |G(j w1)| <=
-    PEAK_HARMONIC_MAX / Ku. Below 1 the loop crosses over nowhere above w1, whatever the
-    process's phase there: the test measured the process up to w1 only, and a model's faster
-    fall above it (a second lag where the process has a lead) is no measurement. 0 when Ku or
-    w1 is not a number."""
+    on a process whose gain falls off at least as 1/w above w1 from BAND_MARGIN times the gain
+    the relay measured there, |G(j w1)| = 1/Ku (measured_gain_scale). Below 1 the loop
+    crosses over nowhere above w1, whatever the process's phase there: the test measured the
+    process up to w1 only, and a model's faster fall above it (a second lag where the process
+    has a lead) is no measurement. 0 when Ku or w1 is not a number."""
     if not (math.isfinite(Ku) and Ku != 0.0 and w1 > 0.0 and math.isfinite(w1)):
         return 0.0
     nf = max(n_filter, 1.0)
@@ -184,7 +186,7 @@ def band_gain(kp, ti, td, n_filter, Ku, w1, h):
     w = w1
     for _ in range(BAND_POINTS):
         c = _pid_shape(ti, td, nf, 1j * w)
-        peak = max(peak, abs(kp * c) * PEAK_HARMONIC_MAX / abs(Ku) * w1 / w)
+        peak = max(peak, abs(kp * c) * BAND_MARGIN / abs(Ku) * w1 / w)
         w *= ratio
     return peak
 

@@ -11,8 +11,8 @@ from scipy.optimize import brentq
 
 from autotuner.sensitivity import (
     BAND_GAIN_MAX,
+    BAND_MARGIN,
     DETUNE_STEP,
-    PEAK_HARMONIC_MAX,
     band_gain,
     measured_gain_scale,
     measured_ms,
@@ -118,31 +118,32 @@ def test_detuning_meets_ms_max(rule, model):
 
 
 def _band_reference(kp, ti, td, ku, w1, h):
-    """max |C(jw)| PEAK_HARMONIC_MAX / Ku w1 / w over a dense grid from w1 to pi/h."""
+    """max |C(jw)| BAND_MARGIN / Ku w1 / w over a dense grid from w1 to pi/h."""
     w = np.geomspace(w1, math.pi / h, 200_000)
     s = 1j * w
     c = 1.0 + 1.0 / (ti * s) + td * s / (td / N * s + 1.0)
-    return float(np.max(np.abs(kp * c) * PEAK_HARMONIC_MAX / ku * w1 / w))
+    return float(np.max(np.abs(kp * c) * BAND_MARGIN / ku * w1 / w))
 
 
-def test_band_gain_of_a_pi_peaks_at_the_relay_frequency():
+def test_band_gain_of_a_pi_peaks_at_its_relay_frequency():
     # |C| of a PI falls with w, and so does the 1/w bound of the process: the peak is at w1
     kp, ti, ku, w1 = 3.0, 2.0, 10.0, 0.5
-    at_w1 = kp * math.sqrt(1.0 + 1.0 / (w1 * ti) ** 2) * PEAK_HARMONIC_MAX / ku
+    at_w1 = kp * math.sqrt(1.0 + 1.0 / (w1 * ti) ** 2) * BAND_MARGIN / ku
     assert band_gain(kp, ti, 0.0, N, ku, w1, H) == pytest.approx(at_w1, rel=1e-12)
-    # the relay's peak bounds the first harmonic by 1 / (2 - pi^2 / 8) of it
-    assert PEAK_HARMONIC_MAX == pytest.approx(1.3049, abs=1e-4)
+    assert BAND_MARGIN == pytest.approx(1.3049, abs=1e-4)
 
 
-def test_band_gain_of_a_pid_peaks_where_its_derivative_rises():
+def test_band_gain_of_a_pid_peaks_at_the_relay_frequency():
     # a lead process tuned on a model with a second lag (the undeclared slew of
     # tools/actuator_grid.py, 2(4s+1)/(10s+1)^2 with 0.2 s of dead time): Kp 13.6, Td 1.43 s
-    # against relay 1's Ku 18.7 at 1.22 rad/s, at a 0.1 s scan
+    # against relay 1's Ku 18.7 at 1.22 rad/s, at a 0.1 s scan. |C| of a PID rises at most
+    # as w, so |C| w1 / w rises nowhere above w1: on a dense grid too the peak is at w1
     kp, ti, td, ku, w1, h = 13.62, 6.134, 1.433, 18.74, 1.2236, 0.1
     g = band_gain(kp, ti, td, N, ku, w1, h)
-    assert g == pytest.approx(_band_reference(kp, ti, td, ku, w1, h), rel=1e-3)
+    assert g == pytest.approx(_band_reference(kp, ti, td, ku, w1, h), rel=1e-12)
     at_w1 = abs(kp * (1.0 + 1.0 / (ti * 1j * w1) + td * 1j * w1 / (td / N * 1j * w1 + 1.0)))
-    assert g > at_w1 * PEAK_HARMONIC_MAX / ku > BAND_GAIN_MAX  # the peak lies above w1
+    assert g == pytest.approx(at_w1 * BAND_MARGIN / ku, rel=1e-12)
+    assert g > BAND_GAIN_MAX
 
 
 def test_band_gain_without_a_relay_point_is_zero():
