@@ -68,7 +68,7 @@ def _params_valid(tp, pp):
 def _clear_results(st):
     nan = np.nan
     st.K = st.K_pretest = st.K_pretest_se = st.dead_time = st.limit_cycle_delay = nan
-    st.K_gain_model = st.fit_sse_free = st.gain_model_gain = nan
+    st.K_gain_model = st.fit_sse_free = st.gain_model_gain = st.step_tar = nan
     st.gain_from_model = st.step_approx = 0
     st.floored[:] = nan
     st.amplitude1 = st.Ku1 = st.period1_relay = st.period1 = st.omega1 = nan

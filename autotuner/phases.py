@@ -336,6 +336,7 @@ def phase_freeze(st, tp, pv, t, h):
         return Phase.FREEZE
     st.relay_out = st.step_sign * tp.relay_amplitude
     st.step_scan = st.record_scans - 1
+    st.step_area = 0.0
     steady_reset(st.steady)
     st.response_scans = 0
     st.pretest_predicted = 0
@@ -415,6 +416,7 @@ def phase_gain_pretest(st, tp, pv, t, h):
     """Relay at +-B until pv is steady: K = dy/B. Then the relay steps back to 0."""
     t_phase = st.phase_scans * h
     _record(st, pv)
+    st.step_area += pv - st.y0
     if st.response_scans == 0:
         if t_phase > tp.pretest_timeout:
             return _fail(st, ErrorId.NO_RESPONSE)
@@ -477,6 +479,7 @@ def phase_gain_pretest(st, tp, pv, t, h):
     st.edge_y = pv if st.noise_std == 0.0 else st.steady[SS_M2]
     r = st.steady[SS_RATIO]
     st.edge_rate = -math.log(r) / (window * h) if r > 0.0 else 0.0
+    st.step_tar = _step_residence_time(st, dy, h)
     st.filter_scans = _filter_length(st, tp)
     st.filter_delay = _filter_delay(st, h)
     ratio = st.noise_std / abs(st.K * tp.relay_amplitude)
@@ -487,6 +490,18 @@ def phase_gain_pretest(st, tp, pv, t, h):
     moving_average_reset(st.ma)
     st.relay_out = 0.0
     return Phase.DEAD_TIME
+
+
+@inline
+def _step_residence_time(st, dy, h):
+    """Average residence time [s] of the pretest's step response, the area above it over
+    the step dy [pv units]: the pretest's time less the sum of (pv - y0) / dy over its scans,
+    plus the share still to come at the edge, (edge_final - edge_y) / dy, over the settling's
+    decay rate."""
+    area = st.phase_scans * h - st.step_area / dy * h
+    if st.edge_rate > 0.0:
+        area += (st.edge_final - st.edge_y) / dy / st.edge_rate
+    return area
 
 
 @inline
@@ -1321,6 +1336,12 @@ def _fit_start(st, h):
     best = _record_fit_percent(st, st.K, theta, a, b, h)
     if math.isnan(best):
         best = -math.inf
+    lag = 0.5 * (st.step_tar - theta)  # a critically damped lag as slow as the pretest's step
+    if lag > 0.0:
+        f = _record_fit_percent(st, st.K, theta, lag * lag, 2.0 * lag, h)
+        if f > best:
+            best = f
+            a, b = lag * lag, 2.0 * lag
     for i in range(N_CANDIDATES - 1):
         f = _score(st, i, h)
         if f > best:

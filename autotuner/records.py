@@ -151,6 +151,8 @@ TUNER_STATE = np.dtype(
         ("edge_y", "f8"),  # pv at the falling relay edge
         ("edge_final", "f8"),  # value pv was still settling towards at the edge
         ("edge_rate", "f8"),  # decay rate of that settling [1/s]
+        ("step_area", "f8"),  # sum of pv - y0 over the pretest's scans [pv units]
+        ("step_tar", "f8"),  # the pretest step's average residence time [s]
         ("relay_out", "f8"),  # last relay contribution to the output
         ("integrator", "f8"),  # integral of the error in the second experiment [pv*s]
         ("ripple_band", "f8"),  # hysteresis until the second experiment's first switch [pv*s]

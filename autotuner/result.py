@@ -157,6 +157,7 @@ def read_result(state: np.ndarray, rule: str, tune_from_refined: bool,
             ("recommended_pretest_timeout", "recommended_pretest_timeout"),
             ("max_pv_excursion", "max_excursion"),
             ("pretest_pv_excursion", "pretest_excursion"),
+            ("pretest_residence_time", "step_tar"),
         )
     }
     done = status == "done"

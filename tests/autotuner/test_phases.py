@@ -339,6 +339,9 @@ def test_gain_pretest_waits_for_steady_state_then_gives_K(K, step_sign):
     assert s["edge_y"] == pv(j)
     assert s["edge_final"] == pytest.approx(y0 + K * step_sign * B, rel=1e-9)
     assert s["edge_rate"] == pytest.approx(1.0 / tau, rel=1e-6)
+    # the step's average residence time, the area above its response: theta + tau (to the
+    # scan: the sum of the samples stands for the integral)
+    assert s["step_tar"] == pytest.approx(theta + tau, abs=H)
     # pv is recorded on every scan; the falling edge follows the last one
     assert s["record_scans"] == 1000 + j
     assert s["edge_scan"] == 999 + j
@@ -536,6 +539,8 @@ def test_noisy_gain_pretest_of_a_lag_far_longer_than_the_window_waits_for_its_ta
     assert 0.0 < s["K_pretest_se"] < 1e-3 * K
     assert abs(s["K"] - K) <= 4.0 * s["K_pretest_se"]
     assert j * H > 5.0 * tau
+    # the step's average residence time: the noise's sum over 20 tau is a few scans of it
+    assert s["step_tar"] == pytest.approx(theta + tau, rel=0.01)
 
 
 def test_noisy_gain_pretest_of_a_dead_time_dominant_process_has_the_noise_it_reports():

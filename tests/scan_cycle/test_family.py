@@ -134,3 +134,16 @@ def test_relay_1_measures_the_process_gain_at_its_oscillation(plants, name):
     jw = 2j * math.pi / m["period1_relay"]
     gain = abs(np.polyval(fp.plant.num, jw) / np.polyval(fp.plant.den, jw))
     assert 1.0 / abs(m["Ku1"]) == pytest.approx(gain, rel=0.02)
+
+
+def test_a_lead_without_dead_time_is_fitted_from_the_pretest_steps_time_scale():
+    """lhp_zero-28 of seed 8, K (0.38 T s + 1) / (T s + 1)^2 without dead time, noise-free:
+    relay 1 needed a delay and cycled 20 times faster than the process's lags, and the
+    record fit, started from a lag of 1/w1 only, ended with a model too slow for the process
+    (b 0.24 s against its Tar of 0.21 s; I_ar 0.21, limit 0.079). Started also from a
+    critically damped lag as slow as the pretest's step (its average residence time), it
+    meets the index target."""
+    fp = next(p for p in plant_family(8) if p.name == "lhp_zero-28")
+    (row,) = plant_rows(fp, (0.0,))
+    assert row["status"] == "done" and "relay_delayed" in row["warnings"]
+    assert row["I_ar"] <= 2.0 * row["I_best"] + 0.005
