@@ -495,10 +495,10 @@ def phase_gain_pretest(st, tp, pv, t, h):
 @inline
 def _step_residence_time(st, dy, h):
     """Average residence time [s] of the pretest's step response, the area above it over
-    the step dy [pv units]: the pretest's time less the sum of (pv - y0) / dy over its scans,
-    plus the share still to come at the edge, (edge_final - edge_y) / dy, over the settling's
-    decay rate."""
-    area = st.phase_scans * h - st.step_area / dy * h
+    the step dy [pv units]: the pretest's time less the integral of (pv - y0) / dy over it
+    (the trapezoid rule on its scans, from y0 at the step), plus the share still to come at
+    the edge, (edge_final - edge_y) / dy, over the settling's decay rate."""
+    area = st.phase_scans * h - (st.step_area - 0.5 * (st.edge_y - st.y0)) / dy * h
     if st.edge_rate > 0.0:
         area += (st.edge_final - st.edge_y) / dy / st.edge_rate
     return area
