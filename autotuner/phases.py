@@ -1331,13 +1331,16 @@ def _record_fit_percent(st, K, theta, a, b, h):
 def _fit_start(st, h):
     """(theta, a, b) the record fit starts from: the best on the record of the other
     candidates and a critically damped lag of 1/w1 behind the measured dead time (a start
-    that fits the record worse than that lag may end in a model with no response in it)."""
+    that fits the record worse than that lag may end in a model with no response in it),
+    and after relay 1 needed a delayed input (_delay_the_relay: its w1 is that of the loop
+    with the delay, not the process's) a critically damped lag as slow as the pretest's
+    step (its average residence time step_tar)."""
     theta, a, b = max(st.dead_time, h), 1.0 / (st.omega1 * st.omega1), 2.0 / st.omega1
     best = _record_fit_percent(st, st.K, theta, a, b, h)
     if math.isnan(best):
         best = -math.inf
-    lag = 0.5 * (st.step_tar - theta)  # a critically damped lag as slow as the pretest's step
-    if lag > 0.0:
+    lag = 0.5 * (st.step_tar - theta)
+    if st.relay_delay > 0 and lag > 0.0:
         f = _record_fit_percent(st, st.K, theta, lag * lag, 2.0 * lag, h)
         if f > best:
             best = f
