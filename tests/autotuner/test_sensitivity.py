@@ -136,8 +136,9 @@ def test_band_gain_of_a_pi_peaks_at_its_relay_frequency():
 def test_band_gain_of_a_pid_peaks_at_the_relay_frequency():
     # a lead process tuned on a model with a second lag (the undeclared slew of
     # tools/actuator_grid.py, 2(4s+1)/(10s+1)^2 with 0.2 s of dead time): Kp 13.6, Td 1.43 s
-    # against relay 1's Ku 18.7 at 1.22 rad/s, at a 0.1 s scan. |C| of a PID rises at most
-    # as w, so |C| w1 / w rises nowhere above w1: on a dense grid too the peak is at w1
+    # against relay 1's Ku 18.7 at 1.22 rad/s, at a 0.1 s scan: |C| w1 / w of these settings
+    # falls above w1 (on other settings a PID's can rise there), so the peak is at w1, on a
+    # dense grid too
     kp, ti, td, ku, w1, h = 13.62, 6.134, 1.433, 18.74, 1.2236, 0.1
     g = band_gain(kp, ti, td, N, ku, w1, h)
     assert g == pytest.approx(_band_reference(kp, ti, td, ku, w1, h), rel=1e-12)
