@@ -22,6 +22,11 @@ def plants():
     return {p.name: p for p in plant_family()}
 
 
+def _family_plant(seed, name):
+    """The plant ``name`` of the family of ``seed``."""
+    return next(p for p in plant_family(seed) if p.name == name)
+
+
 def test_config_is_the_family_plants_setup(plants):
     fp = plants["sopdt-41"]
     cfg = family_config(fp, 0.01)
@@ -116,7 +121,7 @@ def test_a_zero_fitted_as_an_underdamped_lag_is_held_at_what_relay_1_measured(na
     (sensitivity.measured_ms) and on the model raised to the gain relay 1 measured (a
     quarter more than the model's on rhp_zero-13; sensitivity.measured_gain_scale), they are
     detuned to Ms <= 2."""
-    fp = next(p for p in plant_family(8) if p.name == name)
+    fp = _family_plant(8, name)
     (row,) = plant_rows(fp, (0.01,))
     assert row["status"] == "done" and row["form"] == "underdamped"
     assert "detuned" in row["warnings"]
@@ -143,7 +148,7 @@ def test_a_lead_without_dead_time_is_fitted_from_the_pretest_steps_time_scale():
     (b 0.24 s against its Tar of 0.21 s; I_ar 0.21, limit 0.079). Started also from a
     critically damped lag as slow as the pretest's step (its average residence time), it
     meets the index target."""
-    fp = next(p for p in plant_family(8) if p.name == "lhp_zero-28")
+    fp = _family_plant(8, "lhp_zero-28")
     (row,) = plant_rows(fp, (0.0,))
     assert row["status"] == "done" and "relay_delayed" in row["warnings"]
     assert row["I_ar"] <= 2.0 * row["I_best"] + 0.005
