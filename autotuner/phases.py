@@ -77,6 +77,7 @@ from .oe_fit import (
     FIT_SST,
     FIT_THETA,
     FIT_Y0,
+    OE_BLOCKS,
     OE_DECIM,
     OE_LIMIT,
     ZERO_LAG_LEAD,
@@ -225,9 +226,10 @@ record's residual by more than this many block noise variances (fitted from its 
 its two more parameters lower it by 2 on average on a process of the SOPDT form: a chance of
 about 5e-5 to exceed 20; only past it is it fitted from its other starts and with the
 further lag), and stays within GAIN_AGREEMENT standard errors of the pretest's gain."""
-STEP_FIT_STEPS = 8
-"""Levenberg-Marquardt steps per scan of the SOPDT fit to the gain model's step response
-(oe_fit.STEP_BLOCKS blocks, a sixteenth of the record's: the same work per scan)."""
+FIT_STEP_BLOCKS = OE_BLOCKS
+"""Work of the record fit per scan: as many Levenberg-Marquardt steps as keep it within one
+step on a record of this many blocks (a full record: one step per scan; a record of a
+sixteenth of it, or the gain model's step of oe_fit.STEP_BLOCKS, sixteen)."""
 NOISE_FREE_GAIN_MODEL_SHARE = 0.5
 """Noise-free, the gain model's shape replaces the SOPDT fit's when it leaves at most this
 share of the residual of the record fit's shape (and that residual is more than
@@ -1462,18 +1464,29 @@ def _start_step_fit(st, h):
 
 
 @inline
+def _fit_scan(fit, ubuf, ybuf, info, h, drift, gain, tp):
+    """A scan's Levenberg-Marquardt steps of ``fit`` (autotuner.oe_fit.oe_fit_step): as many
+    as the work of one step on FIT_STEP_BLOCKS blocks allows, or one on a deferred record
+    (the scans the fit takes hold the output at u0 before the second experiment); 1 once
+    the fit is done."""
+    steps = 1
+    if info[OE_LIMIT] == 0.0:
+        steps = max(1, FIT_STEP_BLOCKS // max(fit_blocks(info), 1))
+    for _ in range(steps):
+        if oe_fit_step(fit, ubuf, ybuf, info, h, drift, gain, tp.fit_max_iter) == 1:
+            return 1
+    return 0
+
+
+@inline
 def _step_fit_scan(st, tp):
-    """STEP_FIT_STEPS steps of the step fit; once done, its model is the record fit's (the
+    """A scan's steps of the step fit (_fit_scan); once done, its model is the record fit's (the
     gain model's gain kept) when it follows the step (STEP_FIT_MAX_RESIDUAL). A fit held at
     the dead-time floor (_theta_floor) then fits again without it (STAGE_FLOORLESS): a lead's
     step is approximated better by a shorter dead time, and the floored model stays the
     alternative the tuning is checked on (st.floored, phase_tune). Returns 1 when done."""
     sf = st.step_fit
-    for _ in range(STEP_FIT_STEPS):
-        if oe_fit_step(sf, st.step_u, st.step_y, st.step_info, st.step_dt, False, 1.0,
-                       tp.fit_max_iter) == 1:
-            break
-    if sf[FIT_DONE] == 0.0:
+    if _fit_scan(sf, st.step_u, st.step_y, st.step_info, st.step_dt, False, 1.0, tp) == 0:
         return 0
     theta, a, b = sf[FIT_THETA], math.exp(sf[FIT_LNA]), math.exp(sf[FIT_LNB])
     if sf[FIT_SSE] <= STEP_FIT_MAX_RESIDUAL * sf[FIT_SST] and theta >= 0.0:
@@ -1535,7 +1548,7 @@ def phase_fit(st, tp, pv, t, h):
         if oe_fit_start(fit, theta, a, b, st.oe_u, st.oe_y, st.oe_info, h, drift, gain,
                         _theta_floor(st)) == 1:
             return Phase.FIT
-    elif oe_fit_step(fit, st.oe_u, st.oe_y, st.oe_info, h, drift, gain, tp.fit_max_iter) == 0:
+    elif _fit_scan(fit, st.oe_u, st.oe_y, st.oe_info, h, drift, gain, tp) == 0:
         return Phase.FIT
     if st.fit_stage == STAGE_LAG_LEAD:  # the gain model from its first start; from the
         # others and with the further lag only when the first shows more in the record than

@@ -67,7 +67,7 @@ TUNER_PARAMS = np.dtype(
         ("max_disturbance_retries", "i8"),  # re-centred repeats of a disturbed cycle phase
         ("noise_ratio_max", "f8"),  # noise / |K B| above which noise_high is warned
         ("record_fit", "i8"),  # 1: fit the model to the whole record, tune from the best fit
-        ("fit_max_iter", "i8"),  # Levenberg-Marquardt steps of that fit (one per scan)
+        ("fit_max_iter", "i8"),  # Levenberg-Marquardt steps of each record fit
         ("profile", "i8"),  # test sequence (autotuner.enums.Profile)
         ("actuator_rate", "f8"),  # the actuator's slew limit [cv/s]; 0 = none
         ("actuator_backlash", "f8"),  # its backlash, total width [cv]; 0 = none

@@ -133,7 +133,8 @@ class TunerSettings:
                                      maxval=1.0)
     record_fit: bool = setting(True, "", "fit the model to the recorded test and tune from the "
                                "candidate that fits the record best")
-    fit_max_iter: int = setting(60, "iterations", "steps of the record fit (one per scan)",
+    fit_max_iter: int = setting(60, "iterations", "steps of each record fit (one a scan "
+                                "on a full record, more on a shorter one)",
                                 minval=1, maxval=10000, integer=True)
     actuator_rate: float = setting(0.0, "cv/s", "the actuator's slew limit when known (0: "
                                    "none): the record fit replays the output through it, and a "

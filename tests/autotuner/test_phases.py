@@ -1876,6 +1876,31 @@ def test_fit_recovers_the_plant_from_the_record_and_is_chosen():
     assert fits[Candidate.RECORD_FIT] > 99.99
 
 
+@pytest.mark.parametrize("deferred", [False, True])
+def test_a_short_record_takes_as_many_fit_steps_a_scan_as_one_full_records_work(deferred):
+    """A record of a sixteenth of OE_BLOCKS: sixteen Levenberg-Marquardt steps a scan, the
+    same iterates as one a scan; on a deferred record (its scans hold the output at u0
+    before the second experiment) one a scan."""
+    from autotuner.oe_fit import FIT_ITER, OE_BLOCKS, OE_LIMIT, oe_fit_step
+
+    n = OE_BLOCKS // 16
+    fields = dict(K=P1_K, plant_sign=1.0, theta=3.2, a=23.0, b=12.8, omega1=P1_W1,
+                  form=ModelForm.OVERDAMPED, relay_out=0.3, Tm=5.2, theta_c=2.38)
+    st = _oe_state((P1_K, P1_THETA, 20.0, 12.0), n, **fields)
+    if deferred:
+        st[0]["oe_info"][OE_LIMIT] = n
+    tp = params()
+    assert scan(phase_fit, st, tp, 0.0) == Phase.FIT  # the fit starts
+    start = st[0]["oe_fit"].copy()
+    assert scan(phase_fit, st, tp, 0.0) == Phase.FIT
+    steps = 1 if deferred else 16
+    assert st[0]["oe_fit"][FIT_ITER] == steps
+    s = st[0]
+    for _ in range(steps):
+        oe_fit_step(start, s["oe_u"], s["oe_y"], s["oe_info"], H, False, P1_K, 60)
+    np.testing.assert_array_equal(start, s["oe_fit"])
+
+
 @pytest.mark.parametrize("se, predicted, freed", [
     (0.002, 0, False),  # a settled pretest 1 % off by 10 standard errors: its gain is kept
     (0.02, 0, True),  # within 1 standard error: the whole record's gain is the finer one
