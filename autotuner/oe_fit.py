@@ -40,7 +40,8 @@ OE_YSUM = 3
 OE_N = 4
 OE_LIMIT = 5  # blocks the fit uses while the record grows beyond them (0: all)
 OE_AT_REST = 6  # 1: the record starts from rest at pv = 0 (no offset fitted, gain held)
-OE_INFO_SLOTS = 7
+OE_WEIGHTS = 7  # at rest: > 0 when block j is weighted by ybuf[OE_WEIGHTS + j] (index norm)
+OE_INFO_SLOTS = 8
 
 # fit slots
 FIT_THETA = 0  # dead time [s]
@@ -68,6 +69,9 @@ STEP_BLOCKS = 1024
 """Blocks of the gain model's step response that its SOPDT approximation is fitted to."""
 STEP_HORIZON = 10.0
 """... over this many of the gain model's average residence times (the span of the index I)."""
+STEP_L1_FLOOR = 1e-6
+"""Reweighted fit of the step in the index's norm: residuals below this share of the step
+weigh as much as one of it (the weights 1/|residual| bounded)."""
 
 GAIN_MODEL_LAG = 0.5
 """The gain model's lead-lag starts with d = GAIN_MODEL_LAG b ..."""
@@ -109,6 +113,7 @@ def oe_record_reset(info):
     info[OE_N] = 0.0
     info[OE_LIMIT] = 0.0
     info[OE_AT_REST] = 0.0
+    info[OE_WEIGHTS] = 0.0
 
 
 @inline
@@ -248,15 +253,53 @@ def oe_project(x, ybuf, n, dt, drift, gain, r):
 
 
 @inline
-def _project_at_rest(x, ybuf, n, gain, r):
-    """(sse, gain, 0, 0) of ybuf[:n] = gain x: a record from rest at 0 with its gain held
-    (the gain model's step), residual in r."""
+def _project_at_rest(x, ybuf, n, gain, r, weights):
+    """(sse, K, 0, 0) of ybuf[:n] = K x: a record from rest at 0 (the gain model's step), K
+    the finite ``gain`` held or, with the blocks weighted by ybuf[weights + j] (weights >
+    0), fitted by weighted least squares; residual in r, scaled by the weights' roots."""
+    K = gain
+    if weights > 0 and not math.isfinite(gain):
+        s_xy = s_xx = 0.0
+        for j in range(n):
+            w = ybuf[weights + j]
+            s_xy += w * x[j] * ybuf[j]
+            s_xx += w * x[j] * x[j]
+        if not s_xx > 0.0:
+            return math.nan, math.nan, math.nan, math.nan
+        K = s_xy / s_xx
     sse = 0.0
     for j in range(n):
-        rj = ybuf[j] - gain * x[j]
+        rj = ybuf[j] - K * x[j]
+        if weights > 0:
+            rj *= math.sqrt(ybuf[weights + j])
         r[j] = rj
         sse += rj * rj
-    return sse, gain, 0.0, 0.0
+    return sse, K, 0.0, 0.0
+
+
+@jit
+def step_index_reweight(theta, a, b, K, ubuf, ybuf, info, dt):
+    """Sum of |ybuf[j] - K x_j| [pv] over the record from rest (the gain model's step, block
+    length dt [s]) of the model K e^{-theta s}/(a s^2 + b s + 1), the L1 norm of the index I;
+    writes the weights 1 / max(|residual|, STEP_L1_FLOOR max |ybuf|) behind the record
+    (info[OE_WEIGHTS]) for the next round of the reweighted fit that minimises it. inf
+    without a usable model."""
+    n = fit_blocks(info)
+    if n < MIN_BLOCKS or not (theta >= 0.0 and a > 0.0 and b > 0.0 and math.isfinite(K)):
+        return math.inf
+    x = np.empty(n)
+    oe_response(theta, a, b, dt, 0.0, ubuf, n, x)
+    top = 0.0
+    for j in range(n):
+        top = max(top, abs(ybuf[j]))
+    floor = STEP_L1_FLOOR * top
+    info[OE_WEIGHTS] = n
+    total = 0.0
+    for j in range(n):
+        rj = abs(ybuf[j] - K * x[j])
+        total += rj
+        ybuf[n + j] = 1.0 / max(rj, floor)
+    return total
 
 
 @inline
@@ -291,7 +334,7 @@ def oe_residual(theta, a, b, ubuf, ybuf, info, h, drift, gain, x, r, d, lead, e=
     if e > 0.0:
         lead_lag(x, n, 0.0, e, decim * h)
     if info[OE_AT_REST] == 1.0:
-        return _project_at_rest(x, ybuf, n, gain, r)
+        return _project_at_rest(x, ybuf, n, gain, r, int(info[OE_WEIGHTS]))
     return oe_project(x, ybuf, n, decim * h, drift, gain, r)
 
 

@@ -76,6 +76,7 @@ from .oe_fit import (
     FIT_SSE,
     FIT_SST,
     FIT_THETA,
+    FIT_THETA_MIN,
     FIT_Y0,
     OE_BLOCKS,
     OE_DECIM,
@@ -95,6 +96,7 @@ from .oe_fit import (
     oe_model_sse,
     oe_segment_sse,
     oe_sst,
+    step_index_reweight,
 )
 from .refine import Loop, model_cycle
 from .relay import ideal_relay, saturation_relay
@@ -236,9 +238,10 @@ share of the residual of the record fit's shape (and that residual is more than
 NOISE_FREE_EXACT of the record's sum of squares: a process of the SOPDT form is fitted
 exactly)."""
 NOISE_FREE_EXACT = 1e-9
-NOISE_FREE_GAIN_MODEL_TOL = 0.01
+NOISE_FREE_GAIN_MODEL_TOL = 1e-12
 """Noise-free, the gain model's fit has converged when a step lowers the residual by at
-most this share of the record fit's: against NOISE_FREE_GAIN_MODEL_SHARE, nothing."""
+most this share of the record's sum of squares (a thousandth of NOISE_FREE_EXACT: nothing
+against the decision), or by 1e-9 of it."""
 STAGE_HELD = 0  # the record fit with the pretest's gain
 STAGE_FREE = 1  # ... with its gain fitted (noise)
 STAGE_LAG_LEAD = 2  # the gain model from its first start (oe_fit.ZERO_LAG_LEAD)
@@ -247,7 +250,12 @@ STAGE_LEAD = 4  # ... from its third (ZERO_LEAD; with noise its gain held)
 STAGE_FURTHER_LAG = 5  # the best of them with the further lag
 STAGE_STEP = 6  # the SOPDT fit to the gain model's step
 STAGE_FLOORLESS = 7  # ... again without the dead-time floor
+STAGE_INDEX_NORM = 8  # ... then in the index's norm, its gain free
 """The record fit's stages (st.fit_stage), in order."""
+INDEX_NORM_ROUNDS = 6
+"""Rounds of the reweighted fit of the step approximation in the index's norm ..."""
+INDEX_NORM_TOL = 1e-3
+"""... which ends when a round lowers that norm by at most this share of it."""
 FLOOR_HELD = 1e-6
 """A step fit's dead time within this share of the floor is held there."""
 STEP_FIT_MAX_RESIDUAL = 0.1
@@ -1376,7 +1384,7 @@ def _start_gain_model(st, h, drift, zero, gain):
                                            st.oe_info, h, drift)
     tol = GAIN_MODEL_TOL * _block_variance(st)
     if st.noise_std == 0.0:
-        tol = NOISE_FREE_GAIN_MODEL_TOL * st.fit_sse_free
+        tol = NOISE_FREE_GAIN_MODEL_TOL * st.oe_fit[FIT_SST]
     return oe_fit_start(st.oe_fit, st.ftheta, st.fa, st.fb, st.oe_u, st.oe_y, st.oe_info, h,
                         drift, gain, _theta_floor(st), True, tol, zero)
 
@@ -1451,6 +1459,7 @@ def _start_step_fit(st, h):
     """Start the SOPDT fit to the gain model's unit step response (gain held at 1), from the
     SOPDT with the same Tar and s^2 coefficient of the denominator (the numerator's zero
     counted in Tar only); 0 if it cannot start."""
+    st.step_gain = 1.0
     st.step_dt = gain_model_step(st.oe_fit, st.step_u, st.step_y, st.step_info)
     if not st.step_dt > 0.0:
         return 0
@@ -1480,18 +1489,22 @@ def _fit_scan(fit, ubuf, ybuf, info, h, drift, gain, tp):
 
 @inline
 def _step_fit_scan(st, tp):
-    """A scan's steps of the step fit (_fit_scan); once done, its model is the record fit's (the
-    gain model's gain kept) when it follows the step (STEP_FIT_MAX_RESIDUAL). A fit held at
+    """A scan's steps of the step fit (_fit_scan); once done, its model is the record fit's (with
+    the gain model's gain) when it follows the step (STEP_FIT_MAX_RESIDUAL). A fit held at
     the dead-time floor (_theta_floor) then fits again without it (STAGE_FLOORLESS): a lead's
     step is approximated better by a shorter dead time, and the floored model stays the
-    alternative the tuning is checked on (st.floored, phase_tune). Returns 1 when done."""
+    alternative the tuning is checked on (st.floored, phase_tune). The approximation taken is
+    then fitted in the index's norm (_start_index_norm). Returns 1 when done."""
     sf = st.step_fit
-    if _fit_scan(sf, st.step_u, st.step_y, st.step_info, st.step_dt, False, 1.0, tp) == 0:
+    gain = math.nan if st.fit_stage == STAGE_INDEX_NORM else 1.0
+    if _fit_scan(sf, st.step_u, st.step_y, st.step_info, st.step_dt, False, gain, tp) == 0:
         return 0
     theta, a, b = sf[FIT_THETA], math.exp(sf[FIT_LNA]), math.exp(sf[FIT_LNB])
+    if st.fit_stage == STAGE_INDEX_NORM:
+        return _index_norm_round(st, theta, a, b, sf[FIT_K])
     if sf[FIT_SSE] <= STEP_FIT_MAX_RESIDUAL * sf[FIT_SST] and theta >= 0.0:
         if st.fit_stage == STAGE_FLOORLESS and not theta < st.floored[0]:
-            return 1  # no shorter dead time: the floored model stands
+            return _start_index_norm(st)  # no shorter dead time: the floored model stands
         st.ftheta, st.fa, st.fb = theta, a, b
         st.fform = model_form(a, b)
         st.step_approx = 1
@@ -1503,7 +1516,49 @@ def _step_fit_scan(st, tp):
                             st.step_dt, False, 1.0, 0.0) == 1:
                 return 0
             st.floored[:] = math.nan
+        return _start_index_norm(st)
     return 1
+
+
+@inline
+def _start_index_norm(st):
+    """Start the fit of the step approximation in the index's norm (sum of |error|, the norm
+    of I): reweighted least squares from the approximation taken, its gain free, its dead
+    time at the floor or above unless it is already below it (STAGE_INDEX_NORM); returns 1
+    when it cannot start (the approximation stands)."""
+    st.fit_stage = STAGE_INDEX_NORM
+    st.step_rounds = 0
+    st.step_norm = step_index_reweight(st.ftheta, st.fa, st.fb, 1.0, st.step_u, st.step_y,
+                                       st.step_info, st.step_dt)
+    floor = _theta_floor(st)
+    theta_min = floor if st.ftheta >= floor else 0.0
+    if not math.isfinite(st.step_norm):
+        return 1
+    return 1 - oe_fit_start(st.step_fit, st.ftheta, st.fa, st.fb, st.step_u, st.step_y,
+                            st.step_info, st.step_dt, False, math.nan, theta_min)
+
+
+@inline
+def _index_norm_round(st, theta, a, b, k):
+    """After a round of the reweighted fit: its model (gain k times the gain model's) replaces
+    the approximation when it lowers the index's norm, and the next round starts from it
+    with the weights of its residual, up to INDEX_NORM_ROUNDS rounds or until a round lowers
+    the norm by at most INDEX_NORM_TOL of it; returns 1 when done."""
+    norm = step_index_reweight(theta, a, b, k, st.step_u, st.step_y, st.step_info,
+                               st.step_dt)
+    if not (norm < st.step_norm and k > 0.0 and theta >= 0.0):
+        return 1
+    gained = st.step_norm - norm > INDEX_NORM_TOL * st.step_norm
+    st.step_norm = norm
+    st.ftheta, st.fa, st.fb = theta, a, b
+    st.fform = model_form(a, b)
+    st.step_gain = k
+    st.fK = st.K_gain_model * k
+    st.step_rounds += 1
+    if not gained or st.step_rounds >= INDEX_NORM_ROUNDS:
+        return 1
+    return 1 - oe_fit_start(st.step_fit, theta, a, b, st.step_u, st.step_y, st.step_info,
+                            st.step_dt, False, math.nan, st.step_fit[FIT_THETA_MIN])
 
 
 @jit
@@ -1521,8 +1576,8 @@ def phase_fit(st, tp, pv, t, h):
     noise, the gain model follows from three starts, the third's gain held at the one taken
     without it, the best kept and refitted with a further lag, its gain free (STAGE_LAG_LEAD
     to STAGE_FURTHER_LAG: _start_gain_model, _take_gain_model), and when its gain is taken
-    the SOPDT fit to its step (STAGE_STEP: _start_step_fit, _step_fit_scan) gives the record
-    fit's model. Noise-free the same stages follow the first fit (not on a deferred record),
+    the SOPDT fit to its step (STAGE_STEP: _start_step_fit, _step_fit_scan), refitted in the
+    index's norm (STAGE_INDEX_NORM), gives the record fit's model. Noise-free the same stages follow the first fit (not on a deferred record),
     the gain held at the pretest's exact one, and the gain model's shape is taken when it
     explains the record beyond the SOPDT form (_gain_model_explains_more)."""
     st.relay_out = 0.0

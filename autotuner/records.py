@@ -240,11 +240,14 @@ TUNER_STATE = np.dtype(
         ("lsb_gain_held", "i8"),  # 1: a quantized record's free gain left the pretest's LSB band
         # the gain model's step response and its SOPDT approximation (autotuner.oe_fit)
         ("step_u", "f8", (STEP_BLOCKS,)),
-        ("step_y", "f8", (STEP_BLOCKS,)),
+        ("step_y", "f8", (2 * STEP_BLOCKS,)),  # and behind it the index-norm fit's weights
         ("step_info", "f8", (OE_INFO_SLOTS,)),
         ("step_fit", "f8", (FIT_SLOTS,)),
         ("step_dt", "f8"),  # its block length [s]
         ("step_approx", "i8"),  # 1: the record fit's model is that approximation
+        ("step_norm", "f8"),  # its sum of |error| on the step (the index's norm)
+        ("step_gain", "f8"),  # its gain, a share of the gain model's (1 unless refitted in it)
+        ("step_rounds", "i8"),  # rounds of its reweighted fit in that norm
         ("floored", "f8", (3,)),  # noise-free: (theta, a, b) of that approximation with the
         # measured dead time as its floor, when the one without a floor answers sooner
         ("fit_sse_held", "f8"),  # that fit's residual over the freeze and pretest [pv^2]

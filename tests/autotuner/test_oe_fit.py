@@ -328,3 +328,71 @@ def test_the_fit_of_a_step_from_rest_fits_no_offset():
     assert sse == pytest.approx(float(np.sum((yb - x) ** 2)), rel=1e-12)
     shifted = yb - x - np.mean(yb - x)
     assert sse > 1.5 * float(np.sum(shifted ** 2))  # an offset would have hidden a share
+
+
+def _lead_step():
+    """The gain model's step of e^{-0.2 s} (2.5 s + 1) / ((0.5 s^2 + 2 s + 1)(s + 1)) with
+    room for the weights behind it: (ubuf, ybuf, info, block length [s])."""
+    fit = np.zeros(F.FIT_SLOTS)
+    fit[F.FIT_THETA], fit[F.FIT_LNA], fit[F.FIT_LNB] = 0.2, math.log(0.5), math.log(2.0)
+    fit[F.FIT_LND], fit[F.FIT_LEAD], fit[F.FIT_NP] = math.log(1.0), 2.5, 5.0
+    ub, yb = np.zeros(F.STEP_BLOCKS), np.zeros(2 * F.STEP_BLOCKS)
+    info = np.zeros(F.OE_INFO_SLOTS)
+    return ub, yb, info, F.gain_model_step(fit, ub, yb, info)
+
+
+def test_the_reweighting_gives_the_index_norm_and_weights_of_a_step_model():
+    ub, yb, info, dt = _lead_step()
+    n = F.STEP_BLOCKS
+    norm = F.step_index_reweight(0.1, 0.3, 1.8, 1.02, ub, yb, info, dt)
+    x = np.empty(n)
+    F.oe_response(0.1, 0.3, 1.8, dt, 0.0, ub, n, x)
+    r = np.abs(yb[:n] - 1.02 * x)
+    assert norm == pytest.approx(float(np.sum(r)), rel=1e-12)
+    assert info[F.OE_WEIGHTS] == n
+    np.testing.assert_allclose(yb[n:], 1.0 / np.maximum(r, F.STEP_L1_FLOOR * np.max(yb[:n])))
+    # weighted, the gain is the weighted least-squares one and the residual scaled
+    xr, rr = np.empty(n), np.empty(n)
+    sse, K, _, _ = F.oe_residual(0.1, 0.3, 1.8, ub, yb, info, dt, False, math.nan, xr, rr,
+                                 0.0, 1.0)
+    w = yb[n:]
+    assert K == pytest.approx(float(np.sum(w * x * yb[:n]) / np.sum(w * x * x)), rel=1e-12)
+    assert sse == pytest.approx(float(np.sum(w * (yb[:n] - K * x) ** 2)), rel=1e-12)
+
+
+def test_reweighted_rounds_reach_the_least_index_norm_of_a_step():
+    """Rounds of the reweighted fit, gain free, from the least-squares fit with the gain held
+    at 1, end at the SOPDT with the least sum of |error| on the step (a direct minimisation
+    of it), below that of the least-squares fit."""
+    from scipy.optimize import minimize
+
+    ub, yb, info, dt = _lead_step()
+    n = F.STEP_BLOCKS
+    held = np.zeros(F.FIT_SLOTS)
+    F.oe_fit_start(held, 0.2, 0.5, 3.0, ub, yb, info, dt, False, 1.0)
+    while F.oe_fit_step(held, ub, yb, info, dt, False, 1.0, 200) == 0:
+        pass
+    p = (held[F.FIT_THETA], math.exp(held[F.FIT_LNA]), math.exp(held[F.FIT_LNB]), 1.0)
+    norms = [F.step_index_reweight(*p, ub, yb, info, dt)]
+    fit = np.zeros(F.FIT_SLOTS)
+    for _ in range(12):
+        F.oe_fit_start(fit, *p[:3], ub, yb, info, dt, False, math.nan)
+        while F.oe_fit_step(fit, ub, yb, info, dt, False, math.nan, 200) == 0:
+            pass
+        p = (fit[F.FIT_THETA], math.exp(fit[F.FIT_LNA]), math.exp(fit[F.FIT_LNB]), fit[F.FIT_K])
+        norms.append(F.step_index_reweight(*p, ub, yb, info, dt))
+    assert all(b <= a * (1.0 + 1e-9) for a, b in zip(norms, norms[1:], strict=False))
+    assert norms[-1] < 0.8 * norms[0]
+
+    x = np.empty(n)
+
+    def l1(q):
+        theta, lna, lnb, k = q
+        if theta < 0.0:
+            return math.inf
+        F.oe_response(theta, math.exp(lna), math.exp(lnb), dt, 0.0, ub, n, x)
+        return float(np.sum(np.abs(yb[:n] - k * x)))
+
+    best = minimize(l1, (p[0], math.log(p[1]), math.log(p[2]), p[3]), method="Nelder-Mead",
+                    options={"xatol": 1e-9, "fatol": 1e-12, "maxiter": 20000}).fun
+    assert norms[-1] == pytest.approx(best, rel=0.01)

@@ -1945,8 +1945,9 @@ def test_noisy_fit_takes_the_gain_models_gain_of_a_higher_order_record(pretest, 
     assert s["K_gain_model"] == pytest.approx(2.0, rel=1e-4)
     assert s["gain_from_model"] == int(from_model)
     assert s["step_approx"] == int(from_model)
-    if from_model:
-        assert s["fK"] == s["K_gain_model"]
+    if from_model:  # (times its step approximation's gain in the index's norm)
+        assert s["fK"] == s["K_gain_model"] * s["step_gain"]
+        assert s["step_gain"] == pytest.approx(1.0, abs=1e-3)
     else:
         assert abs(s["fK"] / 2.0 - 1.0) > 5e-4  # the SOPDT fit's free gain
 
@@ -2002,7 +2003,8 @@ def test_noisy_fit_finds_the_gain_behind_a_right_half_plane_zero():
     _fit_to_tune(st, params(), max_scans=400)
     s = st[0]
     assert s["gain_from_model"] == 1 and s["model_used"] == Candidate.RECORD_FIT
-    assert s["fK"] == s["K_gain_model"] == pytest.approx(2.0, rel=1e-4)
+    assert s["K_gain_model"] == pytest.approx(2.0, rel=1e-4)
+    assert s["fK"] == s["K_gain_model"] * s["step_gain"]
     assert s["oe_fit"][FIT_LEAD] < 0.0 and s["oe_fit"][FIT_NP] == 6
     assert s["oe_fit"][FIT_SSE] < s["gain_fit_kept"][FIT_SSE]
 
@@ -2025,7 +2027,8 @@ def test_the_gain_models_step_approximation_is_tuned_from(noise_std):
     s = st[0]
     assert s["step_approx"] == 1 and s["model_used"] == Candidate.RECORD_FIT
     if noise_std == 0.0:
-        assert s["fK"] == s["K_gain_model"] == 2.0  # held at the pretest's exact gain
+        assert s["K_gain_model"] == 2.0  # held at the pretest's exact gain
+    assert s["fK"] == s["K_gain_model"] * s["step_gain"]  # (the step fit's in the index's norm)
     ref = ar_reference(spec)
     best = best_sopdt(spec, ref)["I"]
     assert ar_index(ref, s["fK"], s["ftheta"], s["fa"], s["fb"]) <= 1.5 * best

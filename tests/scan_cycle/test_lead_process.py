@@ -98,16 +98,16 @@ def test_with_noise_the_lead_start_holds_the_gain_taken_without_it():
     """The same process at 1 % noise: the lead start's fit holds the gain the block takes
     without it (free, its lead traded the gain for the shape), and its step gives a model
     within the plant family's noisy index target, 2 I_best + 0.01; without the lead start
-    the index was 0.178 against a limit of 0.172. The gain stays the record fit's: within
-    3 standard errors of the pretest's."""
+    the index was 0.178 against a limit of 0.172. The gain model's gain stays the one taken
+    without it: within 3 standard errors of the pretest's (the model's is that times its
+    step approximation's gain in the index's norm)."""
     x = run_experiment(family_config(LEAD_BEYOND_THE_LAGS, 0.01), trace=False)
     r = x.result
     assert r.status == "done", r.error
     d = r.to_dict()
     m, meas = d["model"], d["measurements"]
     assert d["record_fit_source"] == "gain_model_step"
-    assert m["K"] == pytest.approx(meas["K_gain_model"], rel=1e-12)
-    assert abs(m["K"] - meas["K_pretest"]) <= 3.0 * meas["K_pretest_se"]
+    assert abs(meas["K_gain_model"] - meas["K_pretest"]) <= 3.0 * meas["K_pretest_se"]
     plant = LEAD_BEYOND_THE_LAGS.plant
     reference = ar_reference(plant)
     index = ar_index(reference, m["K"], m["theta"], m["a"], m["b"])
