@@ -1577,9 +1577,10 @@ def phase_fit(st, tp, pv, t, h):
     without it, the best kept and refitted with a further lag, its gain free (STAGE_LAG_LEAD
     to STAGE_FURTHER_LAG: _start_gain_model, _take_gain_model), and when its gain is taken
     the SOPDT fit to its step (STAGE_STEP: _start_step_fit, _step_fit_scan), refitted in the
-    index's norm (STAGE_INDEX_NORM), gives the record fit's model. Noise-free the same stages follow the first fit (not on a deferred record),
-    the gain held at the pretest's exact one, and the gain model's shape is taken when it
-    explains the record beyond the SOPDT form (_gain_model_explains_more)."""
+    index's norm (STAGE_INDEX_NORM), gives the record fit's model. Noise-free the same
+    stages follow the first fit (not on a deferred record), the gain held at the pretest's
+    exact one, and the gain model's shape is taken when it explains the record beyond the
+    SOPDT form (_gain_model_explains_more)."""
     st.relay_out = 0.0
     if st.phase_scans > 1 and st.fit_stage >= STAGE_STEP:
         if _step_fit_scan(st, tp) == 0:
