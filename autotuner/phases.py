@@ -1563,8 +1563,9 @@ def _index_norm_round(st, theta, a, b, k):
 
 @jit
 def phase_fit(st, tp, pv, t, h):
-    """The model fitted to the whole recorded test (output error, one Levenberg-Marquardt
-    step per scan), then the candidate that fits the record best is chosen for tuning.
+    """The model fitted to the whole recorded test (output error, Levenberg-Marquardt steps,
+    as many a scan as _fit_scan allows), then the candidate that fits the record best is
+    chosen for tuning.
 
     The fit holds the pretest's gain (not the noisy pretest refit's, which depends on the
     closed form's a and b), unless autotuner.conditioning.fit_gain frees it. With noise a

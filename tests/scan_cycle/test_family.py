@@ -154,13 +154,13 @@ def test_a_lead_without_dead_time_is_fitted_from_the_pretest_steps_time_scale():
     assert row["I_ar"] <= 2.0 * row["I_best"] + 0.005
 
 
-@pytest.mark.parametrize("seed, name, noise", [(4, "lhp_zero-07", 0.0), (2, "lhp_zero-28", 0.0),
+@pytest.mark.parametrize("seed, name, noise", [(4, "lhp_zero-07", 0.0), (7, "lhp_zero-10", 0.0),
                                                (4, "lhp_zero-07", 0.01)])
 def test_a_strong_lead_is_approximated_in_the_index_norm(seed, name, noise):
     """Strong leads (zeros beyond the lags, alpha 1.45-1.49, little or no dead time), whose
     best SOPDT takes a gain 2 % above the static one: the SOPDT fitted to the gain model's
     step by least squares with the static gain held stayed at or above the index target
-    (I_ar 0.189 against 0.174; 0.167 against 0.167; 0.184 against 0.179). Fitted in the
+    (I_ar 0.189 against 0.174; 0.171 against 0.170; 0.184 against 0.179). Fitted in the
     index's own norm, its gain free, it meets it, its gain off the static one."""
     fp = _family_plant(seed, name)
     (row,) = plant_rows(fp, (noise,))
