@@ -1489,8 +1489,8 @@ def _fit_scan(fit, ubuf, ybuf, info, h, drift, gain, tp):
 
 @inline
 def _step_fit_scan(st, tp):
-    """A scan's steps of the step fit (_fit_scan); once done, its model is the record fit's (with
-    the gain model's gain) when it follows the step (STEP_FIT_MAX_RESIDUAL). A fit held at
+    """A scan's steps of the step fit (_fit_scan); once done, its model is the record fit's
+    (with the gain model's gain) when it follows the step (STEP_FIT_MAX_RESIDUAL). A fit held at
     the dead-time floor (_theta_floor) then fits again without it (STAGE_FLOORLESS): a lead's
     step is approximated better by a shorter dead time, and the floored model stays the
     alternative the tuning is checked on (st.floored, phase_tune). The approximation taken is
@@ -1534,8 +1534,16 @@ def _start_index_norm(st):
     theta_min = floor if st.ftheta >= floor else 0.0
     if not math.isfinite(st.step_norm):
         return 1
-    return 1 - oe_fit_start(st.step_fit, st.ftheta, st.fa, st.fb, st.step_u, st.step_y,
-                            st.step_info, st.step_dt, False, math.nan, theta_min)
+    return _start_index_round(st, st.ftheta, st.fa, st.fb, theta_min)
+
+
+@inline
+def _start_index_round(st, theta, a, b, theta_min):
+    """Start a round of the reweighted fit from (theta, a, b), its gain free, the dead time
+    at theta_min [s] or above, on the weights step_index_reweight wrote last; returns 1 when
+    it cannot start (the approximation stands)."""
+    return 1 - oe_fit_start(st.step_fit, theta, a, b, st.step_u, st.step_y, st.step_info,
+                            st.step_dt, False, math.nan, theta_min)
 
 
 @inline
@@ -1557,8 +1565,7 @@ def _index_norm_round(st, theta, a, b, k):
     st.step_rounds += 1
     if not gained or st.step_rounds >= INDEX_NORM_ROUNDS:
         return 1
-    return 1 - oe_fit_start(st.step_fit, theta, a, b, st.step_u, st.step_y, st.step_info,
-                            st.step_dt, False, math.nan, st.step_fit[FIT_THETA_MIN])
+    return _start_index_round(st, theta, a, b, st.step_fit[FIT_THETA_MIN])
 
 
 @jit
