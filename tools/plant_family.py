@@ -12,7 +12,9 @@ the sampled loop (the hold's delay h/2 included), and the test length in ultimat
 of the true plant (plant_sim.reference.ultimate_period: of the plant, else of the loop with
 the hold's delay, else, for a lead without dead time that cycles on the scans, of the loop
 with the delay the block then gives its relay; the CSV's Tu_source says which). Noise is
-white, a fraction of |K B|.
+white, a fraction of |K B|. Under each table, where the test's time goes: the median time of
+each part of the test (freeze, pretest with the dead time, each relay experiment, the rest)
+over the done runs and over their longest tenth, which sets the 90th percentile.
 ``--subset N`` runs N plants of each family spread over it; ``--csv`` writes one row per plant
 and noise level, ``--markdown`` the tables for the docs.
 """
@@ -32,7 +34,12 @@ if str(ROOT) not in sys.path:
 
 from autotuner.enums import PROFILE_NAMES  # noqa: E402
 from plant_sim.family import FAMILIES, FamilyError, plant_family  # noqa: E402
-from scan_cycle.sweep.family import COLUMNS, NOISE_FRACTIONS, run_family  # noqa: E402
+from scan_cycle.sweep.family import (  # noqa: E402
+    COLUMNS,
+    NOISE_FRACTIONS,
+    PHASE_GROUPS,
+    run_family,
+)
 
 DONE_TARGET = {0.0: 99.0, "noisy": 97.0}  # % of plants done, noise-free / with noise
 MS_MAX = 2.0  # every done run stable with Ms at most this
@@ -134,6 +141,27 @@ def summarize(rows: list[dict]) -> dict:
     return out
 
 
+TIME_HEAD = ("runs", "count", "test [Tu] med", *(f"{g} [Tu] med" for g in PHASE_GROUPS))
+
+
+def time_split(rows: list[dict]) -> dict:
+    """{noise fraction: cells (TIME_HEAD) of the done runs and of their longest tenth (test
+    length at or above the 90th percentile)}: the median time each part of the test took,
+    in ultimate periods of the true plant."""
+    out = {}
+    for noise in sorted({r["noise_fraction"] for r in rows}):
+        done = [r for r in rows if r["noise_fraction"] == noise and r["status"] == "done"]
+        if not done:
+            continue
+        p90 = _pct((r["test_Tu"] for r in done), 90)
+        longest = [r for r in done if r["test_Tu"] >= p90]
+        out[noise] = [
+            (label, str(len(sel)), _g(_pct((r["test_Tu"] for r in sel), 50)),
+             *(_g(_pct((r[f"{g}_Tu"] for r in sel), 50)) for g in PHASE_GROUPS))
+            for label, sel in (("done", done), ("longest tenth", longest))]
+    return out
+
+
 def _g(v, fmt=".3g") -> str:
     """v formatted; "inf" for an unbounded value (Ms of an unstable loop), "-" for none."""
     if math.isinf(v):
@@ -180,16 +208,21 @@ def _title(noise: float) -> str:
     return "noise-free" if noise == 0.0 else f"white noise {100 * noise:g} % of |K B|"
 
 
-def format_text(summary: dict) -> str:
+def _text_table(table: list[tuple], left: tuple) -> list[str]:
+    widths = [max(len(r[i]) for r in table) for i in range(len(table[0]))]
+    return ["  " + "  ".join(c.ljust(w) if i in left else c.rjust(w)
+                             for i, (c, w) in enumerate(zip(r, widths, strict=True))).rstrip()
+            for r in table]
+
+
+def format_text(summary: dict, split: dict | None = None) -> str:
     lines = []
     for noise, level in summary.items():
-        table = [HEAD, *table_rows(level)]
-        widths = [max(len(r[i]) for r in table) for i in range(len(HEAD))]
         lines += [f"Plant family, {_title(noise)} ({_targets_line(noise)})"]
-        for r in table:
-            lines.append("  " + "  ".join(c.ljust(w) if i in (0, 9, 10) else c.rjust(w)
-                                          for i, (c, w) in enumerate(zip(r, widths,
-                                                                         strict=True))).rstrip())
+        lines += _text_table([HEAD, *table_rows(level)], (0, 9, 10))
+        if split and noise in split:
+            lines += ["  where the test's time goes:"]
+            lines += _text_table([TIME_HEAD, *split[noise]], (0,))
         lines.append("")
     return "\n".join(lines).rstrip()
 
@@ -198,13 +231,20 @@ def _cap(text: str) -> str:
     return text[:1].upper() + text[1:]
 
 
-def format_markdown(summary: dict, header: str = "") -> str:
+def _markdown_table(head: tuple, rows: list[tuple]) -> list[str]:
+    return ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|",
+            *("| " + " | ".join(r) + " |" for r in rows)]
+
+
+def format_markdown(summary: dict, header: str = "", split: dict | None = None) -> str:
     lines = [header] if header else []
     for noise, level in summary.items():
-        lines += [f"### {_cap(_title(noise))}", "", _cap(_targets_line(noise))
-                  + ".", "", "| " + " | ".join(HEAD) + " |",
-                  "|" + "|".join("---" for _ in HEAD) + "|"]
-        lines += ["| " + " | ".join(r) + " |" for r in table_rows(level)]
+        lines += [f"### {_cap(_title(noise))}", "", _cap(_targets_line(noise)) + ".", ""]
+        lines += _markdown_table(HEAD, table_rows(level))
+        if split and noise in split:
+            lines += ["", "Where the test's time goes (medians, ultimate periods of the true "
+                      "plant):", ""]
+            lines += _markdown_table(TIME_HEAD, split[noise])
         lines.append("")
     return "\n".join(lines)
 
@@ -284,16 +324,18 @@ def main(argv=None) -> int:
     rows, wall = run_family(plants, args.noise, args.workers, not args.no_progress,
                             args.profile)
     summary = summarize(rows)
+    split = time_split(rows)
     head = (f"{len(plants)} plants x {len(args.noise)} noise levels, seed {args.seed}, "
             f"{args.profile} profile, on "
             f"{args.workers} worker(s) in {wall:.1f} s")
     print(head)
-    print(format_text(summary))
+    print(format_text(summary, split))
     if args.csv:
         write_csv(rows, args.csv)
         print(f"wrote {args.csv}")
     if args.markdown:
-        Path(args.markdown).write_text(format_markdown(summary, head + "\n"), encoding="utf-8")
+        Path(args.markdown).write_text(format_markdown(summary, head + "\n", split),
+                                       encoding="utf-8")
         print(f"wrote {args.markdown}")
     return 0
 

@@ -25,12 +25,20 @@ NAN = math.nan
 NOISE_FRACTIONS = (0.0, 0.01)  # of |K B|: noise-free and 1 % white noise
 DERIV_FILTER = 10.0  # N of the block's derivative filter Td/N (PidSettings.deriv_filter)
 
+PHASE_GROUPS = {  # the test's parts reported in Tu: group -> the block's phases
+    "freeze": ("freeze",),
+    "pretest": ("gain_pretest", "dead_time"),
+    "relay1": ("relay1", "sat_relay1"),
+    "relay2": ("relay2", "sat_relay2"),
+    "rest": ("compute", "refine", "fit", "tune"),
+}
+
 COLUMNS = (
     "plant", "family", "shape", "noise_fraction", "noise_std", "seed",
     "K_true", "Tar", "delay", "h", "B", "u0", "Tu", "Tu_source",
     "status", "error", "warnings", "form", "K", "theta", "a", "b", "Kp", "Ti", "Td",
     "I_ar", "I_best", "I_ratio", "best_K", "best_theta", "best_a", "best_b",
-    "stable", "Ms", "test_s", "test_Tu", "scans",
+    "stable", "Ms", "test_s", "test_Tu", *(f"{g}_Tu" for g in PHASE_GROUPS), "scans",
 )
 
 
@@ -61,6 +69,17 @@ def duration_of_test(result) -> float:
         return NAN
     start = min(p["start_s"] for p in result.phases)
     return max(p["start_s"] + p["duration_s"] for p in result.phases) - start
+
+
+def phase_lengths(result, tu: float) -> dict:
+    """{"<group>_Tu": time the test spent in that group of phases (PHASE_GROUPS) [Tu]}."""
+    spent = dict.fromkeys(PHASE_GROUPS, 0.0)
+    for p in result.phases:
+        for group, names in PHASE_GROUPS.items():
+            if p["phase"] in names:
+                spent[group] += p["duration_s"]
+    ok = math.isfinite(tu) and tu > 0.0
+    return {f"{g}_Tu": (v / tu if ok else NAN) for g, v in spent.items()}
 
 
 def plant_ultimate_period(fp: FamilyPlant) -> tuple[float, str]:
@@ -103,6 +122,7 @@ def plant_rows(fp: FamilyPlant, noise_fractions=NOISE_FRACTIONS,
         row.update(scans=x.scans, warnings="+".join(w["name"] for w in r.warnings),
                    test_s=duration_of_test(r))
         row["test_Tu"] = row["test_s"] / tu if math.isfinite(tu) else NAN
+        row.update(phase_lengths(r, tu))
         row["status"], row["error"] = run_status(r)
         if row["status"] != "done" or r.model is None:
             continue

@@ -11,6 +11,7 @@ from scan_cycle.experiment import run_experiment
 from scan_cycle.sweep.family import (
     COLUMNS,
     DERIV_FILTER,
+    PHASE_GROUPS,
     duration_of_test,
     family_config,
     plant_rows,
@@ -63,6 +64,8 @@ def test_rows_of_an_sopdt_plant(plants):
         assert r["stable"] is True and 1.0 < r["Ms"] < 2.0
         assert r["Tu_source"] == "plant" and 5.0 < r["test_Tu"] < 200.0
         assert r["test_s"] == pytest.approx(r["test_Tu"] * r["Tu"])
+        parts = [r[f"{g}_Tu"] for g in PHASE_GROUPS]  # the test's parts add up to it
+        assert min(parts[:3]) > 0.0 and sum(parts) == pytest.approx(r["test_Tu"])
     assert rows[0]["noise_std"] == 0.0 and rows[1]["noise_std"] > 0.0
     (again,) = plant_rows(fp, (0.01,))
     assert all(again[k] == rows[1][k] or (again[k] != again[k] and rows[1][k] != rows[1][k])

@@ -76,6 +76,25 @@ def test_group_summary_counts_and_passes():
     assert not any(s["pass"].values())
 
 
+def test_time_split_takes_the_medians_of_all_done_runs_and_of_the_longest_tenth():
+    rows = []
+    for i in range(10):  # tests of 10 ... 100 Tu, half pretest, the rest relay1 and relay2
+        t = 10.0 * (i + 1)
+        r = _row(test_Tu=t)
+        r.update(freeze_Tu=0.0, pretest_Tu=0.5 * t, relay1_Tu=0.2 * t, relay2_Tu=0.3 * t,
+                 rest_Tu=0.0)
+        rows.append(r)
+    rows.append(_row(status="error", error="no_response"))  # not done: left out
+    (done, longest), = pf.time_split(rows).values()
+    assert done[:3] == ("done", "10", "55") and done[4] == "27.5"  # pretest median
+    # the 90th percentile is 91 Tu: only the 100 Tu run is in the longest tenth
+    assert longest[:5] == ("longest tenth", "1", "100", "0", "50")
+    text = pf.format_text(pf.summarize(rows), pf.time_split(rows))
+    assert "where the test's time goes" in text and "longest tenth" in text
+    md = pf.format_markdown(pf.summarize(rows), "", pf.time_split(rows))
+    assert "| longest tenth | 1 | 100 | 0 | 50 | 20 | 30 | 0 |" in md
+
+
 def test_summary_by_noise_and_family_and_the_tables():
     rows = [_row("fopdt"), _row("lag", I_ar=0.5), _row("fopdt", noise=0.01),
             _row("lag", noise=0.01, status="error", error="not_converging")]
