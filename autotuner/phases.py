@@ -270,18 +270,15 @@ once the extrapolated final value has stopped moving (autotuner.detectors.steady
 SHORT_CYCLES = 2
 """Short profile, noise-free: fewest cycles a relay phase measures. The first starts from the
 state the previous phase left and is a transient; the results are the means of the others."""
-SHORT_CYCLES_NOISY = 6
+SHORT_CYCLES_NOISY = 4
 """The same with noise: more cycles average the noise of their periods and amplitudes ..."""
-SHORT_CYCLES_NOISY_MIN = 4
-"""... (relay1 measures at least this many) ..."""
-SHORT_CYCLES_RELAY2_NOISY = 3
-"""... and relay2 this many in any case, the transient first and two more: the record fit
-takes the low-frequency point from the whole record, and relay2's cycles last three times
-relay1's (on the plant family at 1 % noise a fourth cycle left every model's index target
-as it was and made the median test 11 % longer) ..."""
-SHORT_SPREAD_TOL = 0.01
-"""... unless, from SHORT_CYCLES_NOISY_MIN cycles on, the means of those after the first are
-known to this relative standard error (period and amplitude)."""
+SHORT_CYCLES_RELAY2_NOISY = 2
+"""... and relay2 this many, the transient first and one more: the record fit takes the
+low-frequency point from the whole record, transients included, and relay2's cycles last
+three times relay1's (on the plant family at 1 % noise, seeds 1 to 10, 4 and 2 cycles
+instead of 6 (or 4 once their means were known to 1 %) and 3 shorten the median test by
+11-13 % and its 90th percentile by 9-19 %, and move 19 of 3,050 models across the index
+target, 10 into it and 9 out of it)."""
 SHORT_PERIOD_TOL = 0.5
 """Short profile, noise-free: the newest two periods agree to this (relative), else the phase
 measures more cycles (the refinement and the record fit take the rest; on the plant family,
@@ -655,24 +652,6 @@ def _cycle(st, tp, s, e, s_cross, t, h, eps, cross_noise, limit):
 
 
 @inline
-def _cycles_spread(c, k):
-    """Relative standard error of the mean period and of the mean amplitude of the newest k
-    cycles, the larger of the two."""
-    spread = 0.0
-    for base in (CY_P_HIST, CY_A_HIST):
-        mean = 0.0
-        for i in range(k):
-            mean += c[base + i]
-        mean /= k
-        var = 0.0
-        for i in range(k):
-            var += (c[base + i] - mean) ** 2
-        se = math.sqrt(var / (k - 1) / k) if k > 1 else math.inf
-        spread = max(spread, se / abs(mean) if mean != 0.0 else math.inf)
-    return spread
-
-
-@inline
 def _short_settled(st, tp, cycles_before, noisy_needed):
     """Short profile: 1 on the scan the phase has measured its cycles (SHORT_CYCLES, or
     ``noisy_needed`` with noise, SHORT_CYCLES_RELAY2_NOISY for relay2; noise-free the newest
@@ -692,10 +671,7 @@ def _short_settled(st, tp, cycles_before, noisy_needed):
         return 0
     needed = SHORT_CYCLES if st.noise_std == 0.0 else noisy_needed
     if c[CY_N] < needed:
-        if st.noise_std == 0.0 or c[CY_N] < SHORT_CYCLES_NOISY_MIN:
-            return 0
-        if _cycles_spread(c, min(int(c[CY_N]) - 1, CY_HISTORY)) > SHORT_SPREAD_TOL:
-            return 0  # (noisy cycles whose means are known well enough end it sooner)
+        return 0
     if st.noise_std == 0.0:
         newest = c[CY_P_HIST]
         if abs(newest - c[CY_P_HIST + 1]) > SHORT_PERIOD_TOL * newest:

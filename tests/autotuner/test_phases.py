@@ -64,7 +64,6 @@ from autotuner.phases import (
     RESOLVED_PRETEST_SCANS,
     SCANS_PER_PERIOD,
     SHORT_CYCLES_NOISY,
-    SHORT_CYCLES_NOISY_MIN,
     SHORT_CYCLES_RELAY2_NOISY,
     SHORT_PERIOD_TOL,
     UNSETTLED_TIMEOUT_FACTOR,
@@ -2536,11 +2535,10 @@ def _settling_cycles(j):
 
 
 def test_short_noisy_relay2_ends_after_fewer_settling_cycles_than_relay1():
-    # cycles still settling (their means known to worse than SHORT_SPREAD_TOL): relay1, whose
-    # cycles the fit reads for the dead time, measures SHORT_CYCLES_NOISY of them; relay2,
-    # whose low-frequency point the record fit takes from the whole record, ends at
-    # SHORT_CYCLES_RELAY2_NOISY, three cycles sooner (each a few % shorter than PERIOD,
-    # still settling)
+    # cycles still settling: relay1, whose cycles the fit reads for the dead time, measures
+    # SHORT_CYCLES_NOISY of them; relay2, whose low-frequency point the record fit takes from
+    # the whole record, ends at SHORT_CYCLES_RELAY2_NOISY, two cycles sooner (each a few %
+    # shorter than PERIOD, still settling)
     tp = params(profile="short")
     st1 = _cycle_state(noise_std=1e-9)
     nxt1, j1 = drive(phase_relay1, Phase.RELAY1, st1, tp,
@@ -2553,7 +2551,7 @@ def test_short_noisy_relay2_ends_after_fewer_settling_cycles_than_relay1():
     nxt2, j2 = drive(phase_relay2, Phase.RELAY2, st2, tp, pv2, 50_000)
     assert nxt1 == nxt2 == Phase.COMPUTE
     cycles = SHORT_CYCLES_NOISY - SHORT_CYCLES_RELAY2_NOISY
-    assert cycles == 3 and 0.9 * cycles * PERIOD < (j1 - j2) * H < cycles * PERIOD
+    assert cycles == 2 and 0.9 * cycles * PERIOD < (j1 - j2) * H < cycles * PERIOD
 
 
 def _on_the_sampling(j):
@@ -2656,15 +2654,13 @@ def test_cycles_in_the_noise_need_the_second_experiment():
     assert nxt == Phase.RELAY2 and s["second_skipped"] == 0
 
 
-def test_short_noisy_relay1_ends_once_the_cycle_means_are_known():
-    # with noise the phase measures up to SHORT_CYCLES_NOISY cycles, but cycles whose periods
-    # and amplitudes agree (standard error of the means below SHORT_SPREAD_TOL) end it at
-    # SHORT_CYCLES_NOISY_MIN
+def test_short_noisy_relay1_ends_after_its_cycle_count():
+    # with noise the phase measures SHORT_CYCLES_NOISY cycles, the first a transient, even
+    # when they agree from the second on (noise-free two would do)
     tp = params(profile="short")
     st = _cycle_state(noise_std=1e-9)
     nxt, j = drive(phase_relay1, Phase.RELAY1, st, tp, _sine_pv(), 50_000)
     assert nxt == Phase.COMPUTE
-    # the first accepted crossing at t = PERIOD, then SHORT_CYCLES_NOISY_MIN full cycles
-    assert SHORT_CYCLES_NOISY_MIN < SHORT_CYCLES_NOISY
-    assert SHORT_CYCLES_NOISY_MIN * PERIOD < j * H <= (1 + SHORT_CYCLES_NOISY_MIN) * PERIOD + 2 * H
+    # the first accepted crossing at t = PERIOD, then SHORT_CYCLES_NOISY full cycles
+    assert SHORT_CYCLES_NOISY * PERIOD < j * H <= (1 + SHORT_CYCLES_NOISY) * PERIOD + 2 * H
     assert st[0]["period1_relay"] == pytest.approx(PERIOD, abs=1e-3 * H)
