@@ -5,6 +5,8 @@ import math
 import numpy as np
 import pytest
 
+from autotuner.sensitivity import robust_tune
+from autotuner.tuning import RULE_SIMC
 from plant_sim.family import in_time_units, plant_family
 from plant_sim.robustness import loop_robustness
 from scan_cycle.experiment import run_experiment
@@ -115,20 +117,31 @@ def test_duration_of_test():
     assert math.isnan(duration_of_test(R()))
 
 
-@pytest.mark.parametrize("name", ["rhp_zero-04", "rhp_zero-13"])
-def test_a_zero_fitted_as_an_underdamped_lag_is_held_at_what_relay_1_measured(name):
-    """rhp_zero-04 and -13 of seed 8, K (1 - alpha T s) e^(-L s) / (T s + 1)^2 with alpha
-    0.66 and 0.70, at 1 % noise: the record fit takes the zero for an underdamped lag and a
-    shorter dead time, on which the rule's settings meet ms_max, not at the point relay 1
-    measured, and had Ms 2.27 and 2.71 on the process. Held there too
-    (sensitivity.measured_ms) and on the model raised to the gain relay 1 measured (a
-    quarter more than the model's on rhp_zero-13; sensitivity.measured_gain_scale), they are
-    detuned to Ms <= 2."""
-    fp = _family_plant(8, name)
-    (row,) = plant_rows(fp, (0.01,))
-    assert row["status"] == "done" and row["form"] == "underdamped"
-    assert "detuned" in row["warnings"]
-    assert row["stable"] and row["Ms"] <= 2.0
+def test_a_zero_fitted_as_an_underdamped_lag_is_held_at_what_relay_1_measured():
+    """rhp_zero-28 of seed 6, K (1 - 0.41 T s) / (T s + 1)^2 without dead time, at 1 % noise:
+    the record fit takes the zero for an underdamped lag, on which the rule's settings,
+    detuned on the model alone until they meet ms_max, have Ms above 2 on the process.
+    Held at the points the relays measured (sensitivity.measured_ms) and on the model raised
+    to the gain relay 1 measured (sensitivity.measured_gain_scale) too, they are detuned
+    further, to Ms <= 2."""
+    fp = _family_plant(6, "rhp_zero-28")
+    cfg = family_config(fp, 0.01)
+    r = run_experiment(cfg, quality=False, trace=False).result
+    m, p = r.model, r.pid
+    assert r.status == "done" and m.form == "underdamped"
+    assert "detuned" in [w["name"] for w in r.warnings]
+    h, tar = fp.sample_time, fp.tar
+    unit = in_time_units(fp.plant, tar)
+
+    def true_ms(kp, ti, td):
+        rob = loop_robustness(unit.num, unit.den, unit.delay + 0.5 * h / tar, kp, ti / tar,
+                              td / tar, DERIV_FILTER)
+        return rob["Ms"] if rob["stable"] else math.inf
+
+    kp, ti, td, ms, detune = robust_tune(RULE_SIMC, m.K, m.theta, m.a, m.b, 0.0, math.nan,
+                                         math.nan, DERIV_FILTER, h, cfg.tuner.ms_max)
+    assert ms <= cfg.tuner.ms_max and true_ms(kp, ti, td) > 2.0  # the model alone: too bold
+    assert p["detune"] > detune and true_ms(p["Kp"], p["Ti"], p["Td"]) <= 2.0
 
 
 @pytest.mark.parametrize("name", ["lag-08", "fopdt-58"])
