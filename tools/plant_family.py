@@ -209,6 +209,7 @@ def _title(noise: float) -> str:
 
 
 def _text_table(table: list[tuple], left: tuple) -> list[str]:
+    """The rows of cells as aligned text lines, the columns ``left`` left-aligned."""
     widths = [max(len(r[i]) for r in table) for i in range(len(table[0]))]
     return ["  " + "  ".join(c.ljust(w) if i in left else c.rjust(w)
                              for i, (c, w) in enumerate(zip(r, widths, strict=True))).rstrip()
@@ -232,6 +233,7 @@ def _cap(text: str) -> str:
 
 
 def _markdown_table(head: tuple, rows: list[tuple]) -> list[str]:
+    """A markdown table's lines."""
     return ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|",
             *("| " + " | ".join(r) + " |" for r in rows)]
 
