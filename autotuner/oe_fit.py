@@ -40,7 +40,7 @@ OE_YSUM = 3
 OE_N = 4
 OE_LIMIT = 5  # blocks the fit uses while the record grows beyond them (0: all)
 OE_AT_REST = 6  # 1: the record starts from rest at pv = 0 (no offset fitted, gain held)
-OE_WEIGHTS = 7  # at rest: > 0 when block j is weighted by ybuf[OE_WEIGHTS + j] (index norm)
+OE_WEIGHTS = 7  # at rest: w > 0 when block j is weighted by ybuf[w + j] (the index norm)
 OE_INFO_SLOTS = 8
 
 # fit slots

@@ -1506,11 +1506,10 @@ def _start_index_norm(st):
     st.step_rounds = 0
     st.step_norm = step_index_reweight(st.ftheta, st.fa, st.fb, 1.0, st.step_u, st.step_y,
                                        st.step_info, st.step_dt)
-    floor = _theta_floor(st)
-    theta_min = floor if st.ftheta >= floor else 0.0
     if not math.isfinite(st.step_norm):
         return 1
-    return _start_index_round(st, st.ftheta, st.fa, st.fb, theta_min)
+    floor = _theta_floor(st)
+    return _start_index_round(st, st.ftheta, st.fa, st.fb, floor if st.ftheta >= floor else 0.0)
 
 
 @inline
