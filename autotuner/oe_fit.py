@@ -28,6 +28,7 @@ import numpy as np
 
 from .jit import inline, jit
 from .sopdt_state import step_weights
+from .zoh import MAX_STATES, zoh_update
 
 OE_BLOCKS = 16384
 """Blocks of the record (per channel)."""
@@ -80,14 +81,17 @@ GAIN_MODEL_LEAD = 0.7
 that a fit does not cross from a lag-lead to a lead). A second fit starts at
 c = -GAIN_MODEL_LEAD d, a right-half-plane zero, with the dead time lowered by |c| (the
 zero's own delay at low frequency): from the first start a zero the record fit took as dead
-time is not reached. A third (autotuner.phases; with noise its gain held) starts at
-c = d / GAIN_MODEL_LEAD, a lead, with the dead time raised by c (the zero's own advance): a
-zero beyond the lags, whose lead the record fit took as a shorter lag."""
+time is not reached. A third (autotuner.phases) starts at a lead: a zero beyond the lags,
+whose lead the record fit took as a shorter lag. Noise-free it starts at d = b /
+GAIN_MODEL_LAG and c = d / GAIN_MODEL_LEAD (the process's own lags slower than the fit's
+b); with noise, its gain held, at c = d / GAIN_MODEL_LEAD with the dead time raised by c
+(the zero's own advance)."""
 ZERO_LAG_LEAD = 0
 ZERO_RHP = 1
 ZERO_LEAD = 2
+ZERO_SLOW_LEAD = 3
 """The gain model's starts (oe_fit_start ``zero``): its lead-lag's zero below the lag, in
-the right half plane, beyond the lag."""
+the right half plane, beyond the lag with the dead time raised, beyond a slower lag."""
 GAIN_MODEL_EXTRA_LAG = 0.25
 """The further lag starts at e = GAIN_MODEL_EXTRA_LAG d, from the best of the fits."""
 
@@ -189,18 +193,87 @@ def oe_response(theta, a, b, dt, centre, ubuf, n, x):
 
 
 @inline
-def lead_lag(x, n, c, d, dt):
-    """x[:n] through (c s + 1)/(d s + 1), in place: exact for x linear between its samples
-    dt apart [s], at rest at x[0]."""
-    al = math.exp(-dt / d)
-    w = c / d
-    z = x[0]
-    prev = x[0]
-    for j in range(1, n):
-        xj = x[j]
-        z = al * z + (1.0 - al) * prev + (xj - prev) / dt * (dt - d * (1.0 - al))
-        prev = xj
-        x[j] = w * xj + (1.0 - w) * z
+def _gain_model_system(a, b, c, d, e, a_mat, b_vec, c_vec):
+    """(states) of e^{0 s} (c s + 1) / ((a s^2 + b s + 1)(d s + 1)(e s + 1)) (the lead-lag
+    when d > 0, the further lag when e > 0) in a_mat, b_vec and the output row c_vec. The
+    states: y and y' of 1/(a s^2 + b s + 1); w = y - y / (d s + 1), which stays of the order
+    of d y' as d -> 0, so the lead (c / d - 1) w does not cancel; v, the further lag's output."""
+    for i in range(MAX_STATES):
+        b_vec[i] = 0.0
+        c_vec[i] = 0.0
+        for j in range(MAX_STATES):
+            a_mat[i, j] = 0.0
+    a_mat[0, 1] = 1.0
+    a_mat[1, 0] = -1.0 / a
+    a_mat[1, 1] = -b / a
+    b_vec[1] = 1.0 / a
+    c_vec[0] = 1.0  # the output before the further lag
+    n = 2
+    if d > 0.0:
+        a_mat[2, 1] = 1.0
+        a_mat[2, 2] = -1.0 / d
+        c_vec[2] = c / d - 1.0
+        n = 3
+    if e > 0.0:
+        for j in range(n):
+            a_mat[n, j] = c_vec[j] / e
+            c_vec[j] = 0.0
+        a_mat[n, n] = -1.0 / e
+        c_vec[n] = 1.0
+        n += 1
+    return n
+
+
+@jit
+def gain_model_response(theta, a, b, c, d, e, dt, centre, ubuf, n, x):
+    """oe_response of the gain model e^{-theta s} (c s + 1) / ((a s^2 + b s + 1)(d s + 1)
+    (e s + 1)) (no lead-lag when d = 0, no further lag when e = 0), exact for the input
+    held over each block: the lags act on the response between samples too."""
+    tau = theta - centre
+    k_d = int(math.floor(tau / dt))
+    f = tau - k_d * dt
+    if f >= dt:  # rounding
+        f -= dt
+        k_d += 1
+    a_mat = np.empty((MAX_STATES, MAX_STATES))
+    b_vec = np.empty(MAX_STATES)
+    c_vec = np.empty(MAX_STATES)
+    m = _gain_model_system(a, b, c, d, e, a_mat, b_vec, c_vec)
+    phi = np.empty((MAX_STATES, MAX_STATES))
+    gam = np.empty(MAX_STATES)
+    part = np.empty((MAX_STATES, MAX_STATES))
+    part_g = np.empty(MAX_STATES)
+    zoh_update(a_mat, b_vec, m, dt, phi, gam)
+    zoh_update(a_mat, b_vec, m, dt - f, part, part_g)
+    # the output row advanced by dt - f: x[j] = (c part) s + (c part_g) u
+    row = np.zeros(MAX_STATES)
+    row_g = 0.0
+    for j in range(m):
+        for i in range(m):
+            row[j] += c_vec[i] * part[i, j]
+        row_g += c_vec[j] * part_g[j]
+    first = k_d + 1  # x[j] for j < first is at rest
+    for j in range(min(max(first, 0), n)):
+        x[j] = 0.0
+    s = np.zeros(MAX_STATES)
+    s_new = np.empty(MAX_STATES)
+    for k in range(n):
+        j = k + first
+        if j >= n:
+            break
+        u = ubuf[k]
+        if j >= 0:
+            out = row_g * u
+            for i in range(m):
+                out += row[i] * s[i]
+            x[j] = out
+        for i in range(m):
+            acc = gam[i] * u
+            for q in range(m):
+                acc += phi[i, q] * s[q]
+            s_new[i] = acc
+        for i in range(m):
+            s[i] = s_new[i]
 
 
 @jit
@@ -328,11 +401,11 @@ def oe_residual(theta, a, b, ubuf, ybuf, info, h, drift, gain, x, r, d, lead, e=
     or the given finite ``gain``; residual in r[:n]."""
     n = fit_blocks(info)
     decim = info[OE_DECIM]
-    oe_response(theta, a, b, decim * h, 0.5 * (decim - 1.0) * h, ubuf, n, x)
-    if d > 0.0:
-        lead_lag(x, n, lead * d, d, decim * h)
-    if e > 0.0:
-        lead_lag(x, n, 0.0, e, decim * h)
+    if d > 0.0 or e > 0.0:
+        gain_model_response(theta, a, b, lead * d, d, e, decim * h, 0.5 * (decim - 1.0) * h,
+                            ubuf, n, x)
+    else:
+        oe_response(theta, a, b, decim * h, 0.5 * (decim - 1.0) * h, ubuf, n, x)
     if info[OE_AT_REST] == 1.0:
         return _project_at_rest(x, ybuf, n, gain, r, int(info[OE_WEIGHTS]))
     return oe_project(x, ybuf, n, decim * h, drift, gain, r)
@@ -370,7 +443,7 @@ def oe_fit_start(fit, theta, a, b, ubuf, ybuf, info, h, drift, gain, theta_min=0
     """Start a fit from (theta, a, b), the gain fitted too or held at a finite ``gain``, the
     dead time kept at theta_min [s] or above; ``gain_model`` fits the gain model (the
     lead-lag starting at GAIN_MODEL_LAG and GAIN_MODEL_LEAD, its zero placed by ``zero``:
-    ZERO_LAG_LEAD, ZERO_RHP or ZERO_LEAD). The fit has converged when a
+    ZERO_LAG_LEAD, ZERO_RHP, ZERO_LEAD or ZERO_SLOW_LEAD). The fit has converged when a
     step lowers the residual by at most REL_IMPROVEMENT of it or sse_tol [pv^2]. Returns 0
     when the record or the start is unusable (the fit is then marked done with an infinite
     residual)."""
@@ -398,6 +471,9 @@ def oe_fit_start(fit, theta, a, b, ubuf, ybuf, info, h, drift, gain, theta_min=0
     elif gain_model and zero == ZERO_LEAD:
         p[4] = 1.0 / GAIN_MODEL_LEAD
         p[0] += GAIN_MODEL_LAG * b / GAIN_MODEL_LEAD
+    elif gain_model and zero == ZERO_SLOW_LEAD:
+        p[3] = math.log(b / GAIN_MODEL_LAG)
+        p[4] = 1.0 / GAIN_MODEL_LEAD
     x = np.empty(n)
     r = np.empty(n)
     sse, K, y0, rate = _residual_of(p, int(fit[FIT_NP]), ubuf, ybuf, info, h, drift, gain, x,
@@ -614,10 +690,7 @@ def gain_model_step(fit, ubuf, ybuf, info):
     oe_record_reset(info)
     for j in range(STEP_BLOCKS):
         ubuf[j] = 1.0
-    oe_response(theta, a, b, dt, 0.0, ubuf, STEP_BLOCKS, ybuf)
-    lead_lag(ybuf, STEP_BLOCKS, c, d, dt)
-    if e > 0.0:
-        lead_lag(ybuf, STEP_BLOCKS, 0.0, e, dt)
+    gain_model_response(theta, a, b, c, d, e, dt, 0.0, ubuf, STEP_BLOCKS, ybuf)
     info[OE_COUNT] = STEP_BLOCKS
     info[OE_AT_REST] = 1.0
     return dt

@@ -84,6 +84,7 @@ from .oe_fit import (
     ZERO_LAG_LEAD,
     ZERO_LEAD,
     ZERO_RHP,
+    ZERO_SLOW_LEAD,
     fit_blocks,
     fit_percent,
     gain_model_further_lag,
@@ -246,7 +247,7 @@ STAGE_HELD = 0  # the record fit with the pretest's gain
 STAGE_FREE = 1  # ... with its gain fitted (noise)
 STAGE_LAG_LEAD = 2  # the gain model from its first start (oe_fit.ZERO_LAG_LEAD)
 STAGE_RHP = 3  # ... from its second (ZERO_RHP)
-STAGE_LEAD = 4  # ... from its third (ZERO_LEAD; with noise its gain held)
+STAGE_LEAD = 4  # ... from its third (ZERO_SLOW_LEAD; with noise ZERO_LEAD, its gain held)
 STAGE_FURTHER_LAG = 5  # the best of them with the further lag
 STAGE_STEP = 6  # the SOPDT fit to the gain model's step
 STAGE_FLOORLESS = 7  # ... again without the dead-time floor
@@ -1352,9 +1353,9 @@ def _theta_floor(st):
 @inline
 def _start_gain_model(st, h, drift, zero, gain):
     """Start the fit of the gain model (autotuner.oe_fit) from the record fit's model, its
-    lead-lag's zero placed by ``zero`` (oe_fit.ZERO_LAG_LEAD, ZERO_RHP or ZERO_LEAD); the
-    first start keeps the residual of the record fit's shape, its gain free, for the
-    comparison; returns 0 when it cannot start."""
+    lead-lag's zero placed by ``zero`` (oe_fit.ZERO_LAG_LEAD, ZERO_RHP, ZERO_LEAD or
+    ZERO_SLOW_LEAD); the first start keeps the residual of the record fit's shape, its gain
+    free, for the comparison; returns 0 when it cannot start."""
     if zero == ZERO_LAG_LEAD:
         st.fit_sse_free = oe_free_gain_sse(st.ftheta, st.fa, st.fb, st.oe_u, st.oe_y,
                                            st.oe_info, h, drift)
@@ -1609,7 +1610,10 @@ def phase_fit(st, tp, pv, t, h):
             st.gain_model_gain = taken if full else math.nan
             gain = st.gain_model_gain
         startable = st.noise_std == 0.0 or not math.isnan(gain)
-        if startable and _start_gain_model(st, h, drift, ZERO_LEAD, gain) == 1:
+        # (noise-free from a lag slower than the fit's; with noise that start took right-
+        # half-plane zeros whose own fit had stopped short of the noise floor for leads)
+        lead = ZERO_SLOW_LEAD if st.noise_std == 0.0 else ZERO_LEAD
+        if startable and _start_gain_model(st, h, drift, lead, gain) == 1:
             return Phase.FIT
     if st.fit_stage == STAGE_LEAD:  # the best of the three, refitted with the further lag,
         st.gain_model_gain = math.nan  # its gain free again

@@ -87,14 +87,35 @@ def test_response_is_the_exact_delayed_step_response(theta):
     np.testing.assert_allclose(x, exact, rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize(("c", "d"), [(0.0, 0.5), (2.0, 0.5), (-0.4, 1.5)])
-def test_lead_lag_is_exact_for_a_ramp(c, d):
-    """x = t through (c s + 1)/(d s + 1) from rest: t - (d - c)(1 - e^{-t/d})."""
-    dt, n = 0.05, 400
-    t = np.arange(n) * dt
-    x = t.copy()
-    F.lead_lag(x, n, c, d, dt)
-    np.testing.assert_allclose(x, t - (d - c) * (1.0 - np.exp(-t / d)), rtol=0, atol=1e-12)
+@pytest.mark.parametrize(("c", "d", "e"), [
+    (0.0, 0.0, 0.0),  # the SOPDT alone
+    (0.0, 0.5, 0.0),  # a lag
+    (2.0, 0.5, 0.0),  # a lag-lead
+    (-0.4, 1.5, 0.0),  # a right-half-plane zero
+    (4.0, 1e-3, 0.0),  # a zero far beyond a vanishing lag: nearly (4 s + 1) alone
+    (2.0, 0.5, 0.3),  # with the further lag
+])
+def test_gain_model_response_is_the_exact_response_to_a_held_input(c, d, e):
+    """The gain model e^{-theta s} (c s + 1)/((a s^2 + b s + 1)(d s + 1)(e s + 1)) driven by
+    a relay-like input held over each block, at the block centres t_j - theta: scipy's
+    zero-order-hold simulation of the same transfer function on a grid 20 times finer."""
+    from scipy import signal
+
+    a, b, theta, dt, centre, n, fine = 3.0 * 0.5, 3.5, 0.37, 0.2, 0.05, 150, 20
+    rng = np.random.default_rng(1)
+    u = np.repeat(rng.choice([-1.0, 1.0], size=n // 3), 3)[:n]  # switches every 3 blocks
+    x = np.empty(n)
+    F.gain_model_response(theta, a, b, c, d, e, dt, centre, u, n, x)
+    num = np.array([c, 1.0] if c != 0.0 else [1.0])
+    den = np.polymul(np.polymul([a, b, 1.0], [d, 1.0]), [e, 1.0])
+    den = np.trim_zeros(den, "f")
+    u_fine = np.repeat(u, fine)
+    t_fine = np.arange(n * fine) * (dt / fine)
+    _, y_fine, _ = signal.lsim((num, den), u_fine, t_fine, interp=False)
+    shift = round((centre - theta) / (dt / fine))  # t_j - theta on the fine grid
+    idx = np.arange(n) * fine + shift
+    exact = np.where(idx >= 0, y_fine[np.clip(idx, 0, None)], 0.0)
+    np.testing.assert_allclose(x, exact, rtol=0, atol=1e-9 * max(1.0, c / max(d, 1e-12)))
 
 
 def test_the_gain_model_finds_the_gain_of_a_third_order_process():
@@ -133,12 +154,12 @@ def test_the_lead_start_finds_a_zero_beyond_the_lags():
     """Lags 4 and 1.5 s, a zero (1 + 6 s) and 0.5 s: the SOPDT fit takes the lead for a
     shorter lag; the gain model's first start (a zero below its lag) cannot cross to a lead
     (at c = d the lead-lag vanishes, and its slope in d with it) and misses the gain by 1 %;
-    the third (a zero beyond the lag, the dead time raised by it) reaches the process."""
+    the third, noise-free (a zero beyond a lag slower than the fit's), reaches the process."""
     plant = PlantSpec.from_factored(2.0, (4.0, 1.5), (6.0,), 0.5)
     h = 0.02
     rec, _, start = _sopdt_start(plant, h, 1.0)
     lag_lead = _fit(rec, h, *start, gain_model=True)
-    lead = _fit(rec, h, *start, gain_model=True, zero=F.ZERO_LEAD)
+    lead = _fit(rec, h, *start, gain_model=True, zero=F.ZERO_SLOW_LEAD)
     c, d = F.gain_model_lead_lag(lead)
     assert c > d
     assert lead[F.FIT_SSE] < 0.05 * lag_lead[F.FIT_SSE]
@@ -166,8 +187,8 @@ def test_gain_model_step_is_the_models_unit_step_response(theta, c, d, e):
     model = signal.lti([c, 1.0], np.polymul(np.polymul([a, b, 1.0], [d, 1.0]), [e, 1.0]))
     fine = np.linspace(0.0, t[-1], 40 * F.STEP_BLOCKS)
     _, y = signal.step(model, T=fine)
-    # (the lead-lag is exact for its input linear between blocks: second order in dt here)
-    np.testing.assert_allclose(yb, np.interp(t - theta, fine, y, left=0.0), rtol=0, atol=2e-4)
+    # (exact at the blocks: what is left is the reference's interpolation on its own grid)
+    np.testing.assert_allclose(yb, np.interp(t - theta, fine, y, left=0.0), rtol=0, atol=1e-6)
     fit[F.FIT_LEAD] = (theta + b + d + e + 1.0) / d  # a lead beyond the lags: no Tar
     assert F.gain_model_step(fit, ub, yb, info) == 0.0
 

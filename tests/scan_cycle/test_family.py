@@ -184,3 +184,19 @@ def test_a_strong_lead_is_approximated_in_the_index_norm(seed, name, noise):
     assert row["I_ar"] <= 2.0 * row["I_best"] + (0.005 if noise == 0.0 else 0.01)
     assert row["K"] != pytest.approx(fp.gain, rel=0.005)
     assert row["stable"] and row["Ms"] <= 2.0
+
+
+@pytest.mark.parametrize("seed, name", [(8, "lhp_zero-04"), (8, "lhp_zero-07"),
+                                        (10, "lhp_zero-07")])
+def test_a_strong_lead_cycling_on_the_scans_is_fitted_with_the_exact_response(seed, name):
+    """Strong leads without dead time (alpha 1.3-1.5), whose relay cycles last a few scans:
+    with the gain model's lead-lag applied to its SOPDT response at the block centres, taken
+    as linear between them, the error of that step outweighed the model's mismatch, and the
+    fit found a wrong slow pole-zero pair (I_ar 0.384 against 0.160, 0.276 against 0.159,
+    0.090 against 0.089). With the model's exact response, noise-free, they meet the index
+    target."""
+    fp = _family_plant(seed, name)
+    (row,) = plant_rows(fp, (0.0,))
+    assert row["status"] == "done"
+    assert row["I_ar"] <= 2.0 * row["I_best"] + 0.005
+    assert row["stable"] and row["Ms"] <= 2.0
