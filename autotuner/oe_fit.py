@@ -158,6 +158,18 @@ def oe_record_sample(ubuf, ybuf, info, u, y):
     info[OE_COUNT] = n
 
 
+@inline
+def _delay_split(theta, centre, dt):
+    """(D, f) with theta - centre = D dt + f, 0 <= f < dt [s]: the dead time on the block grid."""
+    tau = theta - centre
+    d = int(math.floor(tau / dt))
+    f = tau - d * dt
+    if f >= dt:  # rounding
+        f -= dt
+        d += 1
+    return d, f
+
+
 @jit
 def oe_response(theta, a, b, dt, centre, ubuf, n, x):
     """x[j] = response of e^{-theta s}/(a s^2 + b s + 1), at rest at t = 0, to the input
@@ -165,12 +177,7 @@ def oe_response(theta, a, b, dt, centre, ubuf, n, x):
 
     With tau = theta - centre = D dt + f (0 <= f < dt), x[j] is the undelayed state k = j-D-1
     advanced by dt - f under input k (0 before the record)."""
-    tau = theta - centre
-    d = int(math.floor(tau / dt))
-    f = tau - d * dt
-    if f >= dt:  # rounding
-        f -= dt
-        d += 1
+    d, f = _delay_split(theta, centre, dt)
     e = np.empty((2, 2))
     g = np.empty(2)
     step_weights(a, b, dt, e, g)
@@ -194,10 +201,11 @@ def oe_response(theta, a, b, dt, centre, ubuf, n, x):
 
 @inline
 def _gain_model_system(a, b, c, d, e, a_mat, b_vec, c_vec):
-    """(states) of e^{0 s} (c s + 1) / ((a s^2 + b s + 1)(d s + 1)(e s + 1)) (the lead-lag
-    when d > 0, the further lag when e > 0) in a_mat, b_vec and the output row c_vec. The
-    states: y and y' of 1/(a s^2 + b s + 1); w = y - y / (d s + 1), which stays of the order
-    of d y' as d -> 0, so the lead (c / d - 1) w does not cancel; v, the further lag's output."""
+    """The state space (A, B, C in a_mat, b_vec, c_vec) of the gain model without its dead
+    time, (c s + 1) / ((a s^2 + b s + 1)(d s + 1)(e s + 1)), the lead-lag only when d > 0
+    and the further lag only when e > 0; returns the number of states. They are y and y' of
+    1/(a s^2 + b s + 1); w = y - y / (d s + 1), of the order of d y' as d -> 0, so that the
+    output y + (c / d - 1) w does not cancel; v, the further lag's output."""
     for i in range(MAX_STATES):
         b_vec[i] = 0.0
         c_vec[i] = 0.0
@@ -229,20 +237,15 @@ def gain_model_response(theta, a, b, c, d, e, dt, centre, ubuf, n, x):
     """oe_response of the gain model e^{-theta s} (c s + 1) / ((a s^2 + b s + 1)(d s + 1)
     (e s + 1)) (no lead-lag when d = 0, no further lag when e = 0), exact for the input
     held over each block: the lags act on the response between samples too."""
-    tau = theta - centre
-    k_d = int(math.floor(tau / dt))
-    f = tau - k_d * dt
-    if f >= dt:  # rounding
-        f -= dt
-        k_d += 1
+    k_d, f = _delay_split(theta, centre, dt)
     a_mat = np.empty((MAX_STATES, MAX_STATES))
     b_vec = np.empty(MAX_STATES)
     c_vec = np.empty(MAX_STATES)
     m = _gain_model_system(a, b, c, d, e, a_mat, b_vec, c_vec)
-    phi = np.empty((MAX_STATES, MAX_STATES))
-    gam = np.empty(MAX_STATES)
-    part = np.empty((MAX_STATES, MAX_STATES))
-    part_g = np.empty(MAX_STATES)
+    phi = np.zeros((MAX_STATES, MAX_STATES))  # (states beyond m stay at rest)
+    gam = np.zeros(MAX_STATES)
+    part = np.zeros((MAX_STATES, MAX_STATES))
+    part_g = np.zeros(MAX_STATES)
     zoh_update(a_mat, b_vec, m, dt, phi, gam)
     zoh_update(a_mat, b_vec, m, dt - f, part, part_g)
     # the output row advanced by dt - f: x[j] = (c part) s + (c part_g) u
@@ -255,25 +258,25 @@ def gain_model_response(theta, a, b, c, d, e, dt, centre, ubuf, n, x):
     first = k_d + 1  # x[j] for j < first is at rest
     for j in range(min(max(first, 0), n)):
         x[j] = 0.0
-    s = np.zeros(MAX_STATES)
-    s_new = np.empty(MAX_STATES)
+    # the states in scalars; the system is lower triangular past the SOPDT's 2x2 block (each
+    # lag driven by the states before it), and so is phi
+    p00, p01, p10, p11 = phi[0, 0], phi[0, 1], phi[1, 0], phi[1, 1]
+    p20, p21, p22 = phi[2, 0], phi[2, 1], phi[2, 2]
+    p30, p31, p32, p33 = phi[3, 0], phi[3, 1], phi[3, 2], phi[3, 3]
+    g0, g1, g2, g3 = gam[0], gam[1], gam[2], gam[3]
+    r0, r1, r2, r3 = row[0], row[1], row[2], row[3]
+    s0 = s1 = s2 = s3 = 0.0
     for k in range(n):
         j = k + first
         if j >= n:
             break
         u = ubuf[k]
         if j >= 0:
-            out = row_g * u
-            for i in range(m):
-                out += row[i] * s[i]
-            x[j] = out
-        for i in range(m):
-            acc = gam[i] * u
-            for q in range(m):
-                acc += phi[i, q] * s[q]
-            s_new[i] = acc
-        for i in range(m):
-            s[i] = s_new[i]
+            x[j] = r0 * s0 + r1 * s1 + r2 * s2 + r3 * s3 + row_g * u
+        s0, s1, s2, s3 = (p00 * s0 + p01 * s1 + g0 * u,
+                          p10 * s0 + p11 * s1 + g1 * u,
+                          p20 * s0 + p21 * s1 + p22 * s2 + g2 * u,
+                          p30 * s0 + p31 * s1 + p32 * s2 + p33 * s3 + g3 * u)
 
 
 @jit
