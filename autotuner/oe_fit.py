@@ -20,6 +20,8 @@ The gain model is the same model behind a lead-lag, e^{-theta s} (c s + 1) /
 let it follow the slow tail or the early response of a process of higher order than the
 SOPDT, whose static gain a SOPDT fit trades for the shape of the transients. Once fitted it
 takes a further lag 1/(e s + 1) (ln e, eight simulations per step), refitted from there.
+Its response is exact for the input held over each block too: its states, the lags'
+included, advance by the matrix exponential (autotuner.zoh).
 """
 
 import math
@@ -178,25 +180,45 @@ def oe_response(theta, a, b, dt, centre, ubuf, n, x):
     With tau = theta - centre = D dt + f (0 <= f < dt), x[j] is the undelayed state k = j-D-1
     advanced by dt - f under input k (0 before the record)."""
     d, f = _delay_split(theta, centre, dt)
+    phi = np.zeros((MAX_STATES, MAX_STATES))
+    gam = np.zeros(MAX_STATES)
     e = np.empty((2, 2))
     g = np.empty(2)
     step_weights(a, b, dt, e, g)
-    e00, e01, e10, e11, g0, g1 = e[0, 0], e[0, 1], e[1, 0], e[1, 1], g[0], g[1]
+    phi[:2, :2] = e
+    gam[:2] = g
     step_weights(a, b, dt - f, e, g)
-    p00, p01, q0 = e[0, 0], e[0, 1], g[0]
-    first = d + 1  # x[j] for j < first is at rest
+    row = np.zeros(MAX_STATES)
+    row[0], row[1] = e[0, 0], e[0, 1]
+    _held_response(phi, gam, row, g[0], d + 1, ubuf, n, x)
+
+
+@inline
+def _held_response(phi, gam, row, row_g, first, ubuf, n, x):
+    """x[j] = row s + row_g u at the block centres, s the state k = j - first, u the input k
+    (0 before the record; x at rest for j < first): the state advances by phi and gam
+    (MAX_STATES, the states a model lacks at rest: zero rows and columns) under each block's
+    input. The system is lower triangular past the SOPDT's 2x2 block (each lag driven by the
+    states before it), and so is phi."""
     for j in range(min(max(first, 0), n)):
         x[j] = 0.0
-    s0 = 0.0
-    s1 = 0.0
+    p00, p01, p10, p11 = phi[0, 0], phi[0, 1], phi[1, 0], phi[1, 1]
+    p20, p21, p22 = phi[2, 0], phi[2, 1], phi[2, 2]
+    p30, p31, p32, p33 = phi[3, 0], phi[3, 1], phi[3, 2], phi[3, 3]
+    g0, g1, g2, g3 = gam[0], gam[1], gam[2], gam[3]
+    r0, r1, r2, r3 = row[0], row[1], row[2], row[3]
+    s0 = s1 = s2 = s3 = 0.0
     for k in range(n):
         j = k + first
         if j >= n:
             break
         u = ubuf[k]
         if j >= 0:
-            x[j] = p00 * s0 + p01 * s1 + q0 * u
-        s0, s1 = e00 * s0 + e01 * s1 + g0 * u, e10 * s0 + e11 * s1 + g1 * u
+            x[j] = r0 * s0 + r1 * s1 + r2 * s2 + r3 * s3 + row_g * u
+        s0, s1, s2, s3 = (p00 * s0 + p01 * s1 + g0 * u,
+                          p10 * s0 + p11 * s1 + g1 * u,
+                          p20 * s0 + p21 * s1 + p22 * s2 + g2 * u,
+                          p30 * s0 + p31 * s1 + p32 * s2 + p33 * s3 + g3 * u)
 
 
 @inline
@@ -255,28 +277,7 @@ def gain_model_response(theta, a, b, c, d, e, dt, centre, ubuf, n, x):
         for i in range(m):
             row[j] += c_vec[i] * part[i, j]
         row_g += c_vec[j] * part_g[j]
-    first = k_d + 1  # x[j] for j < first is at rest
-    for j in range(min(max(first, 0), n)):
-        x[j] = 0.0
-    # the states in scalars; the system is lower triangular past the SOPDT's 2x2 block (each
-    # lag driven by the states before it), and so is phi
-    p00, p01, p10, p11 = phi[0, 0], phi[0, 1], phi[1, 0], phi[1, 1]
-    p20, p21, p22 = phi[2, 0], phi[2, 1], phi[2, 2]
-    p30, p31, p32, p33 = phi[3, 0], phi[3, 1], phi[3, 2], phi[3, 3]
-    g0, g1, g2, g3 = gam[0], gam[1], gam[2], gam[3]
-    r0, r1, r2, r3 = row[0], row[1], row[2], row[3]
-    s0 = s1 = s2 = s3 = 0.0
-    for k in range(n):
-        j = k + first
-        if j >= n:
-            break
-        u = ubuf[k]
-        if j >= 0:
-            x[j] = r0 * s0 + r1 * s1 + r2 * s2 + r3 * s3 + row_g * u
-        s0, s1, s2, s3 = (p00 * s0 + p01 * s1 + g0 * u,
-                          p10 * s0 + p11 * s1 + g1 * u,
-                          p20 * s0 + p21 * s1 + p22 * s2 + g2 * u,
-                          p30 * s0 + p31 * s1 + p32 * s2 + p33 * s3 + g3 * u)
+    _held_response(phi, gam, row, row_g, k_d + 1, ubuf, n, x)
 
 
 @jit
