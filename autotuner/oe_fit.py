@@ -227,12 +227,8 @@ def _gain_model_system(a, b, c, d, e, a_mat, b_vec, c_vec):
     time, (c s + 1) / ((a s^2 + b s + 1)(d s + 1)(e s + 1)), the lead-lag only when d > 0
     and the further lag only when e > 0; returns the number of states. They are y and y' of
     1/(a s^2 + b s + 1); w = y - y / (d s + 1), of the order of d y' as d -> 0, so that the
-    output y + (c / d - 1) w does not cancel; v, the further lag's output."""
-    for i in range(MAX_STATES):
-        b_vec[i] = 0.0
-        c_vec[i] = 0.0
-        for j in range(MAX_STATES):
-            a_mat[i, j] = 0.0
+    output y + (c / d - 1) w does not cancel; v, the further lag's output. The arrays come
+    in zeroed (MAX_STATES)."""
     a_mat[0, 1] = 1.0
     a_mat[1, 0] = -1.0 / a
     a_mat[1, 1] = -b / a
@@ -260,9 +256,9 @@ def gain_model_response(theta, a, b, c, d, e, dt, centre, ubuf, n, x):
     (e s + 1)) (no lead-lag when d = 0, no further lag when e = 0), exact for the input
     held over each block: the lags act on the response between samples too."""
     k_d, f = _delay_split(theta, centre, dt)
-    a_mat = np.empty((MAX_STATES, MAX_STATES))
-    b_vec = np.empty(MAX_STATES)
-    c_vec = np.empty(MAX_STATES)
+    a_mat = np.zeros((MAX_STATES, MAX_STATES))
+    b_vec = np.zeros(MAX_STATES)
+    c_vec = np.zeros(MAX_STATES)
     m = _gain_model_system(a, b, c, d, e, a_mat, b_vec, c_vec)
     phi = np.zeros((MAX_STATES, MAX_STATES))  # (states beyond m stay at rest)
     gam = np.zeros(MAX_STATES)
